@@ -1,0 +1,69 @@
+"""Parse ``--bus`` specifications into python-can ``Bus`` keyword arguments.
+
+The controller process only *connects* to a bus; starting the loopback hub is the
+runner's job (``hil_runner.buses``). Both sides share this parser so a spec means
+the same thing everywhere.
+
+Accepted forms::
+
+    vcan0                       socketcan on vcan0 (any bare name starting with "vcan" or "can")
+    socketcan:CHANNEL           python-can socketcan
+    remote:ws://127.0.0.1:PORT/ python-can-remote client (the loopback hub)
+    virtual:CHANNEL             python-can virtual bus (same process only)
+    INTERFACE:CHANNEL           any other python-can interface, e.g. pcan:PCAN_USBBUS1, kvaser:0
+
+``udp_multicast`` is accepted only when a user spells it out: it sends on the LAN
+interface, so nothing in this project ever chooses it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+OFF_MACHINE_INTERFACES = frozenset({"udp_multicast"})
+
+
+class BusSpecError(ValueError):
+    """A ``--bus`` value that cannot be understood."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A parsed bus specification: python-can interface name and channel."""
+
+    interface: str
+    channel: str
+
+    @property
+    def label(self) -> str:
+        """Human-readable name used in summaries (e.g. ``socketcan:vcan0``)."""
+        return f"{self.interface}:{self.channel}"
+
+    @property
+    def leaves_machine(self) -> bool:
+        return self.interface in OFF_MACHINE_INTERFACES
+
+    def bus_kwargs(self) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.interface == "virtual":
+            kwargs["receive_own_messages"] = False
+        return kwargs
+
+
+def parse_bus_spec(spec: str) -> BusSpec:
+    """Turn a ``--bus`` string into a :class:`BusSpec` (see module docstring)."""
+    text = spec.strip()
+    if not text:
+        raise BusSpecError("empty --bus value; try 'vcan0', 'loopback' or 'socketcan:can0'")
+    if ":" not in text:
+        if text.startswith(("vcan", "can", "slcan")):
+            return BusSpec("socketcan", text)
+        raise BusSpecError(
+            f"--bus {text!r}: expected INTERFACE:CHANNEL (e.g. socketcan:vcan0, pcan:PCAN_USBBUS1)"
+        )
+    interface, channel = text.split(":", 1)
+    interface = interface.strip().lower()
+    if not interface or not channel:
+        raise BusSpecError(f"--bus {text!r}: both interface and channel are needed")
+    return BusSpec(interface, channel)
