@@ -1,0 +1,138 @@
+"""``python -m controller``: the energy-management ECU firmware as its own process.
+
+It owns its loop: receive a frame, check it (E2E CRC/counter), decide, send the
+command and a diagnostics frame with its own execution time. It knows the plant
+only through the DBC and its calibration file.
+
+Examples::
+
+    python -m controller --strategy ecms --bus vcan0
+    python -m controller --strategy rb --calibration my_cal.toml --bus socketcan:can0
+    python -m controller export-c --calibration my_cal.toml --out ahs2_cal.h
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+
+from .busspec import BusSpecError, parse_bus_spec
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m controller",
+        description="AHS-II energy-management controller (rule-based or ECMS) on a CAN bus. "
+                    "It answers each step's plant frames with a CTRL_COMMAND and a CTRL_DIAG "
+                    "frame, and exits on a BENCH_CONTROL shutdown frame or SIGTERM.",
+        epilog="Subcommand: 'python -m controller export-c --calibration FILE --out FILE.h' writes "
+               "the calibration tables as a C header for a real ECU.",
+    )
+    p.add_argument("--strategy", choices=("rb", "ecms"), required=True,
+                   help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation")
+    p.add_argument("--calibration", type=Path, default=None,
+                   help="calibration TOML (default: the one shipped with the package)")
+    p.add_argument("--bus", default="vcan0",
+                   help="vcan0 | socketcan:CHANNEL | remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL "
+                        "(default vcan0)")
+    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the packaged one)")
+    p.add_argument("--deadline-ms", type=float, default=10.0,
+                   help="execution-time budget per step; longer steps count as overruns (default 10)")
+    p.add_argument("--idle-exit-s", type=float, default=0.0,
+                   help="exit if no frame arrives for this long (0 = wait forever)")
+    return p
+
+
+def _export_c(argv: list[str]) -> int:
+    from .calibration import Calibration
+    from .export_c import export_c_header
+
+    p = argparse.ArgumentParser(prog="python -m controller export-c",
+                                description="Write the calibration tables as a C header.")
+    p.add_argument("--calibration", type=Path, default=None)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args(argv)
+    cal = Calibration.load(a.calibration) if a.calibration else Calibration.load_default()
+    a.out.write_text(export_c_header(cal), encoding="utf-8")
+    print(f"wrote {a.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "export-c":
+        return _export_c(argv[1:])
+    args = _build_parser().parse_args(argv)
+    return run(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    from dbc import dbc_hash, load_database
+    from dbc.codec import Codec
+    from dbc.errors import DbcError
+
+    from .calibration import Calibration, CalibrationError
+    from .node import ControllerNode, DbcMismatchError
+
+    def fail(text: str) -> int:
+        print(f"controller: {text}", file=sys.stderr)
+        return 2
+
+    try:
+        db = load_database(args.dbc)
+        calibration = Calibration.load(args.calibration) if args.calibration else Calibration.load_default()
+        spec = parse_bus_spec(args.bus)
+    except (DbcError, CalibrationError, BusSpecError, OSError) as exc:
+        return fail(str(exc))
+    node = ControllerNode(calibration, args.strategy, Codec(db), dbc_hash=dbc_hash(args.dbc),
+                          deadline_s=args.deadline_ms / 1000.0)
+    try:
+        bus = can.Bus(**spec.bus_kwargs())
+    except Exception as exc:
+        return fail(f"cannot open CAN bus {spec.label}: {exc}")
+
+    stop = False
+
+    def on_sigterm(signum: int, frame: FrameType | None) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, on_sigterm)
+    signal.signal(signal.SIGINT, on_sigterm)
+    code = 0
+    try:
+        bus.send(node.hello())
+        last_rx = time.monotonic()
+        while not stop and not node.shutdown_requested:
+            msg = bus.recv(timeout=0.2)
+            now = time.monotonic()
+            if msg is None:
+                if args.idle_exit_s and now - last_rx > args.idle_exit_s:
+                    print(f"controller: no frame for {args.idle_exit_s:.1f} s on {spec.label}, exiting",
+                          file=sys.stderr)
+                    code = 3
+                    break
+                continue
+            last_rx = now
+            for out in node.on_message(msg, now):
+                bus.send(out)
+    except DbcMismatchError as exc:
+        code = fail(str(exc))
+    except can.CanError as exc:
+        code = fail(f"CAN error on {spec.label}: {exc}")
+    finally:
+        bus.shutdown()
+    s = node.stats
+    print(f"controller: {args.strategy} stopped after {s.steps} steps, {s.overruns} overruns, "
+          f"rx errors {dict(s.rx_errors) or 0}", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""Build the controller's CAN messages from a decision (opendbc ``carcontroller`` style)."""
+
+from __future__ import annotations
+
+import can
+
+from dbc.codec import Codec
+
+from .strategy import Decision
+
+STRATEGY_IDS = {"rb": 1, "ecms": 2, "safe": 3}
+STEP_MODULO = 1 << 16
+
+FAULT_PLANT_STALE = 0x01
+FAULT_CRC_ERRORS = 0x02
+FAULT_COUNTER_ERRORS = 0x04
+FAULT_FALLBACK = 0x08
+
+
+class CarController:
+    def __init__(self, codec: Codec) -> None:
+        self._codec = codec
+
+    def command(self, step: int, decision: Decision) -> can.Message:
+        return self._codec.encode("CTRL_COMMAND", {
+            "EngineOnReq": int(decision.engine_on),
+            "ModeReq": int(decision.mode),
+            "CmdStep": step % STEP_MODULO,
+            "EngSpeedReq": decision.engine_speed_rpm if decision.engine_on else 0.0,
+            "EngTorqueReq": decision.engine_torque_nm if decision.engine_on else 0.0,
+        })
+
+    def diag(self, step: int, strategy: str, exec_us: int, overruns: int, fault_flags: int) -> can.Message:
+        return self._codec.encode("CTRL_DIAG", {
+            "StrategyId": STRATEGY_IDS.get(strategy, 0),
+            "DiagStep": step % STEP_MODULO,
+            "ExecTime": min(max(int(exec_us), 0), 65535),
+            "OverrunCount": min(overruns, 255),
+            "FaultFlags": fault_flags & 0xFF,
+        })
+
+    def hello(self, strategy: str, dbc_hash: int, calibration_hash: int) -> can.Message:
+        return self._codec.encode("CTRL_HELLO", {
+            "HelloStrategyId": STRATEGY_IDS.get(strategy, 0),
+            "HelloDbcHash": dbc_hash & 0xFFFFFFFF,
+            "HelloCalibrationHash": calibration_hash & 0xFFFF,
+        })
