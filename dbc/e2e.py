@@ -82,10 +82,12 @@ class E2EReceiver:
     frame, ``check(counter, crc_good=False)`` for a bad CRC (state unchanged). After a
     WRONG_SEQUENCE the receiver resynchronises to the received counter (as P02 with
     SyncCounterInit >= 1) but the frame itself is not to be used; the next frame in sequence
-    is OK again. :meth:`reset` (done by the tracker on a timeout) goes back to INITIAL.
+    is OK again. :meth:`reset` goes back to INITIAL. :meth:`resync` (done by the tracker on a
+    timeout) accepts the next frame whatever its counter as INITIAL -- unless it repeats the
+    last accepted counter, so a sender stuck on one counter never looks alive again.
     """
 
-    __slots__ = ("max_delta_counter", "last_counter", "lost_data")
+    __slots__ = ("max_delta_counter", "last_counter", "lost_data", "resyncing")
 
     def __init__(self, max_delta_counter: int = DEFAULT_MAX_DELTA_COUNTER) -> None:
         if not 1 <= max_delta_counter < COUNTER_MODULO:
@@ -95,9 +97,16 @@ class E2EReceiver:
         self.max_delta_counter = max_delta_counter
         self.last_counter: int | None = None  #: counter of the last accepted frame
         self.lost_data = 0  #: frames lost before the last OK_SOME_LOST frame
+        self.resyncing = False
 
     def reset(self) -> None:
         self.last_counter = None
+        self.lost_data = 0
+        self.resyncing = False
+
+    def resync(self) -> None:
+        """Accept the next new counter as INITIAL (after a timeout); a repeat stays REPEATED."""
+        self.resyncing = self.last_counter is not None
         self.lost_data = 0
 
     def check(self, counter: int | None, crc_good: bool = True) -> E2EStatus:
@@ -112,6 +121,10 @@ class E2EReceiver:
             self.lost_data = 0
             return E2EStatus.INITIAL
         delta = (counter - last) % COUNTER_MODULO
+        if self.resyncing and delta:
+            self.resyncing = False
+            self.last_counter = counter
+            return E2EStatus.INITIAL
         if delta == 1:
             self.last_counter = counter
             self.lost_data = 0

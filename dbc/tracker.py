@@ -15,8 +15,10 @@ Rules (docs/can.md):
   OK_SOME_LOST jump are added to ``lost``.
 * A message is *fresh* while ``now_s - last_rx_s <= timeout_s``; ``timeout_s`` defaults to
   3 x GenMsgCycleTime. Event messages (no cycle time) never time out. The transition to
-  stale counts one ``timeouts`` and resets the E2E receiver, so the first good frame after a
-  silence is INITIAL (accepted) and the message is fresh again at once.
+  stale counts one ``timeouts`` and resyncs the E2E receiver: the first good frame after a
+  silence is INITIAL (accepted, whatever its counter) and the message is fresh again at
+  once -- unless it repeats the last accepted counter (REPEATED, dropped), so a sender stuck
+  on one counter stays stale.
 * ``can_valid`` = every monitored message has been accepted at least once (event messages
   excepted) and is fresh.
 """
@@ -101,12 +103,12 @@ class MessageTracker:
         return last is not None and now_s - last <= self.timeout_s
 
     def can_valid(self, now_s: float) -> bool:
-        """``is_fresh`` plus bookkeeping: counts the timeout (once) and resets the E2E state."""
+        """``is_fresh`` plus bookkeeping: counts the timeout (once) and resyncs the E2E state."""
         fresh = self.is_fresh(now_s)
         if not fresh and self.last_rx_s is not None and not self.stale_latched:
             self.stale_latched = True
             self.timeouts += 1
-            self.receiver.reset()
+            self.receiver.resync()
         return fresh
 
     def age_s(self, now_s: float) -> float | None:
