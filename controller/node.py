@@ -17,10 +17,16 @@ from dataclasses import dataclass, field
 import can
 
 from dbc.codec import Codec, DecodeError
+from dbc.tracker import RxMonitor
 
 from .calibration import Calibration
-from .carcontroller import FAULT_CRC_ERRORS, FAULT_PLANT_STALE, CarController
-from .carstate import CarState
+from .carcontroller import (
+    FAULT_COUNTER_ERRORS,
+    FAULT_CRC_ERRORS,
+    FAULT_PLANT_STALE,
+    CarController,
+)
+from .carstate import STATE_MESSAGES, CarState
 from .strategy import Memory, decide
 
 BENCH_START = 1
@@ -59,6 +65,7 @@ class ControllerNode:
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
         self._state = CarState()
+        self.rx = RxMonitor(codec, STATE_MESSAGES)
         self._cc = CarController(codec)
         self._memory = Memory.initial() if hasattr(Memory, "initial") else Memory()
         self.stats = NodeStats()
@@ -70,15 +77,19 @@ class ControllerNode:
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         """Handle one received frame; return the frames to send in answer (maybe none)."""
         t0 = self._clock_ns()
-        try:
-            decoded = self._codec.decode(msg)
-        except DecodeError as exc:
-            self.stats.rx_errors[type(exc).__name__] += 1
+        name = self._codec.name_of(msg.arbitration_id) if not msg.is_extended_id else None
+        if name == "BENCH_CONTROL":
+            try:
+                bench = self._codec.decode(msg)
+            except DecodeError as exc:
+                self.stats.rx_errors[type(exc).__name__] += 1
+                return []
+            return self._on_bench_control(bench.signals)
+        if name is None or not name.startswith("PLANT_"):
+            return []  # our own frames echoed back, or traffic that is not ours
+        decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
+        if decoded is None:
             return []
-        if decoded.name == "BENCH_CONTROL":
-            return self._on_bench_control(decoded.signals)
-        if not decoded.name.startswith("PLANT_"):
-            return []  # our own frames echoed back, or other traffic
         step_state = self._state.update(decoded)
         if step_state is None:
             return []
@@ -90,11 +101,17 @@ class ControllerNode:
         self.stats.steps += 1
         if exec_ns > self._deadline_ns:
             self.stats.overruns += 1
-        flags = (FAULT_PLANT_STALE if step_state.stale else 0) | (
-            FAULT_CRC_ERRORS if self.stats.rx_errors else 0)
+        flags = self._fault_flags(step_state.stale)
         diag = self._cc.diag(step_state.inputs.step, self.strategy, exec_ns // 1000,
                              self.stats.overruns, flags)
         return [command, diag]
+
+    def _fault_flags(self, stale: tuple[str, ...]) -> int:
+        c = self.rx.counters()
+        crc = sum(v["crc_errors"] for v in c.values())
+        seq = sum(v["repeated"] + v["wrong_sequence"] + v["lost"] for v in c.values())
+        return ((FAULT_PLANT_STALE if stale else 0) | (FAULT_CRC_ERRORS if crc else 0)
+                | (FAULT_COUNTER_ERRORS if seq else 0))
 
     def _on_bench_control(self, signals: dict[str, float]) -> list[can.Message]:
         command = int(signals["BenchCommand"])
