@@ -91,6 +91,11 @@ class ControllerProcess:
         raise ControllerStartError(f"controller did not say hello within {timeout_s:.0f} s "
                                    f"(log: {self.log_path})")
 
+    def kill(self) -> None:
+        """Fault injection: end the controller abruptly, as a crashed ECU would."""
+        self.proc.kill()
+        self.proc.wait()
+
     def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
         if bus is not None and self.proc.poll() is None:
             try:

@@ -48,6 +48,8 @@ class RunSpec:
     realtime: bool = False
     duration_s: float | None = None
     soc_init: float | None = None
+    #: fault injection: SIGKILL the controller process when this step is reached
+    kill_controller_at_step: int | None = None
 
 
 @dataclass
@@ -115,6 +117,8 @@ def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: Plan
         while not plant.done:
             if spec.realtime:
                 t_next += spec.control_period_s
+            if proc is not None and k == spec.kill_controller_at_step:
+                proc.kill()
             demand, measured = plant.demand(), plant.measured()
             frames = node.state_frames(demand, measured)
             try:
