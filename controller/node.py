@@ -107,9 +107,9 @@ class ControllerNode:
         return [command, diag]
 
     def _fault_flags(self, stale: tuple[str, ...]) -> int:
-        c = self.rx.counters()
-        crc = sum(v["crc_errors"] for v in c.values())
-        seq = sum(v["repeated"] + v["wrong_sequence"] + v["lost"] for v in c.values())
+        trackers = self.rx.trackers.values()
+        crc = sum(t.crc_errors for t in trackers)
+        seq = sum(t.repeated + t.wrong_sequence + t.lost for t in trackers)
         return ((FAULT_PLANT_STALE if stale else 0) | (FAULT_CRC_ERRORS if crc else 0)
                 | (FAULT_COUNTER_ERRORS if seq else 0))
 

@@ -58,15 +58,16 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         for spec in specs:
             bar = None if args.quiet else tqdm(
                 total=1, file=sys.stdout, unit="step", leave=True, dynamic_ncols=True,
-                desc=f"{spec.cycle} {spec.strategy}", bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+                desc=f"{spec.cycle} {spec.strategy}", bar_format="{percentage:3.0f}%|{bar:24}| {desc}")
 
             def progress(k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec) -> None:
                 if bar is None:
                     return
                 bar.total = n
                 bar.n = k
-                bar.set_postfix_str(f"step {k}/{n}, sim {k * spec.control_period_s:.0f} s, wall {wall_s:.1f} s",
-                                    refresh=True)
+                bar.set_description_str(
+                    f"{spec.cycle} {spec.strategy}: step {k}/{n}, sim {k * spec.control_period_s:.0f} s, "
+                    f"wall {wall_s:.1f} s", refresh=True)
 
             res = run_cycle(spec, endpoint, plant_config=cfg, calibration=calibration,
                             calibration_path=cal_path, out_dir=out / run_name(spec), progress=progress)
