@@ -63,10 +63,15 @@ def lerp_int(a: int, b: int, f: int, s: int, bias: int) -> int:
     return (w >> s) - bias
 
 
-def lerp_int_array(a: IntArray, b: IntArray, f: IntArray, s: int, bias: int) -> IntArray:
-    """:func:`lerp_int` element-wise on ``int64`` arrays (identical results)."""
-    w = (a + bias) * ((1 << s) - f) + (b + bias) * f + ((1 << s) >> 1)
-    return np.right_shift(w, s) - bias
+def lerp_int_array(a: IntArray, b: IntArray, f: IntArray, s: int, bias: int = 0) -> IntArray:
+    """:func:`lerp_int` element-wise on ``int64`` arrays (identical results).
+
+    Written as ``a + (((b - a) * f + 2**(s-1)) >> s)`` with numpy's arithmetic (flooring)
+    shift, which equals the biased unsigned form exactly (the bias cancels: ``(a + B) * 2**s``
+    is a multiple of ``2**s``); fewer operations for the hot path. ``bias`` is accepted for
+    symmetry and not needed.
+    """
+    return a + np.right_shift((b - a) * f + ((1 << s) >> 1), s)
 
 
 def choose_scale(values: npt.ArrayLike, dtype: str, offset: float = 0.0) -> float:
@@ -148,9 +153,13 @@ class Axis:
 
     def to_raw_array(self, x: npt.ArrayLike) -> IntArray:
         """:meth:`to_raw` element-wise; NaN maps to 0 counts (callers screen their inputs)."""
-        r = np.asarray(x, dtype=np.float64) / self.scale + 0.5
-        r = np.nan_to_num(r, nan=0.0, posinf=float(_I32_MAX), neginf=float(_I32_MIN))
-        return np.floor(np.clip(r, _I32_MIN, _I32_MAX)).astype(np.int64)
+        r = np.asarray(x, dtype=np.float64) / self.scale
+        r += 0.5
+        np.floor(r, out=r)
+        np.maximum(r, float(_I32_MIN), out=r)
+        np.minimum(r, float(_I32_MAX), out=r)
+        r[np.isnan(r)] = 0.0
+        return r.astype(np.int64)
 
     def locate(self, x_raw: int) -> tuple[int, int]:
         """Segment index ``i`` (0..n-2) and upper weight ``f`` (0..2**shift), clamped."""
@@ -163,9 +172,13 @@ class Axis:
         return i, d - (i << self.shift)
 
     def locate_array(self, x_raw: IntArray) -> tuple[IntArray, IntArray]:
-        d = np.clip(np.asarray(x_raw, dtype=np.int64) - self.x0, 0, (self.n - 1) << self.shift)
-        i = np.minimum(np.right_shift(d, self.shift), self.n - 2)
-        return i, d - np.left_shift(i, self.shift)
+        d = np.asarray(x_raw, dtype=np.int64) - self.x0
+        np.maximum(d, 0, out=d)
+        np.minimum(d, (self.n - 1) << self.shift, out=d)
+        i = np.right_shift(d, self.shift)
+        np.minimum(i, self.n - 2, out=i)
+        d -= np.left_shift(i, self.shift)
+        return i, d
 
     def to_dict(self) -> dict[str, Any]:
         return {"quantity": self.quantity, "unit": self.unit, "scale": self.scale,
@@ -256,7 +269,7 @@ class Table1D:
 
     def lookup_int_array(self, x_raw: IntArray) -> IntArray:
         i, f = self.x.locate_array(x_raw)
-        return lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift, self.bias)
+        return lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
 
     def lookup(self, x: float) -> float:
         return self.lookup_int(self.x.to_raw(x)) * self.scale + self.offset
@@ -283,6 +296,7 @@ class Table2D:
     y: Axis
     raw: tuple[tuple[int, ...], ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
+    _flat: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -300,6 +314,7 @@ class Table2D:
         arr.setflags(write=False)
         object.__setattr__(self, "raw", tuple(tuple(int(v) for v in row) for row in arr))
         object.__setattr__(self, "_arr", arr)
+        object.__setattr__(self, "_flat", arr.ravel())
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, y: Axis, values: npt.ArrayLike, dtype: str,
@@ -333,10 +348,16 @@ class Table2D:
     def lookup_int_array(self, x_raw: IntArray, y_raw: IntArray) -> IntArray:
         i, fx = self.x.locate_array(x_raw)
         j, fy = self.y.locate_array(y_raw)
-        a, b, sx = self._arr, self.bias, self.x.shift
-        z0 = lerp_int_array(a[i, j], a[i + 1, j], fx, sx, b)
-        z1 = lerp_int_array(a[i, j + 1], a[i + 1, j + 1], fx, sx, b)
-        return lerp_int_array(z0, z1, fy, self.y.shift, b)
+        flat = self._flat
+        ny = self.y.n
+        k = i * ny + j
+        sx = self.x.shift
+        z00, z10 = flat[k], flat[k + ny]
+        k += 1
+        z01, z11 = flat[k], flat[k + ny]
+        z0 = lerp_int_array(z00, z10, fx, sx)
+        z1 = lerp_int_array(z01, z11, fx, sx)
+        return lerp_int_array(z0, z1, fy, self.y.shift)
 
     def lookup(self, x: float, y: float) -> float:
         return self.lookup_int(self.x.to_raw(x), self.y.to_raw(y)) * self.scale + self.offset
