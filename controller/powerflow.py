@@ -1,0 +1,126 @@
+"""Electrical side of an operating point, from the quantized tables, and its feasibility.
+
+For a set of points (mode, engine speed/torque, output speed/torque) this computes the MG
+speeds and torques (eqs 5-12), each machine's electrical power from ``mg_elec_power``, the
+battery power ``P_batt = P_MG1 + P_MG2`` (eq 20, positive = discharge), the battery's
+internal ("chemical") power ``Voc * I`` with the physical root of eq (22), and a
+non-negative *violation* that is 0 exactly when every limit holds:
+
+* MG speed ``|n_MG| <= mg_speed_max_rpm``; MG torque ``|T_MG| <= mg_max_torque(|n_MG|)``;
+  MG mechanical power ``|T_MG w_MG| <= mg_power_max_w`` (eq 30)
+* battery ``batt_power_min_w <= P_batt <= min(batt_power_max_w, Voc^2 / (4 R_dis))`` (eq 28)
+* SOC window (eq 27): at ``soc <= soc_min`` no discharge (``P_batt > 0``), at
+  ``soc >= soc_max`` no charge (``P_batt < 0``)
+* engine terms (speed window, ``T_e <= engine_max_torque(n_e)``, power <= eng_power_max_w,
+  eq 29) are passed in by the caller (ECMS precomputes them per candidate)
+
+Each term is normalised by its limit, so the violation also ranks infeasible points (the
+ECMS fallback picks the least-violating one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .calibration import Calibration
+from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BatteryState:
+    soc: float
+    voc_v: float
+    r_dis_ohm: float
+    r_chg_ohm: float
+    p_max_w: float      # discharge limit: min(batt_power_max_w, Voc^2 / (4 R_dis))
+    p_min_w: float      # charge limit (negative)
+
+
+def battery_state(cal: Calibration, soc: float) -> BatteryState:
+    t = cal.tables
+    voc = t.batt_voc.lookup(soc)
+    r_dis = max(t.batt_r_dis.lookup(soc), 1e-6)
+    r_chg = max(t.batt_r_chg.lookup(soc), 1e-6)
+    p_max = min(cal.limits.batt_power_max_w, voc * voc / (4.0 * r_dis))
+    return BatteryState(soc, voc, r_dis, r_chg, p_max, cal.limits.batt_power_min_w)
+
+
+def chemical_power(batt: BatteryState, p_batt_w: Any) -> Any:
+    """``Voc * I`` with ``I = 2P / (Voc + sqrt(Voc^2 - 4 R P))`` (the root that -> 0 with P).
+
+    R is R_dis for P > 0 and R_chg for P < 0; beyond Voc^2/(4 R_dis) the root is clamped at
+    the maximum-power point (such points are infeasible anyway).
+    """
+    p = np.asarray(p_batt_w, dtype=np.float64)
+    r = np.where(p > 0.0, batt.r_dis_ohm, batt.r_chg_ohm)
+    disc = np.maximum(batt.voc_v * batt.voc_v - 4.0 * r * p, 0.0)
+    current = 2.0 * p / (batt.voc_v + np.sqrt(disc))
+    return batt.voc_v * current
+
+
+@dataclass(frozen=True)
+class PowerFlow:
+    mode: Any
+    w_mg1_radps: FloatArray
+    w_mg2_radps: FloatArray
+    t_mg1_nm: FloatArray
+    t_mg2_nm: FloatArray
+    p_mg1_w: FloatArray
+    p_mg2_w: FloatArray
+    p_batt_w: FloatArray
+    p_chem_w: FloatArray
+    violation: FloatArray
+
+    @property
+    def feasible(self) -> npt.NDArray[np.bool_]:
+        return self.violation <= 0.0
+
+
+def evaluate(cal: Calibration, batt: BatteryState, mode: Any, w_e_radps: Any, t_e_nm: Any,
+             w_out_radps: float, t_out_nm: float, engine_violation: Any = 0.0) -> PowerFlow:
+    pt, lim, tab = cal.powertrain, cal.limits, cal.tables
+    w1, w2 = mg_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
+    t1, t2 = mg_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
+    w1, w2, t1, t2 = (np.atleast_1d(np.asarray(a, dtype=np.float64))
+                      for a in np.broadcast_arrays(w1, w2, t1, t2))
+    k = w1.size
+    # both machines in one pass over the tables
+    w12 = np.concatenate([w1, w2])
+    t12 = np.concatenate([t1, t2])
+    n12 = w12 * RPM_PER_RADPS
+    p12 = tab.mg_elec_power.lookup_array(n12, t12)
+    an = np.abs(n12)
+    v12 = np.maximum(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
+    v12 += np.maximum(np.abs(t12) - tab.mg_max_torque.lookup_array(an), 0.0) * (1.0 / _t_ref(cal))
+    v12 += np.maximum(np.abs(t12 * w12) - lim.mg_power_max_w, 0.0) * (1.0 / lim.mg_power_max_w)
+    p1, p2 = p12[:k], p12[k:]
+    p_batt = p1 + p2
+    viol = v12[:k] + v12[k:]
+    viol += engine_violation
+    viol += np.maximum(p_batt - batt.p_max_w, 0.0) / max(batt.p_max_w, 1.0)
+    viol += np.maximum(batt.p_min_w - p_batt, 0.0) / max(-batt.p_min_w, 1.0)
+    if batt.soc <= lim.soc_min:   # no further discharge
+        viol += np.where(p_batt > 0.0, 1e-6 + p_batt / max(batt.p_max_w, 1.0), 0.0)
+    if batt.soc >= lim.soc_max:   # no further charge
+        viol += np.where(p_batt < 0.0, 1e-6 - p_batt / max(-batt.p_min_w, 1.0), 0.0)
+    return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
+
+
+_T_REF: dict[int, tuple[Calibration, float]] = {}
+
+
+def _t_ref(cal: Calibration) -> float:
+    """Normaliser of MG torque violations: the peak of the MG torque table."""
+    hit = _T_REF.get(id(cal))
+    if hit is None or hit[0] is not cal:
+        if len(_T_REF) >= 8:
+            _T_REF.clear()
+        hit = (cal, max(float(cal.tables.mg_max_torque.values().max()), 1e-9))
+        _T_REF[id(cal)] = hit
+    return hit[1]

@@ -1,0 +1,95 @@
+"""The energy-management decision: pure, no CAN, no clock, no I/O.
+
+``decide(inputs, memory, cal, strategy) -> (Decision, Memory)`` with ``strategy`` ``"rb"``
+(the paper's Table 2) or ``"ecms"`` (eqs 31-33). One step:
+
+1. battery state from the quantized Voc / R tables at the measured SOC;
+2. electric-only driving evaluated in both modes (can EV carry this demand?);
+3. engine on/off (:mod:`controller.switch`, shared by both strategies);
+4. engine off: EV mode (:func:`controller.mode.ev_mode`), set-points 0;
+   engine on, ``rb``: Table 2 set-point (:mod:`controller.rules`); mode: the natural mode
+   of that speed, shifting only when synchronous, steering the engine speed to the
+   synchronous speed until then (:mod:`controller.mode`);
+   engine on, ``ecms``: cheapest feasible commandable candidate (:mod:`controller.ecms`);
+5. the new memory (engine/mode timers, SOC latch, last set-points).
+
+Inputs with a non-finite value give a safe decision (engine off, mode kept, ``fallback``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .calibration import Calibration
+from .ecms import ecms_point
+from .errors import StrategyError
+from .interface import STEPS_SATURATED, Decision, Inputs, Memory
+from .mode import dwell_ok, ev_mode, is_synchronous, natural_mode, sync_speed_next_rpm
+from .powerflow import battery_state, evaluate
+from .rules import rb_setpoint
+from .switch import engine_switch
+
+__all__ = ["STRATEGIES", "Decision", "Inputs", "Memory", "decide"]
+
+STRATEGIES = ("rb", "ecms")
+_EV_MODES = np.array([1, 2])
+
+
+def _next_memory(memory: Memory, d: Decision, latch: bool) -> Memory:
+    sat = STEPS_SATURATED
+    eng_steps = 1 if d.engine_on != memory.engine_on else min(memory.engine_steps + 1, sat)
+    mode_steps = 1 if d.mode != memory.mode else min(memory.mode_steps + 1, sat)
+    return Memory(engine_on=d.engine_on, mode=d.mode, engine_speed_rpm=d.engine_speed_rpm,
+                  engine_torque_nm=d.engine_torque_nm, engine_steps=eng_steps,
+                  mode_steps=mode_steps, soc_latch=latch)
+
+
+def _rb_decision(cal: Calibration, inputs: Inputs, memory: Memory, may_shift: bool,
+                 reason: str) -> Decision:
+    n, t = rb_setpoint(cal, inputs.out_torque_req_nm, inputs.soc)
+    mode = memory.mode
+    want = natural_mode(cal, n, inputs.out_speed_radps, mode)
+    if want != mode and may_shift:
+        if is_synchronous(cal, inputs, mode):
+            mode = want
+        else:
+            n_sync = sync_speed_next_rpm(cal, inputs)
+            lim = cal.limits
+            if lim.eng_speed_min_rpm <= n_sync <= lim.eng_speed_max_rpm:
+                n = n_sync
+                reason += "+steer"
+    return Decision(True, mode, n, t, reason=reason)
+
+
+def decide(inputs: Inputs, memory: Memory, cal: Calibration,
+           strategy: str) -> tuple[Decision, Memory]:
+    if strategy not in STRATEGIES:
+        raise StrategyError(f"unknown strategy {strategy!r}; expected one of {STRATEGIES}")
+    if not inputs.finite():
+        d = Decision(False, memory.mode, 0.0, 0.0, fallback=True, reason="bad_inputs")
+        return d, _next_memory(memory, d, memory.soc_latch)
+
+    batt = battery_state(cal, inputs.soc)
+    w_out = inputs.out_speed_radps
+    t_out = inputs.out_torque_req_nm
+    may_shift = dwell_ok(cal, memory.mode_steps)
+
+    ev = evaluate(cal, batt, _EV_MODES, 0.0, 0.0, w_out, t_out)
+    traction = t_out > cal.switch.zero_demand_torque_nm
+    ev_ok = ev.feasible & (ev.p_batt_w <= cal.switch.ev_power_margin * batt.p_max_w)
+    ev_feasible = (not traction) or bool(ev_ok.any())
+    sw = engine_switch(cal, inputs, memory, ev_feasible)
+
+    if not sw.engine_on:
+        sync = may_shift and is_synchronous(cal, inputs, memory.mode)
+        mode = ev_mode((float(ev.p_batt_w[0]), float(ev.p_batt_w[1])),
+                       (float(ev.violation[0]), float(ev.violation[1])), memory.mode, sync,
+                       may_shift, cal.mode.ev_shift_gain_w)
+        d = Decision(False, mode, 0.0, 0.0, reason=sw.reason)
+    elif strategy == "rb":
+        d = _rb_decision(cal, inputs, memory, may_shift, sw.reason)
+    else:
+        r = ecms_point(cal, batt, inputs, memory.mode, may_shift)
+        d = Decision(True, r.mode, r.engine_speed_rpm, r.engine_torque_nm, fallback=r.fallback,
+                     reason=sw.reason + ("+steer" if r.steering else ""))
+    return d, _next_memory(memory, d, sw.soc_latch)

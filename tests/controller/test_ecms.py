@@ -1,0 +1,157 @@
+"""ECMS: picks the cheapest feasible candidate; never an infeasible one; bounded work."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import make_inputs
+
+from controller.calibration import Calibration
+from controller.ecms import (
+    ecms_point,
+    engine_terms,
+    equivalent_fuel_gps,
+    grid_speeds_rpm,
+    grid_torques_nm,
+    soc_factor,
+)
+from controller.interface import Inputs
+from controller.kinematics import RADPS_PER_RPM
+from controller.powerflow import battery_state, evaluate
+
+
+def brute_force(cal: Calibration, inp: Inputs, mode: int) -> tuple[float, float, float]:
+    """(cost, speed, torque) of the cheapest feasible engaged-mode candidate, one by one."""
+    batt = battery_state(cal, inp.soc)
+    lim = cal.limits
+    step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
+    n0 = inp.eng_speed_rpm
+    from controller.mode import sync_speed_next_rpm
+    extra = np.clip([n0 - step, n0, n0 + step, sync_speed_next_rpm(cal, inp)],
+                    lim.eng_speed_min_rpm, lim.eng_speed_max_rpm)
+    running = inp.engine_on and n0 >= lim.eng_speed_min_rpm
+    best = (np.inf, np.nan, np.nan)
+    for n in list(grid_speeds_rpm(cal)) + list(extra):
+        if running and abs(n - n0) > step + 1e-6:
+            continue
+        for t in grid_torques_nm(cal):
+            e = engine_terms(cal, np.array([n]), np.array([t]))
+            pf = evaluate(cal, batt, mode, n * RADPS_PER_RPM, t, inp.out_speed_radps,
+                          inp.out_torque_req_nm, engine_violation=e.violation)
+            if pf.violation[0] > 0:
+                continue
+            c = float(e.fuel_gps[0] + equivalent_fuel_gps(cal, pf.p_chem_w, inp.soc)[0])
+            if c < best[0]:
+                best = (c, float(n), float(t))
+    return best
+
+
+def _with(cal: Calibration, **limits: float) -> Calibration:
+    return dataclasses.replace(cal, limits=dataclasses.replace(cal.limits, **limits))
+
+
+def _cheap_battery(cal: Calibration) -> Calibration:
+    """Battery energy almost free: the unconstrained optimum would run the engine at idle."""
+    return dataclasses.replace(cal, ecms=dataclasses.replace(cal.ecms, s_dis=0.01))
+
+
+def test_cheapest_fuel_point_violating_battery_limit_is_not_chosen(cal: Calibration) -> None:
+    c = _with(_cheap_battery(cal), batt_power_max_w=5000.0)
+    inp = make_inputs(cal=c, t_out=200.0, v_mps=15.0, soc=0.5, engine_on=True, eng_rpm=2000.0)
+    r = ecms_point(c, battery_state(c, inp.soc), inp, 1, False)
+    assert not r.fallback
+    assert r.p_batt_w <= 5000.0 + 1e-9
+    # without the limit the same cost function would pick a lower engine torque
+    free = _cheap_battery(cal)
+    r_free = ecms_point(free, battery_state(free, inp.soc), inp, 1, False)
+    assert r_free.p_batt_w > 5000.0 and r_free.engine_torque_nm < r.engine_torque_nm
+    cost, n, t = brute_force(c, inp, 1)
+    assert (r.engine_speed_rpm, r.engine_torque_nm) == (n, t)
+    assert r.cost_gps == pytest.approx(cost)
+
+
+def test_cheapest_point_violating_mg_torque_limit_is_not_chosen(cal: Calibration) -> None:
+    """108 km/h, mode 1: T_MG2 = -0.6 T_e + T_out/3 must stay under MG2's ~78 Nm there."""
+    c = _cheap_battery(cal)
+    inp = make_inputs(cal=c, t_out=450.0, v_mps=30.0, soc=0.5, engine_on=True, eng_rpm=4000.0)
+    batt = battery_state(c, inp.soc)
+    lowest = evaluate(c, batt, 1, 4000.0 * RADPS_PER_RPM, 10.0, inp.out_speed_radps, 450.0)
+    assert lowest.violation[0] > 0.0                    # the low-fuel corner is infeasible
+    r = ecms_point(c, batt, inp, 1, False)
+    assert not r.fallback and r.mode == 1
+    pt = c.powertrain
+    t_mg2 = -(1 - pt.i1) * r.engine_torque_nm + pt.i2 / (1 + pt.i2) * 450.0
+    n_mg2 = 3.0 * inp.out_speed_radps * 30 / np.pi
+    assert abs(t_mg2) <= c.tables.mg_max_torque.lookup(n_mg2) + 1e-9
+    cost, n, t = brute_force(c, inp, 1)
+    assert (r.engine_speed_rpm, r.engine_torque_nm) == (n, t)
+
+
+def test_charging_is_worth_it_only_with_a_low_soc(cal: Calibration) -> None:
+    lo = make_inputs(cal=cal, t_out=40.0, v_mps=12.0, soc=0.41, engine_on=True, eng_rpm=1500.0)
+    hi = dataclasses.replace(lo, soc=0.59)
+    r_lo = ecms_point(cal, battery_state(cal, lo.soc), lo, 1, False)
+    r_hi = ecms_point(cal, battery_state(cal, hi.soc), hi, 1, False)
+    assert soc_factor(cal, 0.41) > soc_factor(cal, 0.59)
+    assert r_lo.p_batt_w < r_hi.p_batt_w
+
+
+def test_infeasible_demand_falls_back_to_least_violation(cal: Calibration) -> None:
+    inp = make_inputs(cal=cal, t_out=5000.0, v_mps=10.0, soc=0.5, engine_on=True, eng_rpm=2000.0)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False)
+    assert r.fallback and r.n_feasible == 0
+    assert abs(r.engine_speed_rpm - 2000.0) <= 300.0 + 1e-6      # still a reachable speed
+
+
+def test_never_infeasible_and_always_the_cheapest(cal: Calibration) -> None:
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(25):
+        v = float(rng.uniform(2, 32))
+        mode = int(rng.integers(1, 3))
+        inp = make_inputs(cal=cal, t_out=float(rng.uniform(5, 400)), v_mps=v,
+                          soc=float(rng.uniform(0.4, 0.6)), engine_on=True, mode=mode,
+                          eng_rpm=float(rng.uniform(1000, 4500)))
+        batt = battery_state(cal, inp.soc)
+        r = ecms_point(cal, batt, inp, mode, False)
+        if r.fallback:
+            continue
+        e = engine_terms(cal, np.array([r.engine_speed_rpm]), np.array([r.engine_torque_nm]))
+        pf = evaluate(cal, batt, r.mode, r.engine_speed_rpm * RADPS_PER_RPM, r.engine_torque_nm,
+                      inp.out_speed_radps, inp.out_torque_req_nm, engine_violation=e.violation)
+        assert pf.violation[0] == 0.0
+        assert abs(r.engine_speed_rpm - inp.eng_speed_rpm) <= 300.0 + 1e-6
+        if not r.steering:
+            cost, _, _ = brute_force(cal, inp, mode)
+            assert r.cost_gps == pytest.approx(cost)
+        checked += 1
+    assert checked >= 15
+
+
+def test_candidate_count_is_the_stated_worst_case(cal: Calibration) -> None:
+    inp = make_inputs(cal=cal, t_out=100.0, v_mps=15.0, engine_on=True, eng_rpm=2000.0)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, True)
+    assert r.n_evaluated == cal.ecms.candidate_count
+    assert cal.ecms.candidate_count == 2 * (21 + 4) * 27
+
+
+def test_cranking_engine_targets_any_speed(cal: Calibration) -> None:
+    """Not yet running (measured 300 rpm): any grid speed may be the target."""
+    inp = make_inputs(cal=cal, t_out=150.0, v_mps=15.0, engine_on=True, eng_rpm=300.0)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False)
+    assert not r.fallback and r.engine_speed_rpm >= cal.limits.eng_speed_min_rpm
+
+
+def test_equivalence_factor_feedback(cal: Calibration) -> None:
+    e = cal.ecms
+    assert soc_factor(cal, e.soc_ref) == pytest.approx(1.0)
+    assert soc_factor(cal, 0.4) == pytest.approx(1.0 + e.soc_gain)
+    assert soc_factor(cal, 0.6) == pytest.approx(1.0 - e.soc_gain)
+    assert soc_factor(cal, -5.0) == e.factor_max and soc_factor(cal, 5.0) == e.factor_min
+    m = equivalent_fuel_gps(cal, np.array([3600.0, -3600.0, 0.0]), e.soc_ref)
+    # 1 Wh per s at BSFC_ref: s * BSFC_ref / 1000 g/s
+    assert m[0] == pytest.approx(e.s_dis * e.bsfc_ref_g_per_kwh / 1000.0)
+    assert m[1] == pytest.approx(-e.s_chg * e.bsfc_ref_g_per_kwh / 1000.0)
+    assert m[2] == 0.0
