@@ -1,0 +1,195 @@
+"""Write a calibration as a C header an integer-only ECU can compile.
+
+Every table becomes a ``static const int16_t`` / ``uint16_t`` array with ``#define``s for its
+scale, offset and each axis' x0 / shift / n / unit scale, plus a ``static inline`` lookup
+function per table that does exactly the integer arithmetic of
+:meth:`controller.tables.Table1D.lookup_int` / :meth:`~controller.tables.Table2D.lookup_int`
+(the header's reference interpolation; a test compiles it with gcc and compares). The
+constants (gear ratios, limits, switch thresholds, Table 2, ECMS factors and grid) follow as
+``#define``s and arrays with their units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+from .calibration import Calibration
+from .tables import Axis, Table1D, Table2D
+
+PREFIX = "AHS2"
+
+_REFERENCE = """\
+/* ---- reference integer interpolation (same arithmetic as controller/tables.py) ----
+ * Axis: breakpoint i is at x0 + i * 2^shift counts. Locate clamps below the first and
+ * above the last breakpoint; f is the upper point's weight in 0 .. 2^shift.
+ * lerp biases int16 operands by 32768 so that every operand is unsigned and the right
+ * shift is an unsigned (well-defined) shift; with shift <= 15 all fits in 32 bits.
+ */
+static inline void ahs2_locate(int32_t x, int32_t x0, uint32_t shift, uint32_t n,
+                               uint32_t *i, uint32_t *f)
+{
+    uint32_t top = (n - 1u) << shift;
+    uint32_t d = 0u;
+    if (x > x0) {
+        d = (uint32_t)x - (uint32_t)x0;   /* exact: 0 < x - x0 < 2^32 */
+        if (d > top) {
+            d = top;
+        }
+    }
+    *i = d >> shift;
+    if (*i > n - 2u) {
+        *i = n - 2u;
+    }
+    *f = d - (*i << shift);
+}
+
+static inline int32_t ahs2_lerp(int32_t a, int32_t b, uint32_t f, uint32_t shift, int32_t bias)
+{
+    uint32_t w = (uint32_t)(a + bias) * ((1u << shift) - f)
+               + (uint32_t)(b + bias) * f + ((1u << shift) >> 1);
+    return (int32_t)(w >> shift) - bias;
+}
+"""
+
+
+def _c_float(v: float) -> str:
+    r = repr(float(v))
+    if "e" not in r and "." not in r and "inf" not in r and "nan" not in r:
+        r += ".0"
+    return f"({r})"
+
+
+def _ident(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]", "_", name).upper()
+
+
+def c_name(table: str) -> str:
+    """C identifier of a table's array; its lookup function is ``<c_name>_lookup``."""
+    return "ahs2_" + re.sub(r"[^A-Za-z0-9]", "_", table).lower()
+
+
+def _ctype(dtype: str) -> str:
+    return {"int16": "int16_t", "uint16": "uint16_t"}[dtype]
+
+
+def _axis_defines(tag: str, ax: Axis) -> list[str]:
+    return [
+        f"/* {tag}: {ax.quantity}, one count = {ax.scale!r} {ax.unit}, breakpoints "
+        f"{ax.x_min:g} .. {ax.x_max:g} {ax.unit} every {ax.spacing_raw * ax.scale:g} {ax.unit} */",
+        f"#define {tag}_SCALE {_c_float(ax.scale)}",
+        f"#define {tag}_X0 ({ax.x0})",
+        f"#define {tag}_SHIFT ({ax.shift}u)",
+        f"#define {tag}_N ({ax.n}u)",
+    ]
+
+
+def _rows(values: list[int], per_line: int = 12, indent: str = "    ") -> list[str]:
+    return [indent + ", ".join(str(v) for v in values[k:k + per_line]) + ","
+            for k in range(0, len(values), per_line)]
+
+
+def _table_1d(name: str, t: Table1D) -> list[str]:
+    tag = f"{PREFIX}_{_ident(name)}"
+    ct = _ctype(t.dtype)
+    arr = c_name(name)
+    out = [f"/* ---- {arr}: {t.unit} = raw * {t.scale!r} + {t.offset!r} */",
+           f"#define {tag}_SCALE {_c_float(t.scale)}",
+           f"#define {tag}_OFFSET {_c_float(t.offset)}",
+           f"#define {tag}_BIAS ({t.bias})"]
+    out += _axis_defines(f"{tag}_X", t.x)
+    out.append(f"static const {ct} {arr}[{tag}_X_N] = {{")
+    out += _rows(list(t.raw))
+    out.append("};")
+    out += [f"static inline int32_t {arr}_lookup(int32_t x)",
+            "{",
+            "    uint32_t i, f;",
+            f"    ahs2_locate(x, {tag}_X_X0, {tag}_X_SHIFT, {tag}_X_N, &i, &f);",
+            f"    return ahs2_lerp({arr}[i], {arr}[i + 1u], f, {tag}_X_SHIFT, {tag}_BIAS);",
+            "}", ""]
+    return out
+
+
+def _table_2d(name: str, t: Table2D) -> list[str]:
+    tag = f"{PREFIX}_{_ident(name)}"
+    ct = _ctype(t.dtype)
+    arr = c_name(name)
+    out = [f"/* ---- {arr}: {t.unit} = raw * {t.scale!r} + {t.offset!r}; {arr}[ix][iy] */",
+           f"#define {tag}_SCALE {_c_float(t.scale)}",
+           f"#define {tag}_OFFSET {_c_float(t.offset)}",
+           f"#define {tag}_BIAS ({t.bias})"]
+    out += _axis_defines(f"{tag}_X", t.x)
+    out += _axis_defines(f"{tag}_Y", t.y)
+    out.append(f"static const {ct} {arr}[{tag}_X_N][{tag}_Y_N] = {{")
+    for row in t.raw:
+        out.append("    {")
+        out += _rows(list(row), indent="        ")
+        out.append("    },")
+    out.append("};")
+    out += [f"static inline int32_t {arr}_lookup(int32_t x, int32_t y)",
+            "{",
+            "    uint32_t i, fx, j, fy;",
+            "    int32_t z0, z1;",
+            f"    ahs2_locate(x, {tag}_X_X0, {tag}_X_SHIFT, {tag}_X_N, &i, &fx);",
+            f"    ahs2_locate(y, {tag}_Y_X0, {tag}_Y_SHIFT, {tag}_Y_N, &j, &fy);",
+            f"    z0 = ahs2_lerp({arr}[i][j], {arr}[i + 1u][j], fx, {tag}_X_SHIFT, {tag}_BIAS);",
+            f"    z1 = ahs2_lerp({arr}[i][j + 1u], {arr}[i + 1u][j + 1u], fx, {tag}_X_SHIFT,"
+            f" {tag}_BIAS);",
+            f"    return ahs2_lerp(z0, z1, fy, {tag}_Y_SHIFT, {tag}_BIAS);",
+            "}", ""]
+    return out
+
+
+def _constants(cal: Calibration) -> list[str]:
+    out = ["/* ---- constants (units in the names; see docs/controller.md) */",
+           f"#define {PREFIX}_CONTROL_PERIOD_S {_c_float(cal.control_period_s)}"]
+    for sec in ("powertrain", "limits", "switch", "mode", "ecms"):
+        obj = getattr(cal, sec)
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            name = f"{PREFIX}_{sec.upper()}_{_ident(f.name)}"
+            if isinstance(v, bool):
+                out.append(f"#define {name} ({int(v)})")
+            elif isinstance(v, int):
+                out.append(f"#define {name} ({v})")
+            else:
+                out.append(f"#define {name} {_c_float(v)}")
+    out.append(f"#define {PREFIX}_POWERTRAIN_SYNC_RATIO {_c_float(cal.powertrain.sync_ratio)}")
+    out.append(f"#define {PREFIX}_ECMS_CANDIDATE_COUNT ({cal.ecms.candidate_count})")
+    rb = cal.rb
+    rows, cols = len(rb.torque_edges_nm) + 1, len(rb.soc_edges) + 1
+    out += ["", "/* Table 2 (rule-based): bands include the lower edge, exclude the upper one */",
+            f"#define {PREFIX}_RB_ROWS ({rows})", f"#define {PREFIX}_RB_COLS ({cols})",
+            f"static const float ahs2_rb_torque_edges_nm[{rows - 1}] = {{"
+            + ", ".join(f"{v!r}f" for v in rb.torque_edges_nm) + "};",
+            f"static const float ahs2_rb_soc_edges[{cols - 1}] = {{"
+            + ", ".join(f"{v!r}f" for v in rb.soc_edges) + "};"]
+    for name, tab in (("engine_torque_nm", rb.engine_torque_nm),
+                      ("engine_speed_rpm", rb.engine_speed_rpm)):
+        out.append(f"static const float ahs2_rb_{name}[{rows}][{cols}] = {{")
+        out += ["    {" + ", ".join(f"{v!r}f" for v in row) + "}," for row in tab]
+        out.append("};")
+    return out
+
+
+def export_c_header(cal: Calibration) -> str:
+    """The calibration as one self-contained C99 header (string)."""
+    guard = f"{PREFIX}_CALIBRATION_H"
+    lines = [
+        "/* AHS-II ECU calibration, generated by controller/export_c.py. Do not edit. */",
+        f"/* content hash {cal.content_hash} */",
+        f"#ifndef {guard}",
+        f"#define {guard}",
+        "",
+        "#include <stdint.h>",
+        "",
+        f"#define {PREFIX}_CAL_VERSION ({cal.version})",
+        f"#define {PREFIX}_CAL_CRC32 (0x{cal.hash:08x}u)",
+        "",
+        _REFERENCE,
+    ]
+    for name, t in cal.tables.items():
+        lines += _table_2d(name, t) if isinstance(t, Table2D) else _table_1d(name, t)
+    lines += _constants(cal)
+    lines += ["", f"#endif /* {guard} */", ""]
+    return "\n".join(lines)
