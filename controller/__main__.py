@@ -27,23 +27,42 @@ def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m controller",
         description="AHS-II energy-management controller (rule-based or ECMS) on a CAN bus. "
-                    "It answers each step's plant frames with a CTRL_COMMAND and a CTRL_DIAG "
-                    "frame, and exits on a BENCH_CONTROL shutdown frame or SIGTERM.",
+        "It answers each step's plant frames with a CTRL_COMMAND and a CTRL_DIAG "
+        "frame, and exits on a BENCH_CONTROL shutdown frame or SIGTERM.",
         epilog="Subcommand: 'python -m controller export-c --calibration FILE --out FILE.h' writes "
-               "the calibration tables as a C header for a real ECU.",
+        "the calibration tables as a C header for a real ECU.",
     )
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True,
-                   help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation")
-    p.add_argument("--calibration", type=Path, default=None,
-                   help="calibration TOML (default: the one shipped with the package)")
-    p.add_argument("--bus", default="vcan0",
-                   help="vcan0 | socketcan:CHANNEL | remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL "
-                        "(default vcan0)")
+    p.add_argument(
+        "--strategy",
+        choices=("rb", "ecms"),
+        required=True,
+        help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation",
+    )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="calibration TOML (default: the one shipped with the package)",
+    )
+    p.add_argument(
+        "--bus",
+        default="vcan0",
+        help="vcan0 | socketcan:CHANNEL | remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL "
+        "(default vcan0)",
+    )
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the packaged one)")
-    p.add_argument("--deadline-ms", type=float, default=10.0,
-                   help="execution-time budget per step; longer steps count as overruns (default 10)")
-    p.add_argument("--idle-exit-s", type=float, default=0.0,
-                   help="exit if no frame arrives for this long (0 = wait forever)")
+    p.add_argument(
+        "--deadline-ms",
+        type=float,
+        default=10.0,
+        help="execution-time budget per step; longer steps count as overruns (default 10)",
+    )
+    p.add_argument(
+        "--idle-exit-s",
+        type=float,
+        default=0.0,
+        help="exit if no frame arrives for this long (0 = wait forever)",
+    )
     return p
 
 
@@ -51,8 +70,10 @@ def _export_c(argv: list[str]) -> int:
     from .calibration import Calibration
     from .export_c import export_c_header
 
-    p = argparse.ArgumentParser(prog="python -m controller export-c",
-                                description="Write the calibration tables as a C header.")
+    p = argparse.ArgumentParser(
+        prog="python -m controller export-c",
+        description="Write the calibration tables as a C header.",
+    )
     p.add_argument("--calibration", type=Path, default=None)
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
@@ -86,12 +107,19 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         db = load_database(args.dbc)
-        calibration = Calibration.load(args.calibration) if args.calibration else Calibration.load_default()
+        calibration = (
+            Calibration.load(args.calibration) if args.calibration else Calibration.load_default()
+        )
         spec = parse_bus_spec(args.bus)
     except (DbcError, CalibrationError, BusSpecError, OSError) as exc:
         return fail(str(exc))
-    node = ControllerNode(calibration, args.strategy, Codec(db), dbc_hash=dbc_hash(args.dbc),
-                          deadline_s=args.deadline_ms / 1000.0)
+    node = ControllerNode(
+        calibration,
+        args.strategy,
+        Codec(db),
+        dbc_hash=dbc_hash(args.dbc),
+        deadline_s=args.deadline_ms / 1000.0,
+    )
     try:
         bus = can.Bus(**spec.bus_kwargs())
     except Exception as exc:
@@ -114,8 +142,10 @@ def run(args: argparse.Namespace) -> int:
             now = time.monotonic()
             if msg is None:
                 if args.idle_exit_s and now - last_rx > args.idle_exit_s:
-                    print(f"controller: no frame for {args.idle_exit_s:.1f} s on {spec.label}, exiting",
-                          file=sys.stderr)
+                    print(
+                        f"controller: no frame for {args.idle_exit_s:.1f} s on {spec.label}, exiting",
+                        file=sys.stderr,
+                    )
                     code = 3
                     break
                 continue
@@ -129,8 +159,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     s = node.stats
-    print(f"controller: {args.strategy} stopped after {s.steps} steps, {s.overruns} overruns, "
-          f"rx errors {dict(s.rx_errors) or 0}", file=sys.stderr)
+    print(
+        f"controller: {args.strategy} stopped after {s.steps} steps, {s.overruns} overruns, "
+        f"rx errors {dict(s.rx_errors) or 0}",
+        file=sys.stderr,
+    )
     return code
 
 

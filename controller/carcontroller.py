@@ -22,26 +22,37 @@ class CarController:
         self._codec = codec
 
     def command(self, step: int, decision: Decision) -> can.Message:
-        return self._codec.encode("CTRL_COMMAND", {
-            "EngineOnReq": int(decision.engine_on),
-            "ModeReq": int(decision.mode),
-            "CmdStep": step % STEP_MODULO,
-            "EngSpeedReq": decision.engine_speed_rpm if decision.engine_on else 0.0,
-            "EngTorqueReq": decision.engine_torque_nm if decision.engine_on else 0.0,
-        })
+        return self._codec.encode(
+            "CTRL_COMMAND",
+            {
+                "EngineOnReq": int(decision.engine_on),
+                "ModeReq": int(decision.mode),
+                "CmdStep": step % STEP_MODULO,
+                "EngSpeedReq": decision.engine_speed_rpm if decision.engine_on else 0.0,
+                "EngTorqueReq": decision.engine_torque_nm if decision.engine_on else 0.0,
+            },
+        )
 
-    def diag(self, step: int, strategy: str, exec_us: int, overruns: int, fault_flags: int) -> can.Message:
-        return self._codec.encode("CTRL_DIAG", {
-            "StrategyId": STRATEGY_IDS.get(strategy, 0),
-            "DiagStep": step % STEP_MODULO,
-            "ExecTime": min(max(int(exec_us), 0), 65535),
-            "OverrunCount": min(overruns, 255),
-            "FaultFlags": fault_flags & 0xFF,
-        })
+    def diag(
+        self, step: int, strategy: str, exec_us: int, overruns: int, fault_flags: int
+    ) -> can.Message:
+        return self._codec.encode(
+            "CTRL_DIAG",
+            {
+                "StrategyId": STRATEGY_IDS.get(strategy, 0),
+                "DiagStep": step % STEP_MODULO,
+                "ExecTime": min(max(int(exec_us), 0), 65535),
+                "OverrunCount": min(overruns, 255),
+                "FaultFlags": fault_flags & 0xFF,
+            },
+        )
 
     def hello(self, strategy: str, dbc_hash: int, calibration_hash: int) -> can.Message:
-        return self._codec.encode("CTRL_HELLO", {
-            "HelloStrategyId": STRATEGY_IDS.get(strategy, 0),
-            "HelloDbcHash": dbc_hash & 0xFFFFFFFF,
-            "HelloCalibrationHash": calibration_hash & 0xFFFF,
-        })
+        return self._codec.encode(
+            "CTRL_HELLO",
+            {
+                "HelloStrategyId": STRATEGY_IDS.get(strategy, 0),
+                "HelloDbcHash": dbc_hash & 0xFFFFFFFF,
+                "HelloCalibrationHash": calibration_hash & 0xFFFF,
+            },
+        )

@@ -95,23 +95,29 @@ class ControllerNode:
             return []
         if step_state.stale:
             self.stats.stale_steps += 1
-        decision, self._memory = decide(step_state.inputs, self._memory, self.calibration, self.strategy)
+        decision, self._memory = decide(
+            step_state.inputs, self._memory, self.calibration, self.strategy
+        )
         command = self._cc.command(step_state.inputs.step, decision)
         exec_ns = self._clock_ns() - t0
         self.stats.steps += 1
         if exec_ns > self._deadline_ns:
             self.stats.overruns += 1
         flags = self._fault_flags(step_state.stale)
-        diag = self._cc.diag(step_state.inputs.step, self.strategy, exec_ns // 1000,
-                             self.stats.overruns, flags)
+        diag = self._cc.diag(
+            step_state.inputs.step, self.strategy, exec_ns // 1000, self.stats.overruns, flags
+        )
         return [command, diag]
 
     def _fault_flags(self, stale: tuple[str, ...]) -> int:
         trackers = self.rx.trackers.values()
         crc = sum(t.crc_errors for t in trackers)
         seq = sum(t.repeated + t.wrong_sequence + t.lost for t in trackers)
-        return ((FAULT_PLANT_STALE if stale else 0) | (FAULT_CRC_ERRORS if crc else 0)
-                | (FAULT_COUNTER_ERRORS if seq else 0))
+        return (
+            (FAULT_PLANT_STALE if stale else 0)
+            | (FAULT_CRC_ERRORS if crc else 0)
+            | (FAULT_COUNTER_ERRORS if seq else 0)
+        )
 
     def _on_bench_control(self, signals: dict[str, float]) -> list[can.Message]:
         command = int(signals["BenchCommand"])
@@ -123,6 +129,7 @@ class ControllerNode:
             if bench_hash != self._dbc_hash:
                 raise DbcMismatchError(
                     f"bench DBC hash {bench_hash:08x} != controller DBC hash {self._dbc_hash:08x}: "
-                    "both sides must load the same DBC file")
+                    "both sides must load the same DBC file"
+                )
             return [self.hello()]
         return []

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 
-def _write_via_temp(path: Path, writer: Callable[[Path], None]) -> None:
+def _write_via_temp(path: Path, writer: Callable[[Path], object]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)

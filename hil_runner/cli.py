@@ -1,12 +1,13 @@
 """``hil-run``: the bench's one command line.
 
-    hil-run paper                      # the paper's RB-vs-ECMS comparison over the bus (auto: vcan0 or loopback)
-    hil-run paper --bus offline        # the same, in one process (still through the DBC codec)
-    hil-run cycle ftp75 --strategy ecms --bus vcan0 --out runs/ftp75-ecms
-    hil-run cycle my_cycle.csv --strategy rb --realtime
-    hil-run replay runs/paper/ftp75_ecms/can.blf --strategy ecms
-    hil-run calibrate --out my_cal.toml
-    hil-run busload
+hil-run paper                      # the paper's RB-vs-ECMS comparison over the bus (auto: vcan0 or loopback)
+hil-run paper --bus offline        # the same, in one process (still through the DBC codec)
+hil-run cycle ftp75 --strategy ecms --bus vcan0 --out runs/ftp75-ecms
+hil-run cycle my_cycle.csv --strategy rb --realtime
+hil-run replay runs/paper/ftp75_ecms/can.blf --strategy ecms
+hil-run calibrate --out my_cal.toml
+hil-run report runs/paper
+hil-run busload
 """
 
 from __future__ import annotations
@@ -34,17 +35,41 @@ start/end, charge balance, and what was timed on which bus.
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bus", default="auto", help="auto | loopback | offline | vcan0 | IFACE:CHANNEL (default auto)")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<command>-<time>)")
+    p.add_argument(
+        "--bus",
+        default="auto",
+        help="auto | loopback | offline | vcan0 | IFACE:CHANNEL (default auto)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/<command>-<time>)"
+    )
     p.add_argument("--period-ms", type=float, default=100.0, help="control period (default 100 ms)")
-    p.add_argument("--deadline-ms", type=float, default=10.0, help="per-step deadline (default 10 ms)")
-    p.add_argument("--response-timeout-ms", type=float, default=None,
-                   help="lock-step: give up on the controller after this long (default 5 x deadline)")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace steps on the wall clock; a late command is replaced by the last valid one")
-    p.add_argument("--duration-s", type=float, default=None, help="drive only the first N seconds of each cycle")
-    p.add_argument("--soc-init", type=float, default=None, help="initial SOC (default from the plant config)")
-    p.add_argument("--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)")
+    p.add_argument(
+        "--deadline-ms", type=float, default=10.0, help="per-step deadline (default 10 ms)"
+    )
+    p.add_argument(
+        "--response-timeout-ms",
+        type=float,
+        default=None,
+        help="lock-step: give up on the controller after this long (default 5 x deadline)",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace steps on the wall clock; a late command is replaced by the last valid one",
+    )
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        help="drive only the first N seconds of each cycle",
+    )
+    p.add_argument(
+        "--soc-init", type=float, default=None, help="initial SOC (default from the plant config)"
+    )
+    p.add_argument(
+        "--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
 
 
@@ -52,32 +77,61 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil-run",
         description="Firmware-in-the-loop bench for AHS-II hybrid energy management: drives the "
-                    "backward plant through EPA cycles in lock-step with an RB or ECMS controller "
-                    "over CAN, and reports fuel economy and per-step timing.",
-        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+        "backward plant through EPA cycles in lock-step with an RB or ECMS controller "
+        "over CAN, and reports fuel economy and per-step timing.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("paper", help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
-                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    p = sub.add_parser(
+        "paper",
+        help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
     _add_run_options(p)
 
-    p = sub.add_parser("cycle", help="one cycle with one strategy",
-                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
-    p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]")
+    p = sub.add_parser(
+        "cycle",
+        help="one cycle with one strategy",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
+    p.add_argument(
+        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+    )
     p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
     _add_run_options(p)
 
-    p = sub.add_parser("replay", help="re-feed a log's plant frames to a controller and check its answers")
+    p = sub.add_parser(
+        "replay", help="re-feed a log's plant frames to a controller and check its answers"
+    )
     p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
     p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
-    p.add_argument("--calibration", type=Path, default=None,
-                   help="calibration TOML (default: calibration.toml beside the log)")
-    p.add_argument("--bus", default="offline", help="offline (default) or a bus with a controller process")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="calibration TOML (default: calibration.toml beside the log)",
+    )
+    p.add_argument(
+        "--bus", default="offline", help="offline (default) or a bus with a controller process"
+    )
 
-    p = sub.add_parser("calibrate", help="build the controller calibration file from the plant's component data")
+    p = sub.add_parser(
+        "calibrate", help="build the controller calibration file from the plant's component data"
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--plant-config", type=Path, default=None)
     p.add_argument("--header", type=Path, default=None, help="also write the tables as a C header")
+
+    p = sub.add_parser(
+        "report", help="regenerate report.md / report.html and figures from a run folder"
+    )
+    p.add_argument(
+        "run_dir", type=Path, help="folder written by 'hil-run paper' or 'hil-run cycle'"
+    )
 
     sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
     return parser
@@ -92,12 +146,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in ("paper", "cycle"):
             from .jobs import run_job
+
             return run_job(args, args.out or _default_out(args.command))
         if args.command == "replay":
             from .replay import replay_main
+
             return replay_main(args)
         if args.command == "calibrate":
             return _calibrate(args)
+        if args.command == "report":
+            from .report import report_main
+
+            return report_main(args.run_dir)
         if args.command == "busload":
             return _busload()
     except RunnerError as exc:
@@ -120,6 +180,7 @@ def _calibrate(args: Any) -> int:
     print(f"wrote {args.out} (hash {cal.hash:08x})")
     if args.header:
         from controller.export_c import export_c_header
+
         args.header.write_text(export_c_header(cal), encoding="utf-8")
         print(f"wrote {args.header}")
     return 0

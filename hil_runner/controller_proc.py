@@ -24,17 +24,38 @@ PROTOCOL_VERSION = 1
 class ControllerProcess:
     """``python -m controller`` as a child process on ``spec``; a context manager that reaps it."""
 
-    def __init__(self, *, strategy: str, calibration: Path, spec: BusSpec, log_path: Path,
-                 deadline_ms: float, python: str = sys.executable) -> None:
+    def __init__(
+        self,
+        *,
+        strategy: str,
+        calibration: Path,
+        spec: BusSpec,
+        log_path: Path,
+        deadline_ms: float,
+        python: str = sys.executable,
+    ) -> None:
         self.log_path = log_path
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")  # noqa: SIM115 - closed in close()
-        cmd = [python, "-m", "controller", "--strategy", strategy, "--calibration", str(calibration),
-               "--bus", f"{spec.interface}:{spec.channel}", "--deadline-ms", str(deadline_ms),
-               "--idle-exit-s", "30"]
+        cmd = [
+            python,
+            "-m",
+            "controller",
+            "--strategy",
+            strategy,
+            "--calibration",
+            str(calibration),
+            "--bus",
+            f"{spec.interface}:{spec.channel}",
+            "--deadline-ms",
+            str(deadline_ms),
+            "--idle-exit-s",
+            "30",
+        ]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=env)
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env
+        )
 
     def exit_reason(self) -> str | None:
         """None while running; otherwise a one-line account of how it ended."""
@@ -47,13 +68,21 @@ class ControllerProcess:
     def _tail(self) -> str:
         try:
             self._log.flush()
-            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+            lines = [
+                ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()
+            ]
         except OSError:
             return ""
         return lines[-1].strip() if lines else ""
 
-    def handshake(self, bus: can.BusABC, codec: Codec, dbc_hash: int, calibration_hash: int,
-                  timeout_s: float = 30.0) -> None:
+    def handshake(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        dbc_hash: int,
+        calibration_hash: int,
+        timeout_s: float = 30.0,
+    ) -> None:
         """Send START until the controller says hello with the same DBC and calibration."""
         deadline = time.monotonic() + timeout_s
         next_start = 0.0
@@ -63,9 +92,16 @@ class ControllerProcess:
                 raise ControllerStartError(f"{why} (log: {self.log_path})")
             now = time.monotonic()
             if now >= next_start:
-                bus.send(codec.encode("BENCH_CONTROL", {
-                    "BenchCommand": BENCH_START, "BenchDbcHash": dbc_hash,
-                    "BenchProtocolVersion": PROTOCOL_VERSION}))
+                bus.send(
+                    codec.encode(
+                        "BENCH_CONTROL",
+                        {
+                            "BenchCommand": BENCH_START,
+                            "BenchDbcHash": dbc_hash,
+                            "BenchProtocolVersion": PROTOCOL_VERSION,
+                        },
+                    )
+                )
                 next_start = now + 0.25
             msg = bus.recv(timeout=0.05)
             if msg is None:
@@ -79,17 +115,20 @@ class ControllerProcess:
             if int(dec.signals["HelloDbcHash"]) != dbc_hash:
                 raise ControllerStartError(
                     f"controller runs DBC {int(dec.signals['HelloDbcHash']):08x}, bench {dbc_hash:08x}: "
-                    "refusing to run with mismatched DBCs")
+                    "refusing to run with mismatched DBCs"
+                )
             if int(dec.signals["HelloCalibrationHash"]) != calibration_hash & 0xFFFF:
                 raise ControllerStartError(
                     "controller loaded a different calibration than the runner built "
-                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != {calibration_hash & 0xFFFF:04x})")
+                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != {calibration_hash & 0xFFFF:04x})"
+                )
             # Let the START repeats that crossed the hello drain away before stepping.
             while bus.recv(timeout=0.05) is not None:
                 pass
             return
-        raise ControllerStartError(f"controller did not say hello within {timeout_s:.0f} s "
-                                   f"(log: {self.log_path})")
+        raise ControllerStartError(
+            f"controller did not say hello within {timeout_s:.0f} s (log: {self.log_path})"
+        )
 
     def kill(self) -> None:
         """Fault injection: end the controller abruptly, as a crashed ECU would."""
@@ -99,9 +138,16 @@ class ControllerProcess:
     def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
         if bus is not None and self.proc.poll() is None:
             try:
-                bus.send(codec.encode("BENCH_CONTROL", {
-                    "BenchCommand": BENCH_SHUTDOWN, "BenchDbcHash": dbc_hash,
-                    "BenchProtocolVersion": PROTOCOL_VERSION}))
+                bus.send(
+                    codec.encode(
+                        "BENCH_CONTROL",
+                        {
+                            "BenchCommand": BENCH_SHUTDOWN,
+                            "BenchDbcHash": dbc_hash,
+                            "BenchProtocolVersion": PROTOCOL_VERSION,
+                        },
+                    )
+                )
             except can.CanError:
                 pass
         self.close()
@@ -122,8 +168,9 @@ class ControllerProcess:
     def __enter__(self) -> ControllerProcess:
         return self
 
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()
         self.close(grace_s=3.0)

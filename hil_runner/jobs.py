@@ -17,6 +17,7 @@ from .atomic import write_json_atomic
 from .buses import bus_endpoint, resolve_bus_name
 from .calibrate import build_calibration
 from .paper import comparison, tables_text
+from .report import write_report
 from .session import RunResult, RunSpec, run_cycle, run_name
 
 PAPER_RUNS = (("ftp75", "rb"), ("ftp75", "ecms"), ("hwfet", "rb"), ("hwfet", "ecms"))
@@ -24,9 +25,13 @@ PAPER_RUNS = (("ftp75", "rb"), ("ftp75", "ecms"), ("hwfet", "rb"), ("hwfet", "ec
 
 def _specs(args: argparse.Namespace) -> list[RunSpec]:
     common: dict[str, Any] = dict(
-        control_period_s=args.period_ms / 1000.0, deadline_ms=args.deadline_ms,
-        response_timeout_ms=args.response_timeout_ms, realtime=args.realtime,
-        duration_s=args.duration_s, soc_init=args.soc_init)
+        control_period_s=args.period_ms / 1000.0,
+        deadline_ms=args.deadline_ms,
+        response_timeout_ms=args.response_timeout_ms,
+        realtime=args.realtime,
+        duration_s=args.duration_s,
+        soc_init=args.soc_init,
+    )
     if args.command == "paper":
         return [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
     return [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
@@ -45,8 +50,11 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         "complete": False,
         "reason": "running",
         "bus_requested": args.bus,
-        "machine": {"host": platform.node(), "python": platform.python_version(),
-                    "platform": platform.platform()},
+        "machine": {
+            "host": platform.node(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "calibration_file": str(cal_path),
         "runs": [],
@@ -56,21 +64,42 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     failed: str | None = None
     with bus_endpoint(bus_name) as endpoint:
         for spec in specs:
-            bar = None if args.quiet else tqdm(
-                total=1, file=sys.stdout, unit="step", leave=True, dynamic_ncols=True,
-                desc=f"{spec.cycle} {spec.strategy}", bar_format="{percentage:3.0f}%|{bar:24}| {desc}")
+            bar = (
+                None
+                if args.quiet
+                else tqdm(
+                    total=1,
+                    file=sys.stdout,
+                    unit="step",
+                    leave=True,
+                    dynamic_ncols=True,
+                    desc=f"{spec.cycle} {spec.strategy}",
+                    bar_format="{percentage:3.0f}%|{bar:24}| {desc}",
+                )
+            )
 
-            def progress(k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec) -> None:
+            def progress(
+                k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec
+            ) -> None:
                 if bar is None:
                     return
                 bar.total = n
                 bar.n = k
                 bar.set_description_str(
                     f"{spec.cycle} {spec.strategy}: step {k}/{n}, sim {k * spec.control_period_s:.0f} s, "
-                    f"wall {wall_s:.1f} s", refresh=True)
+                    f"wall {wall_s:.1f} s",
+                    refresh=True,
+                )
 
-            res = run_cycle(spec, endpoint, plant_config=cfg, calibration=calibration,
-                            calibration_path=cal_path, out_dir=out / run_name(spec), progress=progress)
+            res = run_cycle(
+                spec,
+                endpoint,
+                plant_config=cfg,
+                calibration=calibration,
+                calibration_path=cal_path,
+                out_dir=out / run_name(spec),
+                progress=progress,
+            )
             if bar is not None:
                 bar.close()
             results.append(res)
@@ -84,6 +113,7 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     summary["reason"] = failed or "done"
     summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     write_json_atomic(out / "summary.json", summary)
+    report_md = write_report(out)
     if failed:
         print(f"hil-run: run failed: {failed} (partial results in {out})", file=sys.stderr)
         return 1
@@ -94,10 +124,16 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         for r in results:
             s = r.summary
             t = s["timing"]
-            rtt = "" if t["rtt_p99_ms"] is None else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
-            print(f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG (balanced {s['mpg_balanced']:.1f}), "
-                  f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, NEC {s['nec_share'] * 100:+.2f} % of fuel, "
-                  f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
-                  f"deadline misses {t['misses']} of {t['steps']} ({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})")
-        print(f"\nresults: {out / 'summary.json'}")
+            rtt = (
+                ""
+                if t["rtt_p99_ms"] is None
+                else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
+            )
+            print(
+                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG (balanced {s['mpg_balanced']:.1f}), "
+                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, NEC {s['nec_share'] * 100:+.2f} % of fuel, "
+                f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
+                f"deadline misses {t['misses']} of {t['steps']} ({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
+            )
+        print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
     return 0

@@ -45,7 +45,9 @@ def composite_mpg(city: float, highway: float) -> float:
     return 1.0 / (0.55 / city + 0.45 / highway)
 
 
-def _mg_efficiency(speed_rpm: np.ndarray, torque_nm: np.ndarray, elec_w: np.ndarray, dt: float) -> float:
+def _mg_efficiency(
+    speed_rpm: np.ndarray, torque_nm: np.ndarray, elec_w: np.ndarray, dt: float
+) -> float:
     mech_w = torque_nm * speed_rpm * (math.pi / 30.0)
     motoring = mech_w > 0
     generating = mech_w < 0
@@ -75,19 +77,24 @@ class RunFigures:
     low_eff_threshold: float
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(self).items()
+        }
 
 
-def run_figures(ts: pd.DataFrame, dt_s: float, soc_start: float,
-                low_eff_threshold: float = LOW_EFF_THRESHOLD) -> RunFigures:
+def run_figures(
+    ts: pd.DataFrame, dt_s: float, soc_start: float, low_eff_threshold: float = LOW_EFF_THRESHOLD
+) -> RunFigures:
     """Compute the headline figures from a run's time series (plant columns)."""
     distance_m = float(ts["speed_mps"].sum() * dt_s)
     fuel_kg = float(ts["fuel_g"].sum() / 1000.0)
     fuel_j = fuel_kg * GASOLINE_LHV_J_PER_KG
     batt_w = ts["batt_power_w"].to_numpy()
     nec_j = float(-batt_w.sum() * dt_s)
-    nec_share = nec_j / fuel_j if fuel_j > 0 else (0.0 if nec_j == 0 else math.copysign(math.inf, nec_j))
+    nec_share = (
+        nec_j / fuel_j if fuel_j > 0 else (0.0 if nec_j == 0 else math.copysign(math.inf, nec_j))
+    )
 
     on = ts["engine_on"].to_numpy().astype(bool)
     engine_j = float(ts["engine_power_w"].to_numpy()[on].sum() * dt_s)
@@ -98,7 +105,9 @@ def run_figures(ts: pd.DataFrame, dt_s: float, soc_start: float,
     gen_mech = 0.0
     gen_elec = 0.0
     for mg in ("mg1", "mg2"):
-        mech = ts[f"{mg}_torque_nm"].to_numpy() * ts[f"{mg}_speed_rpm"].to_numpy() * (math.pi / 30.0)
+        mech = (
+            ts[f"{mg}_torque_nm"].to_numpy() * ts[f"{mg}_speed_rpm"].to_numpy() * (math.pi / 30.0)
+        )
         elec = ts[f"{mg}_elec_w"].to_numpy()
         g = mech < 0
         gen_mech += float(-mech[g].sum())
@@ -123,10 +132,18 @@ def run_figures(ts: pd.DataFrame, dt_s: float, soc_start: float,
         charge_balanced=abs(nec_share) <= CHARGE_BALANCE_LIMIT,
         trace_misses=int(ts["trace_miss"].astype(bool).sum()),
         max_shortfall_nm=float(ts["shortfall_nm"].max()) if len(ts) else 0.0,
-        mg1_efficiency=_mg_efficiency(ts["mg1_speed_rpm"].to_numpy(), ts["mg1_torque_nm"].to_numpy(),
-                                      ts["mg1_elec_w"].to_numpy(), dt_s),
-        mg2_efficiency=_mg_efficiency(ts["mg2_speed_rpm"].to_numpy(), ts["mg2_torque_nm"].to_numpy(),
-                                      ts["mg2_elec_w"].to_numpy(), dt_s),
+        mg1_efficiency=_mg_efficiency(
+            ts["mg1_speed_rpm"].to_numpy(),
+            ts["mg1_torque_nm"].to_numpy(),
+            ts["mg1_elec_w"].to_numpy(),
+            dt_s,
+        ),
+        mg2_efficiency=_mg_efficiency(
+            ts["mg2_speed_rpm"].to_numpy(),
+            ts["mg2_torque_nm"].to_numpy(),
+            ts["mg2_elec_w"].to_numpy(),
+            dt_s,
+        ),
         engine_efficiency_mean=eta_engine,
         engine_on_share=n_on / len(ts) if len(ts) else 0.0,
         engine_low_eff_share=low / n_on if n_on else 0.0,
@@ -134,8 +151,9 @@ def run_figures(ts: pd.DataFrame, dt_s: float, soc_start: float,
     )
 
 
-def timing_figures(exec_us: np.ndarray, rtt_ms: np.ndarray | None, deadline_ms: float,
-                   bus: str) -> dict[str, Any]:
+def timing_figures(
+    exec_us: np.ndarray, rtt_ms: np.ndarray | None, deadline_ms: float, bus: str
+) -> dict[str, Any]:
     """Per-step timing summary. ``exec`` is the controller's own execution time (from its
     diagnostics frame); ``rtt`` is state-sent -> command-received at the plant, on ``bus``."""
 
@@ -155,9 +173,12 @@ def timing_figures(exec_us: np.ndarray, rtt_ms: np.ndarray | None, deadline_ms: 
     }
     if rtt_ms is not None and np.size(rtt_ms):
         r = np.asarray(rtt_ms, dtype=float)
-        out.update(rtt_p50_ms=pct(r, 50), rtt_p99_ms=pct(r, 99), rtt_max_ms=float(r.max()),
-                   misses=int((r > deadline_ms).sum()))
+        out.update(
+            rtt_p50_ms=pct(r, 50),
+            rtt_p99_ms=pct(r, 99),
+            rtt_max_ms=float(r.max()),
+            misses=int((r > deadline_ms).sum()),
+        )
     else:
-        out.update(rtt_p50_ms=None, rtt_p99_ms=None, rtt_max_ms=None,
-                   misses=out["exec_overruns"])
+        out.update(rtt_p50_ms=None, rtt_p99_ms=None, rtt_max_ms=None, misses=out["exec_overruns"])
     return out

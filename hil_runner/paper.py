@@ -11,11 +11,17 @@ PAPER_RB_MPG = {"city": 47.0, "highway": 39.0, "composite": 43.0}
 PAPER_ECMS_MPG = {"city": 51.0, "highway": 42.0, "composite": 46.5}
 PAPER_IMPROVEMENT = {"city": 0.085, "highway": 0.077, "composite": 0.081}
 PAPER_MG_EFFICIENCY = {  # Tables 4 and 6: (MG1, MG2)
-    ("rb", "city"): (0.83, 0.85), ("rb", "highway"): (0.85, 0.84),
-    ("ecms", "city"): (0.83, 0.85), ("ecms", "highway"): (0.85, 0.83),
+    ("rb", "city"): (0.83, 0.85),
+    ("rb", "highway"): (0.85, 0.84),
+    ("ecms", "city"): (0.83, 0.85),
+    ("ecms", "highway"): (0.85, 0.83),
 }
-PAPER_LOW_EFF_SHARE = {("rb", "city"): 0.42, ("ecms", "city"): 0.27,
-                       ("rb", "highway"): 0.22, ("ecms", "highway"): 0.0}
+PAPER_LOW_EFF_SHARE = {
+    ("rb", "city"): 0.42,
+    ("ecms", "city"): 0.27,
+    ("rb", "highway"): 0.22,
+    ("ecms", "highway"): 0.0,
+}
 
 CYCLE_ROLE = {"ftp75": "city", "hwfet": "highway"}
 
@@ -37,8 +43,12 @@ def comparison(summary: dict[str, Any]) -> dict[str, Any]:
         role = CYCLE_ROLE.get(r["cycle"])
         if role:
             by[(r["strategy"], role)] = r
-    out: dict[str, Any] = {"composite": {}, "composite_balanced": {}, "improvement": {},
-                           "improvement_balanced": {}}
+    out: dict[str, Any] = {
+        "composite": {},
+        "composite_balanced": {},
+        "improvement": {},
+        "improvement_balanced": {},
+    }
     for strat in ("rb", "ecms"):
         c, h = by.get((strat, "city")), by.get((strat, "highway"))
         if c and h and c.get("mpg") and h.get("mpg"):
@@ -74,42 +84,79 @@ def tables_text(summary: dict[str, Any]) -> str:
     lines.append("| item | city | highway | composite |")
     lines.append("|---|---|---|---|")
     roles = ("city", "highway", "composite")
-    lines.append("| official data | " + " | ".join(_f(OFFICIAL_MPG[r], "{:.0f}") for r in roles) + " |")
+    lines.append(
+        "| official data | " + " | ".join(_f(OFFICIAL_MPG[r], "{:.0f}") for r in roles) + " |"
+    )
     lines.append("| paper RB | " + " | ".join(_f(PAPER_RB_MPG[r], "{:.0f}") for r in roles) + " |")
     lines.append("| this bench RB | " + " | ".join(_f(mpg("rb", r)) for r in roles) + " |")
-    lines.append("| this bench RB, charge-balanced | " + " | ".join(_f(mpg("rb", r, "mpg_balanced")) for r in roles) + " |")
-    lines.append("| ours vs official | " + " | ".join(_pct(mpg("rb", r), OFFICIAL_MPG[r]) for r in roles) + " |")
+    lines.append(
+        "| this bench RB, charge-balanced | "
+        + " | ".join(_f(mpg("rb", r, "mpg_balanced")) for r in roles)
+        + " |"
+    )
+    lines.append(
+        "| ours vs official | "
+        + " | ".join(_pct(mpg("rb", r), OFFICIAL_MPG[r]) for r in roles)
+        + " |"
+    )
     lines.append("")
     lines.append("Table 5 - ECMS vs rule-based (MPG)")
     lines.append("| item | city | highway | composite |")
     lines.append("|---|---|---|---|")
     lines.append("| paper ECMS | " + " | ".join(_f(PAPER_ECMS_MPG[r]) for r in roles) + " |")
     lines.append("| this bench ECMS | " + " | ".join(_f(mpg("ecms", r)) for r in roles) + " |")
-    lines.append("| this bench ECMS, charge-balanced | " + " | ".join(_f(mpg("ecms", r, "mpg_balanced")) for r in roles) + " |")
-    lines.append("| paper improvement | " + " | ".join(f"{PAPER_IMPROVEMENT[r] * 100:.1f} %" for r in roles) + " |")
-    lines.append("| our improvement | " + " | ".join(
-        "n/a" if imp.get(r) is None else f"{imp[r] * 100:.1f} %" for r in roles) + " |")
-    lines.append("| our improvement, charge-balanced | " + " | ".join(
-        "n/a" if impb.get(r) is None else f"{impb[r] * 100:.1f} %" for r in roles) + " |")
+    lines.append(
+        "| this bench ECMS, charge-balanced | "
+        + " | ".join(_f(mpg("ecms", r, "mpg_balanced")) for r in roles)
+        + " |"
+    )
+    lines.append(
+        "| paper improvement | "
+        + " | ".join(f"{PAPER_IMPROVEMENT[r] * 100:.1f} %" for r in roles)
+        + " |"
+    )
+    lines.append(
+        "| our improvement | "
+        + " | ".join("n/a" if imp.get(r) is None else f"{imp[r] * 100:.1f} %" for r in roles)
+        + " |"
+    )
+    lines.append(
+        "| our improvement, charge-balanced | "
+        + " | ".join("n/a" if impb.get(r) is None else f"{impb[r] * 100:.1f} %" for r in roles)
+        + " |"
+    )
     lines.append("")
-    lines.append("Tables 4 and 6 - MG1 / MG2 mean efficiency (energy-weighted); low-efficiency engine time")
-    lines.append("| strategy | cycle | paper MG1 / MG2 | ours MG1 / MG2 | paper low-eff | ours low-eff |")
+    lines.append(
+        "Tables 4 and 6 - MG1 / MG2 mean efficiency (energy-weighted); low-efficiency engine time"
+    )
+    lines.append(
+        "| strategy | cycle | paper MG1 / MG2 | ours MG1 / MG2 | paper low-eff | ours low-eff |"
+    )
     lines.append("|---|---|---|---|---|---|")
     for strat in ("rb", "ecms"):
         for role in ("city", "highway"):
             r = by.get((strat, role))
             p1, p2 = PAPER_MG_EFFICIENCY[(strat, role)]
-            ours = "n/a" if not r else f"{_f(r.get('mg1_efficiency'), '{:.2f}')} / {_f(r.get('mg2_efficiency'), '{:.2f}')}"
+            ours = (
+                "n/a"
+                if not r
+                else f"{_f(r.get('mg1_efficiency'), '{:.2f}')} / {_f(r.get('mg2_efficiency'), '{:.2f}')}"
+            )
             low = "n/a" if not r else f"{r['engine_low_eff_share'] * 100:.0f} %"
-            lines.append(f"| {strat} | {role} | {p1:.2f} / {p2:.2f} | {ours} | "
-                         f"{PAPER_LOW_EFF_SHARE[(strat, role)] * 100:.0f} % | {low} |")
+            lines.append(
+                f"| {strat} | {role} | {p1:.2f} / {p2:.2f} | {ours} | "
+                f"{PAPER_LOW_EFF_SHARE[(strat, role)] * 100:.0f} % | {low} |"
+            )
     lines.append("")
     lines.append("Charge balance (SAE J1711: |NEC| <= 1 % of fuel energy)")
-    lines.append("| strategy | cycle | SOC start | SOC end | NEC / fuel | balanced | trace misses |")
+    lines.append(
+        "| strategy | cycle | SOC start | SOC end | NEC / fuel | balanced | trace misses |"
+    )
     lines.append("|---|---|---|---|---|---|---|")
     for r in summary["runs"]:
         lines.append(
             f"| {r['strategy']} | {r['cycle']} | {_f(r.get('soc_start'), '{:.3f}')} | {_f(r.get('soc_end'), '{:.3f}')} | "
             f"{_f(None if r.get('nec_share') is None else r['nec_share'] * 100, '{:+.2f} %')} | "
-            f"{'yes' if r.get('charge_balanced') else 'NO'} | {r.get('trace_misses')} |")
+            f"{'yes' if r.get('charge_balanced') else 'NO'} | {r.get('trace_misses')} |"
+        )
     return "\n".join(lines)

@@ -76,6 +76,9 @@ def replay_main(args: argparse.Namespace) -> int:
         cal_path = args.log.parent / "calibration.toml"
     calibration = Calibration.load(cal_path) if cal_path.exists() else Calibration.load_default()
     res = replay_log(args.log, args.strategy, calibration)
-    print(f"replay {args.log}: {res.commands_logged} commands logged, {res.commands_replayed} replayed, "
-          f"{res.mismatches} differ" + (f"; first: {res.first_mismatch}" if res.first_mismatch else ""))
+    print(
+        f"replay {args.log}: {res.commands_logged} commands logged, {res.commands_replayed} replayed, "
+        f"{res.mismatches} differ"
+        + (f"; first: {res.first_mismatch}" if res.first_mismatch else "")
+    )
     return 0 if res.identical else 1

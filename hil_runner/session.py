@@ -69,9 +69,16 @@ def run_name(spec: RunSpec) -> str:
     return f"{cyc}_{spec.strategy}"
 
 
-def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: PlantConfig,
-              calibration: Calibration, calibration_path: Path, out_dir: Path | None,
-              progress: Callable[[int, int, float], None] | None = None) -> RunResult:
+def run_cycle(
+    spec: RunSpec,
+    endpoint: BusEndpoint | None,
+    *,
+    plant_config: PlantConfig,
+    calibration: Calibration,
+    calibration_path: Path,
+    out_dir: Path | None,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> RunResult:
     """Drive one cycle; always leaves the results so far in ``out_dir`` (marked incomplete on error)."""
     cycle = load_cycle(spec.cycle, dt_s=spec.control_period_s)
     if spec.duration_s is not None:
@@ -93,25 +100,40 @@ def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: Plan
     transport: Transport
     error: str | None = None
     bus_label = "offline"
-    timeout_s = (spec.response_timeout_ms if spec.response_timeout_ms is not None
-                 else 5 * spec.deadline_ms) / 1000.0
+    timeout_s = (
+        spec.response_timeout_ms if spec.response_timeout_ms is not None else 5 * spec.deadline_ms
+    ) / 1000.0
     t_wall0 = time.perf_counter()
     k = 0
     try:
         if endpoint is None:
-            cnode = ControllerNode(calibration, spec.strategy, Codec(db), dbc_hash=the_hash,
-                                   deadline_s=spec.deadline_ms / 1000.0)
+            cnode = ControllerNode(
+                calibration,
+                spec.strategy,
+                Codec(db),
+                dbc_hash=the_hash,
+                deadline_s=spec.deadline_ms / 1000.0,
+            )
             transport = OfflineTransport(cnode, codec_plant, log, spec.control_period_s)
         else:
             bus_label = endpoint.label
             bus = open_bus(endpoint.spec)
-            proc = ControllerProcess(strategy=spec.strategy, calibration=calibration_path,
-                                     spec=endpoint.spec,
-                                     log_path=(out_dir or Path(".")) / "controller.log",
-                                     deadline_ms=spec.deadline_ms)
+            proc = ControllerProcess(
+                strategy=spec.strategy,
+                calibration=calibration_path,
+                spec=endpoint.spec,
+                log_path=(out_dir or Path(".")) / "controller.log",
+                deadline_ms=spec.deadline_ms,
+            )
             proc.handshake(bus, codec_plant, the_hash, calibration.hash)
-            transport = BusTransport(bus, codec_plant, log, bus_label, response_timeout_s=timeout_s,
-                                     alive=proc.exit_reason)
+            transport = BusTransport(
+                bus,
+                codec_plant,
+                log,
+                bus_label,
+                response_timeout_s=timeout_s,
+                alive=proc.exit_reason,
+            )
         last: Reply | None = None
         t_next = time.perf_counter()
         while not plant.done:
@@ -127,8 +149,16 @@ def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: Plan
                 if not spec.realtime or last is None:
                     raise
                 reply, held[k] = last, True
-            if spec.realtime and reply.rtt_ms is not None and reply.rtt_ms > spec.deadline_ms and last:
-                reply, held[k] = last, True  # too late: the plant already acted on the last valid command
+            if (
+                spec.realtime
+                and reply.rtt_ms is not None
+                and reply.rtt_ms > spec.deadline_ms
+                and last
+            ):
+                reply, held[k] = (
+                    last,
+                    True,
+                )  # too late: the plant already acted on the last valid command
             rcv = PlantNode.command_from(reply.command)
             plant.step(rcv.command)
             if reply.diag is not None:
@@ -162,7 +192,11 @@ def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: Plan
     ts["rtt_ms"] = rtt_ms[:n]
     ts["strategy_id"] = strategy_id[:n]
     ts["command_held"] = held[:n]
-    deadline_miss = (rtt_ms[:n] > spec.deadline_ms) if endpoint is not None else (exec_us[:n] / 1000.0 > spec.deadline_ms)
+    deadline_miss = (
+        (rtt_ms[:n] > spec.deadline_ms)
+        if endpoint is not None
+        else (exec_us[:n] / 1000.0 > spec.deadline_ms)
+    )
     ts["deadline_miss"] = deadline_miss
     summary = build_run_summary(spec, bus_label, ts, plant, cfg, calibration, wall_s, error)
     if out_dir is not None:
@@ -172,10 +206,19 @@ def run_cycle(spec: RunSpec, endpoint: BusEndpoint | None, *, plant_config: Plan
     return RunResult(spec, bus_label, summary, ts, out_dir, complete=error is None, error=error)
 
 
-def build_run_summary(spec: RunSpec, bus_label: str, ts: pd.DataFrame, plant: Plant,
-                      cfg: PlantConfig, calibration: Calibration, wall_s: float,
-                      error: str | None) -> dict[str, Any]:
-    figs = run_figures(ts, spec.control_period_s, soc_start=cfg.soc_init).as_dict() if len(ts) else {}
+def build_run_summary(
+    spec: RunSpec,
+    bus_label: str,
+    ts: pd.DataFrame,
+    plant: Plant,
+    cfg: PlantConfig,
+    calibration: Calibration,
+    wall_s: float,
+    error: str | None,
+) -> dict[str, Any]:
+    figs = (
+        run_figures(ts, spec.control_period_s, soc_start=cfg.soc_init).as_dict() if len(ts) else {}
+    )
     rtt = ts["rtt_ms"].to_numpy()
     rtt = rtt[~np.isnan(rtt)]
     exec_us = ts["exec_us"].to_numpy()

@@ -41,8 +41,13 @@ class Transport(Protocol):
 
 def _copy_on_wire(msg: can.Message, timestamp: float) -> can.Message:
     """What a receiver gets: the same id and bytes, nothing else shared with the sender."""
-    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data), dlc=msg.dlc,
-                       is_extended_id=msg.is_extended_id, timestamp=timestamp)
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        data=bytes(msg.data),
+        dlc=msg.dlc,
+        is_extended_id=msg.is_extended_id,
+        timestamp=timestamp,
+    )
 
 
 class OfflineTransport:
@@ -84,9 +89,17 @@ class OfflineTransport:
 class BusTransport:
     """Lock-step over a python-can bus: send the step's frames, wait for its command + diag."""
 
-    def __init__(self, bus: can.BusABC, codec: Codec, log: CanLog, label: str, *,
-                 response_timeout_s: float, alive: Callable[[], str | None] | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        log: CanLog,
+        label: str,
+        *,
+        response_timeout_s: float,
+        alive: Callable[[], str | None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self.label = label
         self._bus = bus
         self._codec = codec
@@ -139,7 +152,8 @@ class BusTransport:
             extra = f"; {why}" if why else ""
             raise ControllerTimeoutError(
                 f"no CTRL_COMMAND for step {step} within {self._timeout_s * 1000:.0f} ms "
-                f"on {self.label}{extra}")
+                f"on {self.label}{extra}"
+            )
         return Reply(command, diag, rtt_ms)
 
     def close(self) -> None:

@@ -41,29 +41,45 @@ class PlantNode:
         counter = demand.step % 16
         enc = self._codec.encode
         return [
-            enc("PLANT_BATTERY", {
-                "Soc": measured.soc,
-                "BattVoltage": measured.batt_voltage_v,
-                "BattCurrent": measured.batt_current_a,
-            }, counter=counter),
-            enc("PLANT_POWERTRAIN", {
-                "EngineOn": int(measured.engine_on),
-                "ModeActual": int(measured.mode),
-                "TraceMiss": int(measured.trace_miss),
-                "EngSpeed": measured.eng_speed_rpm,
-                "VehSpeed": measured.veh_speed_mps,
-                "EngTorque": measured.eng_torque_nm,
-            }, counter=counter),
-            enc("PLANT_MG", {
-                "Mg1Speed": measured.mg1_speed_rpm,
-                "Mg2Speed": measured.mg2_speed_rpm,
-                "FrictionBrakeTorque": measured.friction_brake_torque_nm,
-            }, counter=counter),
-            enc("PLANT_DEMAND", {
-                "Step": demand.step % STEP_MODULO,
-                "OutTorqueReq": demand.out_torque_req_nm,
-                "OutSpeed": demand.out_speed_radps,
-            }, counter=counter),
+            enc(
+                "PLANT_BATTERY",
+                {
+                    "Soc": measured.soc,
+                    "BattVoltage": measured.batt_voltage_v,
+                    "BattCurrent": measured.batt_current_a,
+                },
+                counter=counter,
+            ),
+            enc(
+                "PLANT_POWERTRAIN",
+                {
+                    "EngineOn": int(measured.engine_on),
+                    "ModeActual": int(measured.mode),
+                    "TraceMiss": int(measured.trace_miss),
+                    "EngSpeed": measured.eng_speed_rpm,
+                    "VehSpeed": measured.veh_speed_mps,
+                    "EngTorque": measured.eng_torque_nm,
+                },
+                counter=counter,
+            ),
+            enc(
+                "PLANT_MG",
+                {
+                    "Mg1Speed": measured.mg1_speed_rpm,
+                    "Mg2Speed": measured.mg2_speed_rpm,
+                    "FrictionBrakeTorque": measured.friction_brake_torque_nm,
+                },
+                counter=counter,
+            ),
+            enc(
+                "PLANT_DEMAND",
+                {
+                    "Step": demand.step % STEP_MODULO,
+                    "OutTorqueReq": demand.out_torque_req_nm,
+                    "OutSpeed": demand.out_speed_radps,
+                },
+                counter=counter,
+            ),
         ]
 
     @staticmethod

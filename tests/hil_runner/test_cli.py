@@ -23,14 +23,19 @@ def test_top_level_help_teaches_the_buses() -> None:
 
 
 def test_controller_module_help() -> None:
-    out = subprocess.run([sys.executable, "-m", "controller", "--help"], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "controller", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0 and "--strategy" in out.stdout
 
 
 def test_controller_exits_with_clear_error_when_bus_cannot_open() -> None:
-    out = subprocess.run([sys.executable, "-m", "controller", "--strategy", "rb", "--bus", "socketcan:nosuch7"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "controller", "--strategy", "rb", "--bus", "socketcan:nosuch7"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
     assert "cannot open CAN bus socketcan:nosuch7" in out.stderr
 
@@ -38,7 +43,19 @@ def test_controller_exits_with_clear_error_when_bus_cannot_open() -> None:
 def test_bad_cycle_is_one_line_error(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.csv"
     bad.write_text("time_s,speed_mps\n0,0\n1,-3\n")
-    code = main(["cycle", str(bad), "--strategy", "rb", "--bus", "offline", "--out", str(tmp_path / "o"), "--quiet"])
+    code = main(
+        [
+            "cycle",
+            str(bad),
+            "--strategy",
+            "rb",
+            "--bus",
+            "offline",
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err
     assert code != 0
     assert "bad.csv" in err and len(err.strip().splitlines()) == 1

@@ -24,23 +24,29 @@ def plant_config() -> PlantConfig:
 
 
 @pytest.fixture(scope="module")
-def cal_file(tmp_path_factory: pytest.TempPathFactory, plant_config: PlantConfig) -> tuple[Calibration, Path]:
+def cal_file(
+    tmp_path_factory: pytest.TempPathFactory, plant_config: PlantConfig
+) -> tuple[Calibration, Path]:
     cal = build_calibration(plant_config)
     path = tmp_path_factory.mktemp("cal") / "calibration.toml"
     cal.save(path)
     return cal, path
 
 
-def _run(spec: RunSpec, bus: str, cfg: PlantConfig, cal_file: tuple[Calibration, Path],
-         out: Path) -> RunResult:
+def _run(
+    spec: RunSpec, bus: str, cfg: PlantConfig, cal_file: tuple[Calibration, Path], out: Path
+) -> RunResult:
     cal, path = cal_file
     with bus_endpoint(bus) as ep:
-        return run_cycle(spec, ep, plant_config=cfg, calibration=cal, calibration_path=path, out_dir=out)
+        return run_cycle(
+            spec, ep, plant_config=cfg, calibration=cal, calibration_path=path, out_dir=out
+        )
 
 
 @pytest.mark.parametrize("strategy", ["rb", "ecms"])
-def test_loopback_and_offline_give_identical_runs(strategy: str, tmp_path: Path, plant_config: PlantConfig,
-                                                  cal_file: tuple[Calibration, Path]) -> None:
+def test_loopback_and_offline_give_identical_runs(
+    strategy: str, tmp_path: Path, plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
+) -> None:
     spec = RunSpec(cycle="ftp75", strategy=strategy, duration_s=60.0, deadline_ms=50.0)
     off = _run(spec, "offline", plant_config, cal_file, tmp_path / "off")
     bus = _run(spec, "loopback", plant_config, cal_file, tmp_path / "bus")
@@ -58,10 +64,12 @@ def test_loopback_and_offline_give_identical_runs(strategy: str, tmp_path: Path,
         assert json.loads((tmp_path / d / "run.json").read_text())["complete"] is True
 
 
-def test_killed_controller_stops_the_run_within_a_few_deadlines(tmp_path: Path, plant_config: PlantConfig,
-                                                               cal_file: tuple[Calibration, Path]) -> None:
-    spec = RunSpec(cycle="ftp75", strategy="rb", duration_s=60.0, deadline_ms=10.0,
-                   kill_controller_at_step=100)
+def test_killed_controller_stops_the_run_within_a_few_deadlines(
+    tmp_path: Path, plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
+) -> None:
+    spec = RunSpec(
+        cycle="ftp75", strategy="rb", duration_s=60.0, deadline_ms=10.0, kill_controller_at_step=100
+    )
     t0 = time.perf_counter()
     res = _run(spec, "loopback", plant_config, cal_file, tmp_path)
     assert time.perf_counter() - t0 < 60
