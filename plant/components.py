@@ -256,14 +256,27 @@ def load_engine(params: EngineParams) -> EngineMap:
 class MotorMap:
     """One motor/generator with its inverter (MG1 and MG2 share the spec, section 2.7).
 
-    ``efficiency_grid`` is the motoring quadrant (speed >= 0, torque >= 0) after
-    scaling. Any quadrant is looked up at (|speed|, |torque|). Machine loss power is
-    ``L = |T w| (1/eta - 1)``; per ADVISOR (and SPEC 3) generating uses the *same loss
-    power* as motoring at -T, so the machine's electrical power is ``P_ac = T w + L``
-    in every quadrant (eq 18 with K = +1 exactly when motoring; when generating it is
-    ``-|T w| (2 - 1/eta)`` instead of eq 18's ``-|T w| eta``, equal to first order).
-    The inverter (eq 20's eta_con) then gives the DC power
-    ``P_dc = P_ac / eta_con`` when ``P_ac > 0`` and ``P_ac * eta_con`` otherwise.
+    ``efficiency_grid`` is the file's motoring-quadrant efficiency (speed >= 0,
+    torque >= 0) on the scaled axes, as published. The plant does not interpolate
+    it directly: as ADVISOR does (its ``MC_*.m`` files), it is converted into a
+    **loss-power grid** ``loss_grid_w`` and that is interpolated:
+
+    - where speed > 0 and torque > 0: ``L = T w (1/eta - 1)``;
+    - the zero-torque column takes the losses of the lowest positive torque, and the
+      zero-speed row those of the lowest positive speed (ADVISOR's assumptions; the
+      file's 0.3 entries there are placeholders, not data);
+    - a row at a speed where the max-torque curve is 0 (PM58's 4000 rpm row, all 0.3:
+      nothing can run there) takes the losses of the row below; this plant's own
+      rule, so the placeholder does not leak into the 9375-10000 rpm band.
+
+    Losses are symmetric in torque and speed: generating uses the *same loss power*
+    as motoring at -T (SPEC 3, ADVISOR). The machine's AC power is
+    ``P_ac = T w + L(|w|, |T|)`` in every quadrant (eq 18 with K = +1 exactly when
+    motoring; generating gives ``-|T w| + L``, eq 18's ``-|T w| eta`` to first
+    order). The one node at zero speed *and* zero torque is 0 (a machine at rest and
+    unloaded draws nothing), so losses fade continuously towards rest. The
+    inverter (eq 20's eta_con) gives the DC power ``P_dc = P_ac / eta_con`` when
+    ``P_ac > 0`` and ``P_ac * eta_con`` otherwise.
     """
 
     def __init__(
@@ -290,11 +303,19 @@ class MotorMap:
         self.max_speed_rpm = float(params.max_speed_rpm)
         self.max_speed_radps = self.max_speed_rpm * RPM_TO_RADPS
         self.inverter_efficiency = float(params.inverter_efficiency)
-        self.efficiency_lookup = Grid2D(
+        self.loss_grid_w = _ro(
+            loss_grid_from_efficiency(
+                self.speed_axis_rpm,
+                self.torque_axis_nm,
+                self.efficiency_grid,
+                np.interp(self.speed_axis_rpm, self.max_torque_speed_rpm, self.max_torque_curve_nm),
+            )
+        )
+        self.loss_lookup = Grid2D(
             self.speed_axis_rpm * RPM_TO_RADPS,
             self.torque_axis_nm,
-            self.efficiency_grid,
-            "motor efficiency map",
+            self.loss_grid_w,
+            "motor loss map",
         )
         self.max_torque_lookup = Table1D(
             self.max_torque_speed_rpm * RPM_TO_RADPS, self.max_torque_curve_nm, "motor max torque"
@@ -314,19 +335,19 @@ class MotorMap:
         t = self.max_torque_lookup(s * RPM_TO_RADPS)
         return np.where(s > self.max_speed_rpm, 0.0, t)
 
-    def efficiency(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
-        """Map efficiency at (|speed|, |torque|), clamped at the map edges."""
-        return self.efficiency_lookup(
-            np.abs(np.asarray(speed_rpm, dtype=float)) * RPM_TO_RADPS,
-            np.abs(np.asarray(torque_nm, dtype=float)),
-        )
-
     def machine_loss_w(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
-        """Machine loss power ``|T w| (1/eta - 1)`` (same motoring and generating)."""
+        """Machine loss power at (|speed|, |torque|) from the loss grid (edges clamp)."""
+        s = np.abs(np.asarray(speed_rpm, dtype=float))
+        t = np.abs(np.asarray(torque_nm, dtype=float))
+        return self.loss_lookup(s * RPM_TO_RADPS, t)
+
+    def efficiency(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
+        """Map efficiency implied by the loss grid, ``|T w| / (|T w| + L)``; NaN without power."""
         w = np.asarray(speed_rpm, dtype=float) * RPM_TO_RADPS
-        t = np.asarray(torque_nm, dtype=float)
-        eta = self.efficiency(speed_rpm, torque_nm)
-        return np.abs(t * w) * (1.0 / eta - 1.0)
+        pm = np.abs(w * np.asarray(torque_nm, dtype=float))
+        loss = self.machine_loss_w(speed_rpm, torque_nm)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(pm > 0, pm / (pm + loss), np.nan)
 
     def elec_power_w(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
         """DC-side electrical power (inverter included); positive = drawn from the battery."""
@@ -336,13 +357,11 @@ class MotorMap:
         return np.where(p_ac > 0, p_ac / e, p_ac * e)
 
     def power_at(self, speed_radps: float, torque_nm: float) -> tuple[float, float, float]:
-        """Scalar path: (DC power, machine loss, inverter loss) in W at (rad/s, Nm)."""
-        p_mech = torque_nm * speed_radps
-        if p_mech == 0.0:
+        """Scalar path: (DC power, machine loss, inverter loss) in W at (rad/s, N m)."""
+        if torque_nm == 0.0 and speed_radps == 0.0:
             return 0.0, 0.0, 0.0
-        eta = self.efficiency_lookup.at(abs(speed_radps), abs(torque_nm))
-        loss = abs(p_mech) * (1.0 / eta - 1.0)
-        p_ac = p_mech + loss
+        loss = self.loss_lookup.at(abs(speed_radps), abs(torque_nm))
+        p_ac = torque_nm * speed_radps + loss
         p_dc = p_ac / self.inverter_efficiency if p_ac > 0.0 else p_ac * self.inverter_efficiency
         return p_dc, loss, p_dc - p_ac
 
@@ -352,6 +371,30 @@ class MotorMap:
         if s > self.max_speed_radps:
             return 0.0
         return self.max_torque_lookup.at(s)
+
+
+def loss_grid_from_efficiency(
+    speed_axis_rpm: np.ndarray,
+    torque_axis_nm: np.ndarray,
+    efficiency: np.ndarray,
+    max_torque_at_speeds_nm: np.ndarray,
+) -> FloatArray:
+    """ADVISOR's efficiency -> loss-power conversion (see :class:`MotorMap`)."""
+    w = speed_axis_rpm * RPM_TO_RADPS
+    t = torque_axis_nm
+    loss = np.abs(t[None, :] * w[:, None]) * (1.0 / efficiency - 1.0)
+    pos_t = np.flatnonzero(t > 0)
+    pos_w = np.flatnonzero(w > 0)
+    if pos_t.size == 0 or pos_w.size == 0:
+        raise ValueError("efficiency map needs positive speeds and torques")
+    jt, iw = pos_t[0], pos_w[0]
+    loss[:, :jt] = loss[:, [jt]]
+    loss[:iw, :] = loss[[iw], :]
+    for i in range(1, loss.shape[0]):
+        if max_torque_at_speeds_nm[i] <= 0.0 and i > iw:
+            loss[i, :] = loss[i - 1, :]
+    loss[:iw, :jt] = 0.0  # at rest and unloaded: nothing drawn (inverter off)
+    return _ro(loss)
 
 
 def _curve_peak_power(
