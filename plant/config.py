@@ -300,6 +300,9 @@ class PlantConfig:
     battery: BatteryParams = field(default_factory=BatteryParams)
     control_period_s: float = 0.1
     soc_init: float = 0.5
+    #: a car that fell behind the trace aims back at it with at most this much extra
+    #: acceleration (driver model; keeps the demand within the DBC's torque range)
+    catch_up_accel_mps2: float = 2.0
 
     def __post_init__(self) -> None:
         _finite("", self, ("vehicle", "transmission", "engine", "motor", "battery"))
@@ -310,6 +313,9 @@ class PlantConfig:
             "> 0 and <= 10 s",
         )
         _check(0.0 <= self.soc_init <= 1.0, "soc_init", self.soc_init, ">= 0 and <= 1")
+        _check(
+            self.catch_up_accel_mps2 > 0.0, "catch_up_accel_mps2", self.catch_up_accel_mps2, "> 0"
+        )
 
     @classmethod
     def default(cls) -> PlantConfig:
@@ -342,7 +348,7 @@ class PlantConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], base_dir: Path | None = None) -> PlantConfig:
         """Build from a nested mapping shaped like the TOML file (unknown keys rejected)."""
-        top_scalars = {"control_period_s", "soc_init"}
+        top_scalars = {"control_period_s", "soc_init", "catch_up_accel_mps2"}
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
             if key in _SECTIONS:

@@ -1,0 +1,848 @@
+"""The backward ("quasi-static") plant of the AHS-II two-mode hybrid, stepped by commands.
+
+One :meth:`Plant.step` is one control period. The cycle gives the speed the car
+must reach at the end of the step; the vehicle model turns it into the torque the
+transmission output must deliver (:class:`Demand`); the command sets the engine
+(on/off, speed and torque set-points) and the eCVT mode; the plant then solves the
+machines' speeds and torques from the kinematics (eqs 5-12) plus the torque that
+changes shaft speeds, applies every limit (engine torque curve, MG torque and speed,
+battery power), and integrates SOC (eq 21) and fuel. What the plant decides on its
+own, and the event tag it leaves in the step's ``events``:
+
+- engine off: unfuelled, its speed runs down to 0 at the speed-rate limit, MG1
+  reacting the inertia (and recovering its kinetic energy).
+- engine on: its speed follows the set-point at most at
+  ``engine.speed_rate_limit_rpm_per_s``; below ``min_running_speed_rpm`` it is being
+  cranked (``eng_cranking``: no fuel, no torque); above it, it is fuelled and
+  delivers the torque set-point clamped to [0, max curve] (``eng_torque_clamped``).
+- the engine torque is *reduced* (never raised) when MG1/MG2 or the battery cannot
+  react it while delivering the demand (``eng_torque_limited``).
+- traction the powertrain cannot deliver: it delivers the most it can, the car
+  falls short of the trace (its actual speed is integrated and the next demand
+  aims back at the trace), the step counts a trace miss with the shortfall.
+- braking: the machines regenerate up to their limits and the battery's, the
+  friction brakes take the rest (``friction_brake``; not a trace miss).
+- a mode shift away from the synchronous point (|w_mg1| > sync tolerance) is
+  done but tagged ``mode_shift_off_sync``; the jump in rotating kinetic energy is
+  booked as shift (clutch) energy in the audit. A synchronous one is ``mode_shift``.
+- when no feasible split exists even at zero output torque (an MG over its speed
+  limit, say), the engine speed is held for the step (``eng_speed_held``) and, if
+  that is not enough, the step runs engine torque 0 / output torque 0 with the
+  machines past their limits (``mg_limit_exceeded``).
+
+See docs/model.md for the equations, the derivations and every parameter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .components import Components, load_components
+from .config import RPM_TO_RADPS, PlantConfig
+from .cycles import Cycle
+from .errors import CommandError, ConfigError, SimulationError
+from .transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from .vehicle import StepLoad, VehicleModel
+
+RADPS_TO_RPM = 30.0 / math.pi
+
+#: the per-step time-series columns (docs/architecture.md), in order
+TIME_SERIES_COLUMNS: tuple[str, ...] = (
+    "step", "time_s", "speed_ref_mps", "speed_mps", "accel_mps2", "out_torque_req_nm",
+    "out_torque_nm", "out_speed_radps", "engine_on", "mode", "engine_speed_rpm",
+    "engine_torque_nm", "engine_power_w", "fuel_rate_gps", "fuel_g", "engine_bsfc_g_per_kwh",
+    "engine_efficiency", "mg1_speed_rpm", "mg1_torque_nm", "mg1_elec_w", "mg1_efficiency",
+    "mg2_speed_rpm", "mg2_torque_nm", "mg2_elec_w", "mg2_efficiency", "batt_power_w",
+    "batt_current_a", "batt_voltage_v", "soc", "friction_brake_w", "trace_miss", "shortfall_nm",
+    "events",
+)  # fmt: skip
+
+#: a shortfall at or below this (output-shaft N m) is numerical noise, not a trace miss
+TRACE_MISS_TOLERANCE_NM = 1e-3
+_TORQUE_SEARCH_TOL_NM = 1e-4
+_POWER_TOL_W = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """The controller's command for one step (the CTRL_COMMAND frame)."""
+
+    engine_on: bool
+    mode: int
+    engine_speed_rpm: float
+    engine_torque_nm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Demand:
+    """What the coming step asks of the powertrain (the PLANT_DEMAND frame).
+
+    ``out_torque_req_nm`` is the torque the transmission output shaft must deliver
+    over the step (road load + vehicle inertia, before the final drive; negative
+    when braking) at mean output speed ``out_speed_radps``; ``veh_speed_mps`` and
+    ``accel_mps2`` are the step's mean speed and acceleration.
+    """
+
+    step: int
+    time_s: float
+    out_torque_req_nm: float
+    out_speed_radps: float
+    veh_speed_mps: float
+    accel_mps2: float
+
+
+@dataclass(frozen=True, slots=True)
+class Measured:
+    """Plant state at the start of the step (result of the previous command).
+
+    Speeds are instantaneous; ``batt_voltage_v``/``batt_current_a``,
+    ``eng_torque_nm``, ``friction_brake_torque_nm`` (at the wheels) and
+    ``trace_miss`` are those of the previous step (open-circuit voltage and zeros
+    before the first step).
+    """
+
+    soc: float
+    batt_voltage_v: float
+    batt_current_a: float
+    engine_on: bool
+    mode: int
+    eng_speed_rpm: float
+    eng_torque_nm: float
+    veh_speed_mps: float
+    mg1_speed_rpm: float
+    mg2_speed_rpm: float
+    friction_brake_torque_nm: float
+    trace_miss: bool
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """One row of the time series (see ``TIME_SERIES_COLUMNS`` and docs/model.md).
+
+    Speeds, torques and powers are means over the step; ``soc`` is at its end;
+    ``fuel_g`` is the fuel burnt in this step; ``mg*_elec_w`` is DC-side (inverter
+    included, they sum to ``batt_power_w``); ``mg*_efficiency`` is the machine map
+    efficiency at the point (NaN without mechanical power); ``out_torque_nm`` is what
+    the transmission delivered (friction brakes not included).
+    """
+
+    step: int
+    time_s: float
+    speed_ref_mps: float
+    speed_mps: float
+    accel_mps2: float
+    out_torque_req_nm: float
+    out_torque_nm: float
+    out_speed_radps: float
+    engine_on: bool
+    mode: int
+    engine_speed_rpm: float
+    engine_torque_nm: float
+    engine_power_w: float
+    fuel_rate_gps: float
+    fuel_g: float
+    engine_bsfc_g_per_kwh: float
+    engine_efficiency: float
+    mg1_speed_rpm: float
+    mg1_torque_nm: float
+    mg1_elec_w: float
+    mg1_efficiency: float
+    mg2_speed_rpm: float
+    mg2_torque_nm: float
+    mg2_elec_w: float
+    mg2_efficiency: float
+    batt_power_w: float
+    batt_current_a: float
+    batt_voltage_v: float
+    soc: float
+    friction_brake_w: float
+    trace_miss: bool
+    shortfall_nm: float
+    events: str
+
+
+assert tuple(f.name for f in fields(StepRecord)) == TIME_SERIES_COLUMNS
+
+
+@dataclass(frozen=True)
+class EnergyAudit:
+    """Energy balance of the run so far (all J), FASTSim ``set_post_scalars`` style.
+
+    Sources: ``fuel_energy_j`` (LHV) and the battery's chemical energy given up
+    (``-battery_chemical_change_j``). Sinks: engine, machine, inverter and battery
+    losses, friction brakes, road load (aero, rolling, grade), the change of
+    vehicle kinetic energy (equivalent mass, eq 17) and of the rotating shafts, and
+    the energy of non-synchronous shifts. ``closure_error`` is the residual over
+    ``reference_j`` (fuel energy + gross battery discharge).
+    """
+
+    steps: int
+    distance_m: float
+    fuel_g: float
+    fuel_energy_j: float
+    engine_brake_energy_j: float
+    engine_loss_j: float
+    mg1_loss_j: float
+    mg2_loss_j: float
+    inverter_loss_j: float
+    battery_terminal_energy_j: float
+    battery_resistive_loss_j: float
+    battery_coulombic_loss_j: float
+    battery_chemical_change_j: float
+    battery_discharge_gross_j: float
+    friction_brake_j: float
+    aero_j: float
+    rolling_j: float
+    grade_j: float
+    road_load_j: float
+    vehicle_kinetic_change_j: float
+    rotating_kinetic_change_j: float
+    shift_energy_j: float
+    soc_start: float
+    soc_end: float
+    trace_misses: int
+    reference_j: float
+    closure_residual_j: float
+    closure_error: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class _Pass:
+    """Solution of one step for one speed trajectory (internal)."""
+
+    __slots__ = (
+        "load", "w_e", "dw_e", "w_out", "w1", "w2", "te", "te_cap", "t_pt", "t1", "t2",
+        "p1", "p2", "l1", "l2", "inv1", "inv2", "running", "feasible", "p_lo", "p_hi",
+        "c1", "d1", "k1", "c2", "d2", "k2", "m1", "m2",
+    )  # fmt: skip
+
+    load: StepLoad
+    w_e: float
+    dw_e: float
+    w_out: float
+    w1: float
+    w2: float
+    te: float
+    te_cap: float
+    t_pt: float
+    t1: float
+    t2: float
+    p1: float
+    p2: float
+    l1: float
+    l2: float
+    inv1: float
+    inv2: float
+    running: bool
+    feasible: bool
+    p_lo: float
+    p_hi: float
+    # T_mgj = cj * T_e + dj * T_out + kj (kj: inertia torques); mj: torque limits
+    c1: float
+    d1: float
+    k1: float
+    c2: float
+    d2: float
+    k2: float
+    m1: float
+    m2: float
+
+
+class Plant:
+    """Backward plant stepped through ``cycle`` (see the module docstring for its behaviour)."""
+
+    def __init__(self, config: PlantConfig, cycle: Cycle, components: Components | None = None):
+        if abs(cycle.dt_s - config.control_period_s) > 1e-9:
+            raise ConfigError(
+                f"cycle {cycle.name} is sampled every {cycle.dt_s:g} s but control_period_s is "
+                f"{config.control_period_s:g} s; load it with dt_s={config.control_period_s:g}"
+            )
+        self.config = config
+        self.cycle = cycle
+        self.components = components if components is not None else load_components(config)
+        self._veh = VehicleModel(config.vehicle, config.transmission)
+        tp = config.transmission
+        self._tp = tp
+        self._dt = float(cycle.dt_s)
+        self._kin = {m: speed_coefficients(m, tp.i1, tp.i2) for m in (1, 2)}
+        self._tq = {m: torque_coefficients(m, tp.i1, tp.i2) for m in (1, 2)}
+        self._inert = {m: lumped_inertias(tp, m) for m in (1, 2)}
+        self._sync_tol = tp.sync_tolerance_rpm * RPM_TO_RADPS
+        eng = config.engine
+        self._w_e_min = eng.min_running_speed_rpm * RPM_TO_RADPS
+        self._w_e_max = eng.max_speed_rpm * RPM_TO_RADPS
+        self._w_e_rate = eng.speed_rate_limit_rpm_per_s * RPM_TO_RADPS
+        self._lhv = eng.fuel_lhv_j_per_kg
+        self._v_ref = [float(v) for v in cycle.speed_mps]
+        self._grade = [float(g) for g in 0.5 * (cycle.grade[1:] + cycle.grade[:-1])]
+        self._time = [float(t) for t in cycle.time_s]
+        # state at the start of the current step
+        self._k = 0
+        self._v = self._v_ref[0]
+        self._soc = float(config.soc_init)
+        self._w_e = 0.0
+        self._mode = 1
+        self._running = False
+        self._last_v_batt = self.components.battery.voc_lookup.at(self._soc)
+        self._last_i_batt = 0.0
+        self._last_te = 0.0
+        self._last_fric_wheel_nm = 0.0
+        self._last_miss = False
+        self._demand: tuple[int, Demand, float] | None = None
+        self._a_catch = float(config.catch_up_accel_mps2)
+        self._records: list[StepRecord] = []
+        # audit accumulators
+        self._soc0 = self._soc
+        self._v0 = self._v
+        self._ke_rot0 = self._ke_rot(self._mode, self._w_e, self._v * self._veh.out_per_v)
+        self._acc = dict.fromkeys(
+            ("fuel_g", "engine_j", "mg1_loss_j", "mg2_loss_j", "inverter_loss_j", "batt_terminal_j",
+             "batt_res_j", "batt_coul_j", "batt_dis_gross_j", "friction_j", "aero_j", "rolling_j",
+             "grade_j", "shift_j", "distance_m"),
+            0.0,
+        )  # fmt: skip
+        self._misses = 0
+
+    # ------------------------------------------------------------------ public API
+
+    @staticmethod
+    def safe_command() -> Command:
+        """Engine off, mode 1, zero set-points (the plant's reaction to a lost controller)."""
+        return Command(engine_on=False, mode=1, engine_speed_rpm=0.0, engine_torque_nm=0.0)
+
+    @property
+    def n_steps(self) -> int:
+        return self.cycle.n_steps
+
+    @property
+    def step_index(self) -> int:
+        """Index of the next step to run."""
+        return self._k
+
+    @property
+    def done(self) -> bool:
+        return self._k >= self.cycle.n_steps
+
+    @property
+    def soc(self) -> float:
+        return self._soc
+
+    def demand(self) -> Demand:
+        """The coming step's demand: from the car's actual speed to the trace's next sample."""
+        return self._current_demand()[1]
+
+    def measured(self) -> Measured:
+        """The plant state the controller sees at the start of the coming step."""
+        w_out = self._v * self._veh.out_per_v
+        (a1, b1), (a2, b2) = self._kin[self._mode]
+        return Measured(
+            soc=self._soc,
+            batt_voltage_v=self._last_v_batt,
+            batt_current_a=self._last_i_batt,
+            engine_on=self._running,
+            mode=self._mode,
+            eng_speed_rpm=self._w_e * RADPS_TO_RPM,
+            eng_torque_nm=self._last_te,
+            veh_speed_mps=self._v,
+            mg1_speed_rpm=(a1 * self._w_e + b1 * w_out) * RADPS_TO_RPM,
+            mg2_speed_rpm=(a2 * self._w_e + b2 * w_out) * RADPS_TO_RPM,
+            friction_brake_torque_nm=self._last_fric_wheel_nm,
+            trace_miss=self._last_miss,
+        )
+
+    def step(self, command: Command) -> StepRecord:
+        """Apply ``command`` for one control step and advance; returns the step's record."""
+        if self.done:
+            raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
+        cmd = _checked(command)
+        k, demand, v_target = self._current_demand()
+        dt = self._dt
+        opv = self._veh.out_per_v
+        v0 = self._v
+        v1 = v_target
+        grade = self._grade[k]
+        events: list[str] = []
+        mode = cmd.mode
+        w_e0 = self._w_e
+        shift_j = 0.0
+        if mode != self._mode:
+            w_out0 = v0 * opv
+            (a1, b1), _ = self._kin[self._mode]
+            w1_old = a1 * w_e0 + b1 * w_out0
+            events.append("mode_shift" if abs(w1_old) <= self._sync_tol else "mode_shift_off_sync")
+            shift_j = self._ke_rot(self._mode, w_e0, w_out0) - self._ke_rot(mode, w_e0, w_out0)
+
+        # engine speed trajectory over the step
+        if cmd.engine_on:
+            target = cmd.engine_speed_rpm * RPM_TO_RADPS
+            if target > self._w_e_max:
+                events.append("eng_speed_clamped")
+                target = self._w_e_max
+            elif target < 0.0:
+                target = 0.0
+        else:
+            target = 0.0
+        step_max = self._w_e_rate * dt
+        w_e1 = w_e0 + min(max(target - w_e0, -step_max), step_max)
+        te_cmd = cmd.engine_torque_nm if cmd.engine_on else 0.0
+        if cmd.engine_on and te_cmd < 0.0:
+            events.append("eng_torque_clamped")
+
+        on = cmd.engine_on
+        res = self._solve(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd)
+        t_req = res.load.out_torque_nm
+        if t_req > 0.0 and (not res.feasible or res.t_pt < t_req - TRACE_MISS_TOLERANCE_NM):
+            # traction the powertrain cannot deliver: the car falls behind the trace
+            res, v1, w_e1 = self._catch_up(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, events)
+        elif not res.feasible:
+            res, w_e1 = self._attempt(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, events)
+        return self._commit(k, demand, cmd, res, v0, v1, w_e0, w_e1, mode, shift_j, events)
+
+    def results(self) -> pd.DataFrame:
+        """All step records so far as a DataFrame with exactly ``TIME_SERIES_COLUMNS``."""
+        getter = attrgetter(*TIME_SERIES_COLUMNS)
+        rows = [getter(r) for r in self._records]
+        df = pd.DataFrame.from_records(rows, columns=list(TIME_SERIES_COLUMNS))
+        if not rows:
+            return df
+        df["engine_on"] = df["engine_on"].astype(bool)
+        df["trace_miss"] = df["trace_miss"].astype(bool)
+        df["mode"] = df["mode"].astype(np.int8)
+        df["step"] = df["step"].astype(np.int64)
+        return df
+
+    def audit(self) -> EnergyAudit:
+        """Energy audit of the steps run so far (closes to ~1e-6 of the energy throughput)."""
+        a = self._acc
+        batt = self.components.battery
+        fuel_j = a["fuel_g"] * 1e-3 * self._lhv
+        chem = float(batt.chemical_energy_j(self._soc) - batt.chemical_energy_j(self._soc0))
+        m_eq = self._veh.m_eq_kg
+        ke_veh = 0.5 * m_eq * (self._v * self._v - self._v0 * self._v0)
+        ke_rot = self._ke_rot(self._mode, self._w_e, self._v * self._veh.out_per_v) - self._ke_rot0
+        road = a["aero_j"] + a["rolling_j"] + a["grade_j"]
+        sinks = (
+            a["mg1_loss_j"] + a["mg2_loss_j"] + a["inverter_loss_j"] + a["batt_res_j"]
+            + a["batt_coul_j"] + a["friction_j"] + road + ke_veh + ke_rot + a["shift_j"]
+        )  # fmt: skip
+        residual = a["engine_j"] - chem - sinks
+        reference = fuel_j + a["batt_dis_gross_j"]
+        if reference <= 0.0:
+            reference = abs(road) + abs(ke_veh) + a["friction_j"]
+        return EnergyAudit(
+            steps=self._k,
+            distance_m=a["distance_m"],
+            fuel_g=a["fuel_g"],
+            fuel_energy_j=fuel_j,
+            engine_brake_energy_j=a["engine_j"],
+            engine_loss_j=fuel_j - a["engine_j"],
+            mg1_loss_j=a["mg1_loss_j"],
+            mg2_loss_j=a["mg2_loss_j"],
+            inverter_loss_j=a["inverter_loss_j"],
+            battery_terminal_energy_j=a["batt_terminal_j"],
+            battery_resistive_loss_j=a["batt_res_j"],
+            battery_coulombic_loss_j=a["batt_coul_j"],
+            battery_chemical_change_j=chem,
+            battery_discharge_gross_j=a["batt_dis_gross_j"],
+            friction_brake_j=a["friction_j"],
+            aero_j=a["aero_j"],
+            rolling_j=a["rolling_j"],
+            grade_j=a["grade_j"],
+            road_load_j=road,
+            vehicle_kinetic_change_j=ke_veh,
+            rotating_kinetic_change_j=ke_rot,
+            shift_energy_j=a["shift_j"],
+            soc_start=self._soc0,
+            soc_end=self._soc,
+            trace_misses=self._misses,
+            reference_j=reference,
+            closure_residual_j=residual,
+            closure_error=residual / reference if reference > 0.0 else 0.0,
+        )
+
+    # ------------------------------------------------------------------ internals
+
+    def _ke_rot(self, mode: int, w_e: float, w_out: float) -> float:
+        (a1, b1), (a2, b2) = self._kin[mode]
+        inert = self._inert[mode]
+        w1 = a1 * w_e + b1 * w_out
+        w2 = a2 * w_e + b2 * w_out
+        return 0.5 * (inert.engine * w_e * w_e + inert.mg1 * w1 * w1 + inert.mg2 * w2 * w2)
+
+    def _current_demand(self) -> tuple[int, Demand, float]:
+        """(step, demand, end speed aimed at). On the trace the aim is the next sample; a car
+        that fell behind aims at it with at most ``catch_up_accel_mps2`` on top of the
+        trace's own acceleration (a driver flooring it, within the DBC's torque range)."""
+        if self.done:
+            raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
+        k = self._k
+        cached = self._demand
+        if cached is not None and cached[0] == k:
+            return cached
+        dt = self._dt
+        v_next = self._v_ref[k + 1]
+        a_ref = (v_next - self._v_ref[k]) / dt
+        v_target = min(v_next, self._v + dt * (max(a_ref, 0.0) + self._a_catch))
+        load = self._veh.step(self._v, v_target, self._grade[k], dt)
+        d = Demand(
+            step=k,
+            time_s=self._time[k],
+            out_torque_req_nm=load.out_torque_nm,
+            out_speed_radps=load.out_speed_radps,
+            veh_speed_mps=load.v_mean_mps,
+            accel_mps2=load.accel_mps2,
+        )
+        self._demand = (k, d, v_target)
+        return self._demand
+
+    def _setup(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float,
+    ) -> _Pass:  # fmt: skip
+        """Speeds, limits and the affine torque maps of one trajectory."""
+        dt = self._dt
+        opv = self._veh.out_per_v
+        load = self._veh.step(v0, v1, grade, dt)
+        w_out = load.out_speed_radps
+        dw_out = (v1 - v0) * opv / dt
+        w_e = 0.5 * (w_e0 + w_e1)
+        dw_e = (w_e1 - w_e0) / dt
+        (a1, b1), (a2, b2) = self._kin[mode]
+        (c1, d1), (c2, d2) = self._tq[mode]
+        inert = self._inert[mode]
+        w1 = a1 * w_e + b1 * w_out
+        w2 = a2 * w_e + b2 * w_out
+        k1 = -c1 * inert.engine * dw_e + inert.mg1 * (a1 * dw_e + b1 * dw_out)
+        k2 = -c2 * inert.engine * dw_e + inert.mg2 * (a2 * dw_e + b2 * dw_out)
+        motor = self.components.motor
+        m1 = motor.max_torque_at(w1)
+        m2 = motor.max_torque_at(w2)
+        running = engine_on and w_e >= self._w_e_min - 1e-9 and w_e > 0.0
+        if running:
+            te_cap = min(max(te_cmd, 0.0), self.components.engine.max_torque_lookup.at(w_e))
+        else:
+            te_cap = 0.0
+        p_lo, p_hi = self.components.battery.power_limits_at(self._soc)
+        r = _Pass()
+        r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
+        r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
+        r.c1, r.d1, r.k1, r.c2, r.d2, r.k2, r.m1, r.m2 = c1, d1, k1, c2, d2, k2, m1, m2
+        return r
+
+    def _finish(self, r: _Pass, te: float, t_out: float) -> _Pass:
+        motor = self.components.motor
+        r.te = te
+        r.t_pt = t_out
+        r.t1 = r.c1 * te + r.d1 * t_out + r.k1
+        r.t2 = r.c2 * te + r.d2 * t_out + r.k2
+        r.p1, r.l1, r.inv1 = motor.power_at(r.w1, r.t1)
+        r.p2, r.l2, r.inv2 = motor.power_at(r.w2, r.t2)
+        return r
+
+    def _attempt(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float, events: list[str],
+    ) -> tuple[_Pass, float]:  # fmt: skip
+        """Solve; if infeasible hold the engine speed; if still infeasible run past the limits.
+
+        Returns the pass and the engine end speed it used.
+        """
+        res = self._solve(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+        if res.feasible:
+            return res, w_e1
+        if w_e1 != w_e0:
+            if "eng_speed_held" not in events:
+                events.append("eng_speed_held")
+            w_e1 = w_e0
+            res = self._solve(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+            if res.feasible:
+                return res, w_e1
+        if "mg_limit_exceeded" not in events:
+            events.append("mg_limit_exceeded")
+        return self._forced(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd, 0.0, 0.0), w_e1
+
+    def _forced(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float, te: float, t_out: float,
+    ) -> _Pass:  # fmt: skip
+        r = self._setup(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+        r.feasible = False
+        return self._finish(r, min(max(te, 0.0), r.te_cap), t_out)
+
+    def _pb(self, r: _Pass, te: float, t_out: float) -> float:
+        """Battery (DC bus) power of a trial split."""
+        motor = self.components.motor
+        return (
+            motor.power_at(r.w1, r.c1 * te + r.d1 * t_out + r.k1)[0]
+            + motor.power_at(r.w2, r.c2 * te + r.d2 * t_out + r.k2)[0]
+        )
+
+    def _te_max(self, r: _Pass, t_out: float) -> float | None:
+        """Largest engine torque in [0, cap] that, with output torque ``t_out``, keeps both
+        MG torques within their limits and the battery power within its window; None if
+        there is none. Battery power falls as engine torque rises (the engine takes load
+        off the machines), which makes the feasible set an interval."""
+        c1, d1, k1, c2, d2, k2 = r.c1, r.d1, r.k1, r.c2, r.d2, r.k2
+        m1, m2, p_lo, p_hi = r.m1, r.m2, r.p_lo, r.p_hi
+        lo, hi = 0.0, r.te_cap
+        b = d1 * t_out + k1  # T1 = c1 Te + b with c1 < 0
+        lo = max(lo, (m1 - b) / c1)
+        hi = min(hi, (-m1 - b) / c1)
+        b = d2 * t_out + k2
+        lo = max(lo, (m2 - b) / c2)
+        hi = min(hi, (-m2 - b) / c2)
+        if lo > hi + 1e-9:
+            return None
+        lo = min(lo, hi)
+        p = self._pb(r, hi, t_out)
+        if p_lo - _POWER_TOL_W <= p <= p_hi + _POWER_TOL_W:
+            return hi
+        if p > p_hi:
+            return None  # discharge-limited even at the most engine torque available
+        f_lo = self._pb(r, lo, t_out) - p_lo
+        if f_lo < -_POWER_TOL_W or f_lo + p_lo > p_hi + _POWER_TOL_W:
+            return None
+        # over-charging at hi: reduce the engine torque to meet the charge limit (Illinois)
+        a, fa, c, fc = lo, f_lo, hi, p - p_lo  # fa >= 0 > fc
+        side = 0
+        for _ in range(60):
+            if c - a < _TORQUE_SEARCH_TOL_NM:
+                break
+            m = (a * fc - c * fa) / (fc - fa)
+            if not (a < m < c):
+                m = 0.5 * (a + c)
+            fm = self._pb(r, m, t_out) - p_lo
+            if fm >= 0.0:
+                a, fa = m, fm
+                if side == 1:
+                    fc *= 0.5
+                side = 1
+            else:
+                c, fc = m, fm
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+        return a
+
+    def _solve(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float,
+    ) -> _Pass:  # fmt: skip
+        """Output torque closest to the demand (between it and 0) that some engine torque
+        <= its cap can deliver within every limit; the largest such engine torque.
+        ``feasible`` is False when not even zero output torque is possible."""
+        r = self._setup(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+        t_req = r.load.out_torque_nm
+        te = self._te_max(r, t_req)
+        if te is not None:
+            r.feasible = True
+            return self._finish(r, te, t_req)
+        te0 = self._te_max(r, 0.0)
+        if te0 is None:
+            r.feasible = False
+            return self._finish(r, 0.0, 0.0)
+        lo_s, hi_s, te = 0.0, 1.0, te0
+        scale = abs(t_req)
+        while (hi_s - lo_s) * scale > _TORQUE_SEARCH_TOL_NM:
+            mid = 0.5 * (lo_s + hi_s)
+            tm = self._te_max(r, mid * t_req)
+            if tm is None:
+                hi_s = mid
+            else:
+                lo_s, te = mid, tm
+        r.feasible = True
+        return self._finish(r, te, lo_s * t_req)
+
+    def _deliverable(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float,
+    ) -> bool:  # fmt: skip
+        """Can the powertrain deliver exactly what reaching ``v1`` takes?"""
+        r = self._setup(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+        return self._te_max(r, r.load.out_torque_nm) is not None
+
+    def _catch_up(
+        self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
+        engine_on: bool, te_cmd: float, events: list[str],
+    ) -> tuple[_Pass, float, float]:  # fmt: skip
+        """Traction shortfall: the highest end speed (between coasting and the trace) the
+        powertrain can deliver exactly. Returns (pass, end speed, engine end speed)."""
+        dt = self._dt
+        v_lo = min(self._veh.end_speed_for_force(v0, 0.0, grade, dt), v1)
+        for w_try in (w_e1, w_e0) if w_e1 != w_e0 else (w_e1,):
+            args = (grade, w_e0, w_try, mode, engine_on, te_cmd)
+            if not self._deliverable(v0, v_lo, *args):
+                continue
+            lo, hi = v_lo, v1
+            while hi - lo > 1e-9 * (1.0 + hi):
+                mid = 0.5 * (lo + hi)
+                if self._deliverable(v0, mid, *args):
+                    lo = mid
+                else:
+                    hi = mid
+            if w_try != w_e1 and "eng_speed_held" not in events:
+                events.append("eng_speed_held")
+            return self._solve(v0, lo, *args), lo, w_try
+        res, w_end = self._attempt(v0, v_lo, grade, w_e0, w_e1, mode, engine_on, te_cmd, events)
+        return res, v_lo, w_end
+
+    def _commit(self, k: int, demand: Demand, cmd: Command, r: _Pass, v0: float, v1: float,
+                w_e0: float, w_e1: float, mode: int, shift_j: float,
+                events: list[str]) -> StepRecord:  # fmt: skip
+        dt = self._dt
+        comps = self.components
+        batt = comps.battery
+        acc = self._acc
+        load = r.load
+        te, w_e = r.te, r.w_e
+        if cmd.engine_on and not r.running:
+            events.append("eng_cranking")
+        if (
+            r.running
+            and "eng_torque_clamped" not in events
+            and cmd.engine_torque_nm > comps.engine.max_torque_lookup.at(w_e) + 1e-9
+        ):
+            events.append("eng_torque_clamped")
+        if r.running and te < r.te_cap - 1e-6:
+            events.append("eng_torque_limited")
+        # engine
+        fuel_rate = comps.engine.fuel_lookup.at(w_e, te) if r.running else 0.0
+        p_eng = te * w_e
+        fuel_g = fuel_rate * dt
+        if p_eng > 0.0 and fuel_rate > 0.0:
+            bsfc = fuel_rate * 3.6e6 / p_eng
+            eta_e = p_eng / (fuel_rate * 1e-3 * self._lhv)
+        else:
+            bsfc = math.nan
+            eta_e = 0.0
+        # battery
+        p_batt = r.p1 + r.p2
+        i_batt, voc, r_int = batt.current_at(p_batt, self._soc)
+        v_batt = voc - r_int * i_batt
+        if abs(p_batt - r.p_hi) < 1.0 and p_batt > 0.0:
+            events.append("batt_discharge_limit")
+        elif abs(p_batt - r.p_lo) < 1.0 and p_batt < 0.0:
+            events.append("batt_charge_limit")
+        i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
+        soc1 = self._soc - i_eff * dt / batt.capacity_c
+        # friction brakes and trace
+        t_fric = load.out_torque_nm - r.t_pt  # <= 0 when braking
+        fric_w = -t_fric * r.w_out if t_fric < 0.0 else 0.0
+        if fric_w > 1.0:
+            events.append("friction_brake")
+        shortfall = demand.out_torque_req_nm - load.out_torque_nm
+        miss = shortfall > TRACE_MISS_TOLERANCE_NM
+        if not miss:
+            shortfall = 0.0
+        else:
+            self._misses += 1
+        # overspeed
+        opv = self._veh.out_per_v
+        (a1, b1), (a2, b2) = self._kin[mode]
+        w_max = comps.motor.max_speed_radps
+        w_out1 = v1 * opv
+        w1_end = a1 * w_e1 + b1 * w_out1
+        w2_end = a2 * w_e1 + b2 * w_out1
+        if abs(r.w1) > w_max or abs(w1_end) > w_max:
+            events.append("mg1_overspeed")
+        if abs(r.w2) > w_max or abs(w2_end) > w_max:
+            events.append("mg2_overspeed")
+        eta1 = _map_eff(r.t1 * r.w1, r.l1)
+        eta2 = _map_eff(r.t2 * r.w2, r.l2)
+
+        # audit accumulators
+        acc["fuel_g"] += fuel_g
+        acc["engine_j"] += p_eng * dt
+        acc["mg1_loss_j"] += r.l1 * dt
+        acc["mg2_loss_j"] += r.l2 * dt
+        acc["inverter_loss_j"] += (r.inv1 + r.inv2) * dt
+        acc["batt_terminal_j"] += p_batt * dt
+        acc["batt_res_j"] += r_int * i_batt * i_batt * dt
+        if i_batt < 0.0:
+            acc["batt_coul_j"] += voc * (i_eff - i_batt) * dt
+        else:
+            acc["batt_dis_gross_j"] += voc * i_batt * dt
+        acc["friction_j"] += fric_w * dt
+        ds = load.v_mean_mps * dt
+        acc["aero_j"] += load.aero_n * ds
+        acc["rolling_j"] += load.rolling_n * ds
+        acc["grade_j"] += load.grade_n * ds
+        acc["shift_j"] += shift_j
+        acc["distance_m"] += ds
+
+        rec = StepRecord(
+            step=k,
+            time_s=self._time[k],
+            speed_ref_mps=0.5 * (self._v_ref[k] + self._v_ref[k + 1]),
+            speed_mps=load.v_mean_mps,
+            accel_mps2=load.accel_mps2,
+            out_torque_req_nm=demand.out_torque_req_nm,
+            out_torque_nm=r.t_pt,
+            out_speed_radps=r.w_out,
+            engine_on=r.running,
+            mode=mode,
+            engine_speed_rpm=w_e * RADPS_TO_RPM,
+            engine_torque_nm=te,
+            engine_power_w=p_eng,
+            fuel_rate_gps=fuel_rate,
+            fuel_g=fuel_g,
+            engine_bsfc_g_per_kwh=bsfc,
+            engine_efficiency=eta_e,
+            mg1_speed_rpm=r.w1 * RADPS_TO_RPM,
+            mg1_torque_nm=r.t1,
+            mg1_elec_w=r.p1,
+            mg1_efficiency=eta1,
+            mg2_speed_rpm=r.w2 * RADPS_TO_RPM,
+            mg2_torque_nm=r.t2,
+            mg2_elec_w=r.p2,
+            mg2_efficiency=eta2,
+            batt_power_w=p_batt,
+            batt_current_a=i_batt,
+            batt_voltage_v=v_batt,
+            soc=soc1,
+            friction_brake_w=fric_w,
+            trace_miss=miss,
+            shortfall_nm=shortfall,
+            events=";".join(events),
+        )
+        self._records.append(rec)
+        # advance the state
+        self._k = k + 1
+        self._v = v1
+        self._soc = soc1
+        self._w_e = w_e1
+        self._mode = mode
+        self._running = r.running
+        self._last_v_batt = v_batt
+        self._last_i_batt = i_batt
+        self._last_te = te
+        self._last_fric_wheel_nm = -t_fric * self._veh.kf if t_fric < 0.0 else 0.0
+        self._last_miss = miss
+        self._demand = None
+        return rec
+
+
+def _map_eff(p_mech: float, loss: float) -> float:
+    """Machine efficiency implied by a mechanical power and its loss (NaN with no power)."""
+    if p_mech == 0.0:
+        return math.nan
+    a = abs(p_mech)
+    return a / (a + loss)
+
+
+def _checked(c: Command) -> Command:
+    if c.mode not in (1, 2):
+        raise CommandError(f"command mode {c.mode!r}: must be 1 or 2")
+    for name in ("engine_speed_rpm", "engine_torque_nm"):
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise CommandError(f"command {name} {v!r}: must be a finite number")
+    return c
