@@ -1,0 +1,260 @@
+"""Component maps: scaling, lookups (clamping at edges), motor losses, battery root and limits."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from plant.components import Components, load_battery, load_engine, load_motor
+from plant.config import BatteryParams, EngineParams, MotorParams
+from plant.errors import ComponentFileError
+
+RPM = math.pi / 30.0
+
+
+# ------------------------------------------------------------------ engine
+
+
+def test_engine_scaled_to_157_kw(components: Components) -> None:
+    e = components.engine
+    assert e.peak_power_w == pytest.approx(157e3, rel=2e-3)
+    assert e.torque_axis_nm[0] == 0.0
+    assert e.torque_axis_nm[1] == pytest.approx(15.6 * 157 / 95)
+    assert e.max_torque_curve_nm.max() == pytest.approx(165.36 * 157 / 95)
+    assert e.fuel_rate_gps_grid.shape == (e.speed_axis_rpm.size, e.torque_axis_nm.size)
+
+
+def test_engine_fuel_rate_is_bsfc_times_power_at_nodes(components: Components) -> None:
+    e = components.engine
+    # Saturn map: 244.8 g/kWh at 2500 rpm, 124.8 N m (published torque row)
+    t = 124.8 * 157 / 95
+    p_kw = t * 2500 * RPM / 1000
+    assert e.fuel_rate_gps(2500.0, t) == pytest.approx(244.8 * p_kw / 3600)
+    assert e.bsfc_g_per_kwh(2500.0, t) == pytest.approx(244.8)
+    assert e.brake_efficiency(2500.0, t) == pytest.approx(3600 / (244.8 * 42.6), rel=1e-9)
+
+
+def test_engine_best_bsfc_is_plausible(components: Components) -> None:
+    e = components.engine
+    s, t = np.meshgrid(e.speed_axis_rpm, e.torque_axis_nm[1:], indexing="ij")
+    assert np.nanmin(e.bsfc_g_per_kwh(s, t)) >= 225.0  # SPEC 7: port-injected SI floor
+
+
+def test_engine_zero_torque_row_is_willans_idle(components: Components) -> None:
+    e = components.engine
+    f = e.fuel_rate_gps_grid
+    t = e.torque_axis_nm
+    expect = f[:, 1] - (f[:, 2] - f[:, 1]) * t[1] / (t[2] - t[1])
+    np.testing.assert_allclose(f[:, 0], np.maximum(expect, 0.0))
+    assert np.all(f[:, 0] > 0)  # an idling engine burns fuel
+    assert np.all(np.diff(f, axis=1) >= 0)  # more torque, never less fuel
+
+
+def test_engine_lookups_clamp_at_and_beyond_edges(components: Components) -> None:
+    e = components.engine
+    top = e.torque_axis_nm[-1]
+    assert e.fuel_rate_gps(6000.0, top) == pytest.approx(e.fuel_rate_gps_grid[-1, -1])
+    assert e.fuel_rate_gps(9000.0, 1e4) == pytest.approx(e.fuel_rate_gps_grid[-1, -1])
+    assert e.fuel_rate_gps(100.0, -5.0) == pytest.approx(e.fuel_rate_gps_grid[0, 0])
+    assert e.max_torque_nm(8000.0) == pytest.approx(e.max_torque_curve_nm[-1])
+    assert e.max_torque_nm(0.0) == pytest.approx(e.max_torque_curve_nm[0])
+    assert e.fuel_lookup.at(9000 * RPM, 1e4) == pytest.approx(e.fuel_rate_gps_grid[-1, -1])
+
+
+def test_engine_vectorised_matches_scalar(components: Components) -> None:
+    e = components.engine
+    s = np.linspace(500, 6500, 37)
+    t = np.linspace(-10, 300, 37)
+    vec = e.fuel_rate_gps(s, t)
+    sca = [e.fuel_lookup.at(a * RPM, max(b, 0.0)) for a, b in zip(s, t, strict=True)]
+    np.testing.assert_allclose(vec, sca, rtol=1e-12)
+
+
+# ------------------------------------------------------------------ motor
+
+
+def test_motor_scaled_to_60_kw_and_10000_rpm(components: Components) -> None:
+    m = components.motor
+    assert m.peak_power_w == pytest.approx(60e3, rel=1e-6)
+    assert m.speed_axis_rpm[-1] == pytest.approx(10000.0)
+    assert m.torque_scale == pytest.approx(60e3 / (3750 * 148 * RPM * 2.5), rel=1e-6)
+    assert m.max_torque_nm(0.0) == pytest.approx(340 * m.torque_scale)
+    assert m.max_torque_nm(10001.0) == 0.0 and m.max_torque_at(10001 * RPM) == 0.0
+
+
+def test_motoring_power_is_eq18_with_inverter(components: Components) -> None:
+    m = components.motor
+    # an interior grid node: 2500 rpm (1000 file rpm), torque row 100 (file N m)
+    s, t = 1000 * 2.5, 100 * m.torque_scale
+    eta = 0.871
+    p_mech = s * RPM * t
+    assert m.efficiency(s, t) == pytest.approx(eta)
+    assert m.elec_power_w(s, t) == pytest.approx(p_mech / eta / 0.95)
+    p_dc, loss, inv = m.power_at(s * RPM, t)
+    assert p_dc == pytest.approx(p_mech / eta / 0.95)
+    assert loss == pytest.approx(p_mech * (1 / eta - 1))
+    assert inv == pytest.approx(p_dc - p_mech - loss)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0, 10500), st.floats(0, 200))
+def test_generating_has_same_loss_as_motoring(speed: float, torque: float) -> None:
+    m = _MOTOR
+    lm = m.machine_loss_w(speed, torque)
+    for s, t in ((speed, -torque), (-speed, torque), (-speed, -torque)):
+        assert m.machine_loss_w(s, t) == pytest.approx(lm)
+    # electrical power: mechanical + the same loss, then the inverter
+    p_ac = -speed * RPM * torque + lm
+    expect = p_ac / 0.95 if p_ac > 0 else p_ac * 0.95
+    assert m.elec_power_w(speed, -torque) == pytest.approx(expect, abs=1e-9)
+    assert m.power_at(speed * RPM, -torque)[0] == pytest.approx(expect, abs=1e-9)
+
+
+def test_motor_loss_grid_follows_advisor(components: Components) -> None:
+    m = components.motor
+    loss = m.loss_grid_w
+    np.testing.assert_allclose(loss[1:, 0], loss[1:, 1])  # zero torque = lowest positive torque
+    np.testing.assert_allclose(loss[0, 1:], loss[1, 1:])  # zero speed = lowest positive speed
+    assert loss[0, 0] == 0.0
+    np.testing.assert_allclose(loss[-1, :], loss[-2, :])  # 4000 rpm file row: no torque there
+    assert m.machine_loss_w(0.0, 0.0) == 0.0  # at rest and unloaded: nothing drawn
+    assert m.machine_loss_w(1e-6, 1e-6) < 1e-3  # ... and losses fade continuously towards rest
+    assert m.machine_loss_w(0.0, 50.0) > 0.0  # stalled with torque: copper loss
+    assert m.machine_loss_w(5000.0, 0.0) > 0.0  # spinning unloaded: no-load loss
+
+
+def test_motor_lookups_clamp_beyond_edges(components: Components) -> None:
+    m = components.motor
+    top_t = m.torque_axis_nm[-1]
+    assert m.machine_loss_w(10000.0, top_t) == pytest.approx(m.loss_grid_w[-1, -1])
+    assert m.machine_loss_w(20000.0, 5 * top_t) == pytest.approx(m.loss_grid_w[-1, -1])
+    assert m.max_torque_nm(-3000.0) == pytest.approx(m.max_torque_nm(3000.0))
+
+
+# ------------------------------------------------------------------ battery
+
+
+def test_pack_scaling(components: Components) -> None:
+    b = components.battery
+    assert b.nominal_voltage_v == pytest.approx(40 * 7.6909)
+    assert b.capacity_ah == 12.0
+    assert b.r_dis_ohm[5] == pytest.approx(40 * 0.0268 / 2)
+    assert b.r_chg_ohm[5] == pytest.approx(40 * 0.0196 / 2)
+    assert 3.4e3 < b.energy_capacity_wh < 3.9e3  # about 3.7 kWh (SPEC 3)
+
+
+def test_current_root_goes_to_zero_with_power(components: Components) -> None:
+    b = components.battery
+    voc = b.nominal_voltage_v
+    for p in (1e-9, 1e-3, 1.0, -1e-9, -1.0):
+        i = float(b.current_a(p, 0.5))
+        assert i == pytest.approx(p / voc, rel=1e-5)
+        assert math.copysign(1, i) == math.copysign(1, p)
+    assert float(b.current_a(0.0, 0.5)) == 0.0
+    assert b.current_at(0.0, 0.5)[0] == 0.0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-60e3, 44e3), st.floats(0.0, 1.0))
+def test_current_satisfies_eq19_and_is_the_small_root(p: float, soc: float) -> None:
+    b = _BATT
+    i, voc, r = b.current_at(p, soc)
+    p_lim = voc * voc / (4 * r)
+    if p <= p_lim:
+        assert voc * i - r * i * i == pytest.approx(p, abs=1e-6 * max(1.0, abs(p)))
+        assert abs(i) <= voc / (2 * r) + 1e-9  # the root on the physical branch
+    # vectorised path: same root (loose only near the sqrt singularity at maximum power)
+    assert float(b.current_a(p, soc)) == pytest.approx(i, rel=1e-6, abs=1e-9)
+
+
+def test_stable_form_beats_naive_at_tiny_power(components: Components) -> None:
+    b = components.battery
+    voc, r, p = b.nominal_voltage_v, float(b.r_dis_ohm[5]), 1e-7
+    naive = (voc - math.sqrt(voc * voc - 4 * r * p)) / (2 * r)
+    stable = float(b.current_a(p, 0.5))
+    assert stable == pytest.approx(p / voc, rel=1e-9)
+    assert abs(naive - p / voc) > abs(stable - p / voc)
+
+
+def test_power_limits(components: Components) -> None:
+    b = components.battery
+    voc, r = b.voc_lookup.at(0.5), b.r_dis_lookup.at(0.5)
+    assert float(b.discharge_power_limit_w(0.5)) == pytest.approx(min(60e3, voc * voc / (4 * r)))
+    assert float(b.discharge_power_limit_w(0.5)) < 60e3  # Voc^2/4R binds for this pack
+    assert b.power_limits_at(0.5) == (pytest.approx(-60e3), pytest.approx(voc * voc / (4 * r)))
+    assert b.power_limits_at(0.0)[1] == 0.0 and b.power_limits_at(1.0)[0] == 0.0
+    # beyond the limit the current stays at the maximum-power current
+    assert float(b.current_a(1e9, 0.5)) == pytest.approx(voc / (2 * r))
+
+
+def test_battery_lookups_clamp(components: Components) -> None:
+    b = components.battery
+    assert float(b.open_circuit_voltage_v(-0.2)) == pytest.approx(b.voc_v[0])
+    assert float(b.open_circuit_voltage_v(1.3)) == pytest.approx(b.voc_v[-1])
+    assert b.voc_lookup.at(1.0) == pytest.approx(b.voc_v[-1])
+
+
+def test_chemical_energy_is_integral_of_voc(components: Components) -> None:
+    b = components.battery
+    s = np.linspace(0.4, 0.6, 2001)
+    num = np.trapezoid(b.open_circuit_voltage_v(s), s) * b.capacity_c
+    assert float(b.chemical_energy_j(0.6) - b.chemical_energy_j(0.4)) == pytest.approx(
+        num, rel=1e-6
+    )
+
+
+def test_battery_efficiency_eq24(components: Components) -> None:
+    b = components.battery
+    assert float(b.efficiency(20e3, 0.5)) < 1.0
+    assert float(b.efficiency(-20e3, 0.5)) < 1.0
+    assert float(b.efficiency(0.0, 0.5)) == 1.0
+
+
+# ------------------------------------------------------------------ bad files
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def test_bad_component_files(tmp_path: Path, data_path: Callable[[str], Path]) -> None:
+    f = _write(tmp_path, "e.csv", "speed_rpm,torque_nm\n1000,10\n")
+    with pytest.raises(
+        ComponentFileError, match=r"e\.csv, line 1: missing column 'bsfc_g_per_kwh'"
+    ):
+        load_engine(EngineParams(fuel_map_file=f))
+    rows = data_path("components/engine_si95_bsfc.csv").read_text().splitlines()
+    f = _write(tmp_path, "holes.csv", "\n".join(rows[:-1]) + "\n")
+    with pytest.raises(ComponentFileError, match="not a full grid"):
+        load_engine(EngineParams(fuel_map_file=f))
+    f = _write(tmp_path, "dup.csv", "\n".join(rows + rows[-1:]) + "\n")
+    with pytest.raises(ComponentFileError, match=rf"line {len(rows) + 1}: duplicate point"):
+        load_engine(EngineParams(fuel_map_file=f))
+    f = _write(
+        tmp_path, "m.csv", "speed_rpm,torque_nm,efficiency\n0,0,0.5\n0,1,1.2\n1,0,0.5\n1,1,0.5\n"
+    )
+    with pytest.raises(ComponentFileError, match="line 3: efficiency is 1.2"):
+        load_motor(MotorParams(efficiency_file=f))
+    f = _write(tmp_path, "t.csv", "speed_rpm,max_torque_nm\n0,10\n0,10\n")
+    with pytest.raises(
+        ComponentFileError, match="line 3: speed_rpm 0 after 0, must strictly increase"
+    ):
+        load_motor(MotorParams(max_torque_file=f))
+    f = _write(
+        tmp_path, "b.csv", "soc,voc_v,r_discharge_ohm,r_charge_ohm\n0,7,0.02,0.02\n1,8,-0.1,0.02\n"
+    )
+    with pytest.raises(ComponentFileError, match="line 3: r_discharge_ohm is -0.1"):
+        load_battery(BatteryParams(module_file=f))
+    with pytest.raises(ComponentFileError, match="file not found"):
+        load_battery(BatteryParams(module_file=tmp_path / "none.csv"))
+
+
+_MOTOR, _BATT = load_motor(MotorParams()), load_battery(BatteryParams())
