@@ -178,8 +178,11 @@ class EnergyAudit:
     (``-battery_chemical_change_j``). Sinks: engine, machine, inverter and battery
     losses, friction brakes, road load (aero, rolling, grade), the change of
     vehicle kinetic energy (equivalent mass, eq 17) and of the rotating shafts, and
-    the energy of non-synchronous shifts. ``closure_error`` is the residual over
-    ``reference_j`` (fuel energy + gross battery discharge).
+    the energy of non-synchronous shifts. ``battery_limit_energy_j`` is nonzero only
+    after steps that ran past the limits with the pack empty (energy it could not have
+    given, > 0) or full (energy it could not take, < 0); SOC is held at 0 or 1 then.
+    ``closure_error`` is the residual over ``reference_j`` (fuel energy + gross
+    battery discharge).
     """
 
     steps: int
@@ -196,6 +199,7 @@ class EnergyAudit:
     battery_coulombic_loss_j: float
     battery_chemical_change_j: float
     battery_discharge_gross_j: float
+    battery_limit_energy_j: float
     friction_brake_j: float
     aero_j: float
     rolling_j: float
@@ -306,7 +310,7 @@ class Plant:
         self._acc = dict.fromkeys(
             ("fuel_g", "engine_j", "mg1_loss_j", "mg2_loss_j", "inverter_loss_j", "batt_terminal_j",
              "batt_res_j", "batt_coul_j", "batt_dis_gross_j", "friction_j", "aero_j", "rolling_j",
-             "grade_j", "shift_j", "distance_m"),
+             "grade_j", "shift_j", "distance_m", "batt_limit_j"),
             0.0,
         )  # fmt: skip
         self._misses = 0
@@ -433,7 +437,7 @@ class Plant:
             a["mg1_loss_j"] + a["mg2_loss_j"] + a["inverter_loss_j"] + a["batt_res_j"]
             + a["batt_coul_j"] + a["friction_j"] + road + ke_veh + ke_rot + a["shift_j"]
         )  # fmt: skip
-        residual = a["engine_j"] - chem - sinks
+        residual = a["engine_j"] - chem + a["batt_limit_j"] - sinks
         reference = fuel_j + a["batt_dis_gross_j"]
         if reference <= 0.0:
             reference = abs(road) + abs(ke_veh) + a["friction_j"]
@@ -452,6 +456,7 @@ class Plant:
             battery_coulombic_loss_j=a["batt_coul_j"],
             battery_chemical_change_j=chem,
             battery_discharge_gross_j=a["batt_dis_gross_j"],
+            battery_limit_energy_j=a["batt_limit_j"],
             friction_brake_j=a["friction_j"],
             aero_j=a["aero_j"],
             rolling_j=a["rolling_j"],
@@ -503,6 +508,24 @@ class Plant:
         self._demand = (k, d, v_target)
         return self._demand
 
+    def _power_window(self) -> tuple[float, float]:
+        """Battery power window of the coming step: the pack limits, narrowed near empty or
+        full so that one step cannot carry SOC past 0 or 1."""
+        batt = self.components.battery
+        soc = self._soc
+        p_lo, p_hi = batt.power_limits_at(soc)
+        if soc < 0.02 or soc > 0.98:
+            voc = batt.voc_lookup.at(soc)
+            if soc < 0.02:
+                i_max = max(soc, 0.0) * batt.capacity_c / self._dt
+                p_hi = min(p_hi, max(voc * i_max - batt.r_dis_lookup.at(soc) * i_max * i_max, 0.0))
+            if soc > 0.98:
+                i_min = (
+                    max(1.0 - soc, 0.0) * batt.capacity_c / (self._dt * batt.coulombic_efficiency)
+                )
+                p_lo = max(p_lo, -(voc * i_min + batt.r_chg_lookup.at(soc) * i_min * i_min))
+        return p_lo, p_hi
+
     def _setup(
         self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
         engine_on: bool, te_cmd: float,
@@ -530,7 +553,7 @@ class Plant:
             te_cap = min(max(te_cmd, 0.0), self.components.engine.max_torque_lookup.at(w_e))
         else:
             te_cap = 0.0
-        p_lo, p_hi = self.components.battery.power_limits_at(self._soc)
+        p_lo, p_hi = self._power_window()
         r = _Pass()
         r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
         r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
@@ -733,6 +756,13 @@ class Plant:
             events.append("batt_charge_limit")
         i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
         soc1 = self._soc - i_eff * dt / batt.capacity_c
+        if soc1 < 0.0 or soc1 > 1.0:
+            # only reachable in a step that ran past the limits (mg_limit_exceeded): SOC stays
+            # physical and the charge that was not there is booked in the audit
+            edge = 0.0 if soc1 < 0.0 else 1.0
+            acc["batt_limit_j"] += voc * (edge - soc1) * batt.capacity_c
+            events.append("batt_empty" if edge == 0.0 else "batt_full")
+            soc1 = edge
         # friction brakes and trace
         t_fric = load.out_torque_nm - r.t_pt  # <= 0 when braking
         fric_w = -t_fric * r.w_out if t_fric < 0.0 else 0.0

@@ -264,6 +264,20 @@ def test_mode_shift_sync_and_off_sync() -> None:
     _closes(p)
 
 
+@pytest.mark.parametrize(
+    ("soc0", "cmd"),
+    [
+        (0.0004, Plant.safe_command()),  # electric driving from a nearly empty pack
+        (0.9996, Command(True, 1, 2500.0, 150.0)),  # charging a nearly full one at standstill
+    ],
+)
+def test_soc_never_leaves_0_1(soc0: float, cmd: Command) -> None:
+    p = _plant(PlantConfig.default().with_soc_init(soc0), load_cycle("udds").truncated(40.0))
+    recs = _hold(p, cmd)
+    assert all(0.0 <= r.soc <= 1.0 for r in recs)
+    _closes(p)
+
+
 def test_coulombic_efficiency_is_booked_and_closes() -> None:
     base = PlantConfig.default()
     lossy = replace(base, battery=BatteryParams(coulombic_efficiency=0.905))
