@@ -59,7 +59,8 @@ def main() -> None:
     p.add_argument("--n", type=int, default=5000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--calibration", type=Path, default=None)
-    p.add_argument("--no-gc", action="store_true", help="disable the garbage collector while timing")
+    p.add_argument("--no-gc", action="store_true",
+                   help="disable the garbage collector while timing")
     a = p.parse_args()
     cal = Calibration.load(a.calibration) if a.calibration else Calibration.load_default()
     cases = random_cases(cal, a.n, a.seed)

@@ -13,13 +13,13 @@ from hil_runner.calibrate import FloatModels, design_axis, even_step, report_fro
 STATED_PLANT = {
     "engine_fuel_rate": 0.001,     # g/s
     "engine_max_torque": 0.01,     # Nm
-    "mg_elec_power": 5000.0,       # W (worst in the 9375-10000 rpm cell, see docs)
+    "mg_elec_power": 250.0,        # W (at the inverter kink near zero torque, see docs)
     "mg_max_torque": 0.01,         # Nm
     "batt_voc": 0.01,              # V
     "batt_r_dis": 2e-5,            # ohm
     "batt_r_chg": 2e-5,            # ohm
 }
-STATED_PLANT_MEAN = {"mg_elec_power": 100.0}
+STATED_PLANT_MEAN = {"mg_elec_power": 10.0}
 
 
 def test_synthetic_models_quantize_within_half_a_count_at_breakpoints(
