@@ -18,6 +18,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from controller.calibration import CalibrationError
+from dbc.errors import DbcError
+from plant.errors import PlantError
+
 from .errors import RunnerError
 
 EPILOG = """\
@@ -160,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             return report_main(args.run_dir)
         if args.command == "busload":
             return _busload()
-    except RunnerError as exc:
+    except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
         print(f"hil-run: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
