@@ -20,7 +20,9 @@ from plant.config import (
     TransmissionParams,
     VehicleParams,
 )
+from plant.cycles import load_cycle
 from plant.errors import ConfigError
+from plant.model import Command, Plant
 
 
 def test_defaults_are_table1_and_spec() -> None:
@@ -176,6 +178,14 @@ def test_user_component_file_override(tmp_path: Path, data_path: Callable[[str],
     worse = load_engine(cfg.engine)
     assert worse.sources["fuel_map"] == str(user.resolve())
     np.testing.assert_allclose(worse.fuel_rate_gps_grid, base.fuel_rate_gps_grid * 1.1, rtol=1e-12)
+    # and the plant burns 10 % more on the same operating points
+    fuel = []
+    for c in (PlantConfig.default(), cfg):
+        p = Plant(c, load_cycle("udds").truncated(40.0))
+        while not p.done:
+            p.step(Command(True, 1, 1500.0, 60.0))
+        fuel.append(p.audit().fuel_g)
+    assert fuel[1] == pytest.approx(1.1 * fuel[0], rel=1e-9)
 
 
 def test_paths_accept_strings() -> None:
