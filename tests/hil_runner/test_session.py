@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -80,3 +81,26 @@ def test_killed_controller_stops_the_run_within_a_few_deadlines(
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["complete"] is False and run["steps_run"] == 100
     assert (tmp_path / "timeseries.csv").read_text().count("\n") == 101
+
+
+needs_vcan0 = pytest.mark.skipif(
+    os.environ.get("TEST_SOCKETCAN") != "1", reason="needs a real vcan0: set TEST_SOCKETCAN=1"
+)
+
+
+@pytest.mark.socketcan
+@needs_vcan0
+@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+def test_vcan0_and_offline_give_identical_runs(
+    strategy: str, tmp_path: Path, plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
+) -> None:
+    # Controller and plant as separate processes on vcan0; a generous deadline because this
+    # may run inside a software-emulated VM, where timing means nothing.
+    spec = RunSpec(cycle="ftp75", strategy=strategy, duration_s=30.0, deadline_ms=500.0)
+    off = _run(spec, "offline", plant_config, cal_file, tmp_path / "off")
+    bus = _run(spec, "vcan0", plant_config, cal_file, tmp_path / "bus")
+    assert off.complete and bus.complete, (off.error, bus.error)
+    assert bus.summary["bus"] == "socketcan:vcan0"
+    assert off.timeseries[COMMAND_COLS].equals(bus.timeseries[COMMAND_COLS])
+    assert off.timeseries[RESULT_COLS].equals(bus.timeseries[RESULT_COLS])
+    assert off.summary["fuel_kg"] == bus.summary["fuel_kg"]
