@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
             if msg is None:
                 if args.idle_exit_s and now - last_rx > args.idle_exit_s:
                     print(
-                        f"controller: no frame for {args.idle_exit_s:.1f} s on {spec.label}, exiting",
+                        f"controller: no frame for {args.idle_exit_s:.1f} s on {spec.label}, "
+                        "exiting",
                         file=sys.stderr,
                     )
                     code = 3

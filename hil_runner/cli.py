@@ -1,6 +1,6 @@
 """``hil-run``: the bench's one command line.
 
-hil-run paper                      # the paper's RB-vs-ECMS comparison over the bus (auto: vcan0 or loopback)
+hil-run paper                      # RB vs ECMS over the bus (auto: vcan0 or loopback)
 hil-run paper --bus offline        # the same, in one process (still through the DBC codec)
 hil-run cycle ftp75 --strategy ecms --bus vcan0 --out runs/ftp75-ecms
 hil-run cycle my_cycle.csv --strategy rb --realtime

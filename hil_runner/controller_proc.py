@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -114,13 +115,15 @@ class ControllerProcess:
                 continue
             if int(dec.signals["HelloDbcHash"]) != dbc_hash:
                 raise ControllerStartError(
-                    f"controller runs DBC {int(dec.signals['HelloDbcHash']):08x}, bench {dbc_hash:08x}: "
+                    f"controller runs DBC {int(dec.signals['HelloDbcHash']):08x}, "
+                    f"bench {dbc_hash:08x}: "
                     "refusing to run with mismatched DBCs"
                 )
             if int(dec.signals["HelloCalibrationHash"]) != calibration_hash & 0xFFFF:
                 raise ControllerStartError(
                     "controller loaded a different calibration than the runner built "
-                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != {calibration_hash & 0xFFFF:04x})"
+                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != "
+                    f"{calibration_hash & 0xFFFF:04x})"
                 )
             # Let the START repeats that crossed the hello drain away before stepping.
             while bus.recv(timeout=0.05) is not None:
@@ -137,7 +140,7 @@ class ControllerProcess:
 
     def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
         if bus is not None and self.proc.poll() is None:
-            try:
+            with contextlib.suppress(can.CanError):
                 bus.send(
                     codec.encode(
                         "BENCH_CONTROL",
@@ -148,8 +151,6 @@ class ControllerProcess:
                         },
                     )
                 )
-            except can.CanError:
-                pass
         self.close()
 
     def close(self, grace_s: float = 5.0) -> None:

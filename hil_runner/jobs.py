@@ -1,4 +1,4 @@
-"""``hil-run paper`` and ``hil-run cycle``: runs, their folder, the summary and the printed tables."""
+"""``hil-run paper`` and ``hil-run cycle``: runs, their folder, summary and printed tables."""
 
 from __future__ import annotations
 
@@ -86,7 +86,8 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
                 bar.total = n
                 bar.n = k
                 bar.set_description_str(
-                    f"{spec.cycle} {spec.strategy}: step {k}/{n}, sim {k * spec.control_period_s:.0f} s, "
+                    f"{spec.cycle} {spec.strategy}: step {k}/{n}, "
+                    f"sim {k * spec.control_period_s:.0f} s, "
                     f"wall {wall_s:.1f} s",
                     refresh=True,
                 )
@@ -130,10 +131,13 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
                 else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
             )
             print(
-                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG (balanced {s['mpg_balanced']:.1f}), "
-                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, NEC {s['nec_share'] * 100:+.2f} % of fuel, "
+                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
+                f"(balanced {s['mpg_balanced']:.1f}), "
+                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
+                f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
                 f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
-                f"deadline misses {t['misses']} of {t['steps']} ({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
+                f"deadline misses {t['misses']} of {t['steps']} "
+                f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
             )
         print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
     return 0

@@ -162,7 +162,8 @@ def timing_figures(
 
     exec_ms = np.asarray(exec_us, dtype=float) / 1000.0
     out: dict[str, Any] = {
-        "what": "exec = controller execution per step (its diag frame); rtt = plant state sent -> command received",
+        "what": "exec = controller execution per step (its diag frame); "
+        "rtt = plant state sent -> command received",
         "bus": bus,
         "deadline_ms": deadline_ms,
         "steps": int(exec_ms.size),

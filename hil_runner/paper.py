@@ -1,4 +1,4 @@
-"""The paper's published figures (Hwang, Energies, Tables 3-6 and section 4) and the side-by-side table."""
+"""The paper's published figures (Hwang, Energies, Tables 3-6, section 4) and our side by side."""
 
 from __future__ import annotations
 
@@ -140,7 +140,8 @@ def tables_text(summary: dict[str, Any]) -> str:
             ours = (
                 "n/a"
                 if not r
-                else f"{_f(r.get('mg1_efficiency'), '{:.2f}')} / {_f(r.get('mg2_efficiency'), '{:.2f}')}"
+                else f"{_f(r.get('mg1_efficiency'), '{:.2f}')} / "
+                f"{_f(r.get('mg2_efficiency'), '{:.2f}')}"
             )
             low = "n/a" if not r else f"{r['engine_low_eff_share'] * 100:.0f} %"
             lines.append(
@@ -155,7 +156,8 @@ def tables_text(summary: dict[str, Any]) -> str:
     lines.append("|---|---|---|---|---|---|---|")
     for r in summary["runs"]:
         lines.append(
-            f"| {r['strategy']} | {r['cycle']} | {_f(r.get('soc_start'), '{:.3f}')} | {_f(r.get('soc_end'), '{:.3f}')} | "
+            f"| {r['strategy']} | {r['cycle']} | {_f(r.get('soc_start'), '{:.3f}')} | "
+            f"{_f(r.get('soc_end'), '{:.3f}')} | "
             f"{_f(None if r.get('nec_share') is None else r['nec_share'] * 100, '{:+.2f} %')} | "
             f"{'yes' if r.get('charge_balanced') else 'NO'} | {r.get('trace_misses')} |"
         )

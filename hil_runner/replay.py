@@ -77,7 +77,8 @@ def replay_main(args: argparse.Namespace) -> int:
     calibration = Calibration.load(cal_path) if cal_path.exists() else Calibration.load_default()
     res = replay_log(args.log, args.strategy, calibration)
     print(
-        f"replay {args.log}: {res.commands_logged} commands logged, {res.commands_replayed} replayed, "
+        f"replay {args.log}: {res.commands_logged} commands logged, "
+        f"{res.commands_replayed} replayed, "
         f"{res.mismatches} differ"
         + (f"; first: {res.first_mismatch}" if res.first_mismatch else "")
     )

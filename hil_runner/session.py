@@ -79,7 +79,7 @@ def run_cycle(
     out_dir: Path | None,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> RunResult:
-    """Drive one cycle; always leaves the results so far in ``out_dir`` (marked incomplete on error)."""
+    """Drive one cycle; always leave the results so far in ``out_dir`` (incomplete on error)."""
     cycle = load_cycle(spec.cycle, dt_s=spec.control_period_s)
     if spec.duration_s is not None:
         cycle = cycle.truncated(spec.duration_s)

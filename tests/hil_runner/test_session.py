@@ -1,4 +1,4 @@
-"""Runs end to end: offline and over the loopback bus give identical numbers; failures keep results."""
+"""Runs end to end: offline and loopback give identical numbers; failures keep results."""
 
 from __future__ import annotations
 
