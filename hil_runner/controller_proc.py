@@ -36,6 +36,7 @@ class ControllerProcess:
         python: str = sys.executable,
     ) -> None:
         self.log_path = log_path
+        self.last_peak_rss_mb: float | None = None
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")  # noqa: SIM115 - closed in close()
         cmd = [
@@ -138,7 +139,19 @@ class ControllerProcess:
         self.proc.kill()
         self.proc.wait()
 
+    def peak_rss_mb(self) -> float | None:
+        """The controller's peak resident memory so far (Linux VmHWM), None if unknown."""
+        try:
+            status = Path(f"/proc/{self.proc.pid}/status").read_text()
+        except OSError:
+            return None
+        for line in status.splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+        return None
+
     def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
+        self.last_peak_rss_mb = self.peak_rss_mb()
         if bus is not None and self.proc.poll() is None:
             with contextlib.suppress(can.CanError):
                 bus.send(

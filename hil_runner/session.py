@@ -199,6 +199,8 @@ def run_cycle(
     )
     ts["deadline_miss"] = deadline_miss
     summary = build_run_summary(spec, bus_label, ts, plant, cfg, calibration, wall_s, error)
+    if proc is not None:
+        summary["controller_peak_rss_mb"] = proc.last_peak_rss_mb
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         write_csv_atomic(out_dir / "timeseries.csv", ts)
