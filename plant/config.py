@@ -199,7 +199,7 @@ class MotorParams:
     peak_power_w: float = 60e3
     max_speed_rpm: float = 10000.0
     #: eta_con of eq (20), applied on top of the map (see docs/model.md on double counting)
-    inverter_efficiency: float = 0.95
+    inverter_efficiency: float = 1.0   # PM58 map is motor + controller: 0.95 would double-count (docs/model.md)
 
     def __post_init__(self) -> None:
         _paths(self)

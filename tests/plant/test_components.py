@@ -95,9 +95,11 @@ def test_motoring_power_is_eq18_with_inverter(components: Components) -> None:
     eta = 0.871
     p_mech = s * RPM * t
     assert m.efficiency(s, t) == pytest.approx(eta)
-    assert m.elec_power_w(s, t) == pytest.approx(p_mech / eta / 0.95)
+    e = m.inverter_efficiency  # default 1.0: the PM58 map includes its controller
+    assert e == pytest.approx(1.0)
+    assert m.elec_power_w(s, t) == pytest.approx(p_mech / eta / e)
     p_dc, loss, inv = m.power_at(s * RPM, t)
-    assert p_dc == pytest.approx(p_mech / eta / 0.95)
+    assert p_dc == pytest.approx(p_mech / eta / e)
     assert loss == pytest.approx(p_mech * (1 / eta - 1))
     assert inv == pytest.approx(p_dc - p_mech - loss)
 
@@ -111,7 +113,8 @@ def test_generating_has_same_loss_as_motoring(speed: float, torque: float) -> No
         assert m.machine_loss_w(s, t) == pytest.approx(lm)
     # electrical power: mechanical + the same loss, then the inverter
     p_ac = -speed * RPM * torque + lm
-    expect = p_ac / 0.95 if p_ac > 0 else p_ac * 0.95
+    e = m.inverter_efficiency
+    expect = p_ac / e if p_ac > 0 else p_ac * e
     assert m.elec_power_w(speed, -torque) == pytest.approx(expect, abs=1e-9)
     assert m.power_at(speed * RPM, -torque)[0] == pytest.approx(expect, abs=1e-9)
 

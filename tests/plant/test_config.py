@@ -49,7 +49,7 @@ def test_defaults_are_table1_and_spec() -> None:
         c.motor.peak_power_w,
         c.motor.max_speed_rpm,
         c.motor.inverter_efficiency,
-    ) == (2.5, 60e3, 10000, 0.95)
+    ) == (2.5, 60e3, 10000, 1.0)  # eta_con 1.0: PM58 map is motor + controller (docs/model.md)
     b = c.battery
     assert (b.modules_in_series, b.strings_in_parallel, b.module_capacity_ah) == (40, 2, 6.0)
     assert (b.soc_min, b.soc_max, b.max_discharge_power_w, b.max_charge_power_w) == (
