@@ -14,6 +14,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import time
@@ -21,6 +22,9 @@ from pathlib import Path
 from types import FrameType
 
 from .busspec import BusSpecError, parse_bus_spec
+
+#: Prefix of the exit log line carrying the node's counters as JSON.
+RX_COUNTERS_PREFIX = "controller: counters "
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -160,9 +164,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     s = node.stats
+    # one machine-readable line first (the runner's summary reads it), the human line last
+    print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
     print(
         f"controller: {args.strategy} stopped after {s.steps} steps, {s.overruns} overruns, "
-        f"rx errors {dict(s.rx_errors) or 0}",
+        f"{s.fallback_steps} safe-fallback steps, rx errors {dict(s.rx_errors) or 0}",
         file=sys.stderr,
     )
     return code

@@ -2,19 +2,21 @@
 
 Collects the latest valid plant frames and, when a step's PLANT_DEMAND arrives,
 assembles the strategy's :class:`~controller.strategy.Inputs`. A frame of the
-step that did not arrive (dropped, bad CRC) is replaced by the last valid one
-while that is still fresh; ``stale`` says so.
+step that did not arrive (dropped, bad CRC) is replaced by the last valid one;
+``stale`` names those messages and ``age_steps`` says how many steps old each
+message's data is (0 = this step's frame), so the node can bound the hold.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from dbc.codec import Decoded
 
 from .strategy import Inputs
 
 STATE_MESSAGES = ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG", "PLANT_DEMAND")
+STEP_MODULO = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -24,26 +26,55 @@ class StepState:
     inputs: Inputs
     counter: int
     stale: tuple[str, ...]
+    age_steps: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def max_age_steps(self) -> int:
+        return max(self.age_steps.values(), default=0)
 
 
 class CarState:
     def __init__(self) -> None:
-        self._latest: dict[str, Decoded] = {}
+        self._latest: dict[str, Decoded] = {}  #: data the inputs are built from
+        self._new: dict[str, Decoded] = {}  #: state frames accepted since the last PLANT_DEMAND
+        self._data_step: dict[str, int] = {}  #: step whose frame each message's data is
+        self._last_step: int | None = None  #: unwrapped step of the last demand
+        self.old_demands = 0  #: PLANT_DEMAND frames for a step at or before the last one
 
     def update(self, decoded: Decoded) -> StepState | None:
         """Record a valid plant frame; return the step's state when it is a PLANT_DEMAND."""
-        self._latest[decoded.name] = decoded
         if decoded.name != "PLANT_DEMAND":
+            self._new[decoded.name] = decoded
             return None
-        missing = [n for n in STATE_MESSAGES if n not in self._latest]
+        dem = decoded.signals
+        raw_step = int(dem["Step"])
+        # unwrap the 16-bit step so ages stay right across the wrap
+        if self._last_step is None:
+            step = raw_step
+        else:
+            ahead = (raw_step - self._last_step) % STEP_MODULO
+            if ahead == 0 or ahead > STEP_MODULO // 2:
+                self.old_demands += 1  # a step already answered (duplicate / replay): ignore
+                return None
+            step = self._last_step + ahead
+        self._last_step = step
+        # only this step's frames (same E2E counter) refresh the data; an old frame that
+        # passed the E2E window (e.g. a replay) is never used
+        for n in STATE_MESSAGES[:-1]:
+            fresh = self._new.get(n)
+            if fresh is not None and fresh.counter == decoded.counter:
+                self._latest[n] = fresh
+                self._data_step[n] = step
+        self._new.clear()
+        missing = [n for n in STATE_MESSAGES[:-1] if n not in self._latest]
         if missing:
             return None
-        stale = tuple(n for n in STATE_MESSAGES[:-1] if self._latest[n].counter != decoded.counter)
+        age = {n: step - self._data_step.get(n, step - STEP_MODULO) for n in STATE_MESSAGES[:-1]}
+        stale = tuple(n for n in STATE_MESSAGES[:-1] if age[n] > 0)
         bat = self._latest["PLANT_BATTERY"].signals
         ptr = self._latest["PLANT_POWERTRAIN"].signals
-        dem = decoded.signals
         inputs = Inputs(
-            step=int(dem["Step"]),
+            step=raw_step,
             out_torque_req_nm=float(dem["OutTorqueReq"]),
             out_speed_radps=float(dem["OutSpeed"]),
             veh_speed_mps=float(ptr["VehSpeed"]),
@@ -54,4 +85,4 @@ class CarState:
             mode=int(ptr["ModeActual"]),
             eng_speed_rpm=float(ptr["EngSpeed"]),
         )
-        return StepState(inputs=inputs, counter=decoded.counter, stale=stale)
+        return StepState(inputs=inputs, counter=decoded.counter, stale=stale, age_steps=age)

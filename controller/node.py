@@ -9,10 +9,12 @@ builds the messages.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 
@@ -23,14 +25,28 @@ from .calibration import Calibration
 from .carcontroller import (
     FAULT_COUNTER_ERRORS,
     FAULT_CRC_ERRORS,
+    FAULT_FALLBACK,
     FAULT_PLANT_STALE,
     CarController,
 )
 from .carstate import STATE_MESSAGES, CarState
-from .strategy import Memory, decide
+from .interface import STEPS_SATURATED
+from .strategy import Decision, Memory, decide
 
 BENCH_START = 1
 BENCH_SHUTDOWN = 2
+
+#: The controller uses a state message's last valid data for at most this many steps
+#: (lock-step: counted in steps; realtime: also (HOLD_STEPS + 0.5) cycle times on its clock),
+#: then falls back to the safe strategy until every message is fresh again.
+HOLD_STEPS = 3
+
+#: The safe strategy's command: engine off (unfuelled), mode 1, zero set-points -- the same
+#: as the plant's ``Plant.safe_command()``. With stale measurements any engine set-point may
+#: contradict the real engine/MG speeds (eCVT kinematics couple them); engine off in mode 1
+#: is feasible at every vehicle speed, and the plant's MG2 and friction brakes carry the
+#: demand as far as the battery allows (trace misses and SOC drain, bounded by the fault).
+SAFE_DECISION = Decision(False, 1, 0.0, 0.0, fallback=True, reason="safe_fallback")
 
 
 class DbcMismatchError(RuntimeError):
@@ -42,7 +58,9 @@ class NodeStats:
     steps: int = 0
     overruns: int = 0
     rx_errors: Counter[str] = field(default_factory=Counter)
-    stale_steps: int = 0
+    stale_steps: int = 0  #: steps decided on held (not this step's) data
+    fallback_steps: int = 0  #: steps commanded by the safe strategy
+    fallback_entries: int = 0  #: transitions normal -> safe strategy
 
 
 class ControllerNode:
@@ -65,7 +83,11 @@ class ControllerNode:
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
         self._state = CarState()
-        self.rx = RxMonitor(codec, STATE_MESSAGES)
+        timeouts = {
+            n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
+        }
+        self.rx = RxMonitor(codec, STATE_MESSAGES, timeout_s=timeouts)
+        self.in_fallback = False
         self._cc = CarController(codec)
         self._memory = Memory.initial() if hasattr(Memory, "initial") else Memory()
         self.stats = NodeStats()
@@ -95,9 +117,21 @@ class ControllerNode:
             return []
         if step_state.stale:
             self.stats.stale_steps += 1
-        decision, self._memory = decide(
-            step_state.inputs, self._memory, self.calibration, self.strategy
+        too_old = step_state.max_age_steps > HOLD_STEPS or any(
+            not self.rx.trackers[n].is_fresh(now_s) for n in STATE_MESSAGES[:-1]
         )
+        if too_old:
+            if not self.in_fallback:
+                self.stats.fallback_entries += 1
+            self.in_fallback = True
+            self.stats.fallback_steps += 1
+            decision = SAFE_DECISION
+            self._memory = _safe_memory(self._memory)
+        else:
+            self.in_fallback = False
+            decision, self._memory = decide(
+                step_state.inputs, self._memory, self.calibration, self.strategy
+            )
         command = self._cc.command(step_state.inputs.step, decision)
         exec_ns = self._clock_ns() - t0
         self.stats.steps += 1
@@ -105,9 +139,27 @@ class ControllerNode:
             self.stats.overruns += 1
         flags = self._fault_flags(step_state.stale)
         diag = self._cc.diag(
-            step_state.inputs.step, self.strategy, exec_ns // 1000, self.stats.overruns, flags
+            step_state.inputs.step,
+            "safe" if too_old else self.strategy,
+            exec_ns // 1000,
+            self.stats.overruns,
+            flags,
         )
         return [command, diag]
+
+    def report(self) -> dict[str, Any]:
+        """Counts for the run summary / the exit log line (JSON-able)."""
+        s = self.stats
+        return {
+            "steps": s.steps,
+            "overruns": s.overruns,
+            "stale_steps": s.stale_steps,
+            "fallback_steps": s.fallback_steps,
+            "fallback_entries": s.fallback_entries,
+            "old_demands": self._state.old_demands,
+            "bench_rx_errors": dict(s.rx_errors),
+            "rx": self.rx.counters(),
+        }
 
     def _fault_flags(self, stale: tuple[str, ...]) -> int:
         trackers = self.rx.trackers.values()
@@ -117,6 +169,7 @@ class ControllerNode:
             (FAULT_PLANT_STALE if stale else 0)
             | (FAULT_CRC_ERRORS if crc else 0)
             | (FAULT_COUNTER_ERRORS if seq else 0)
+            | (FAULT_FALLBACK if self.in_fallback else 0)
         )
 
     def _on_bench_control(self, signals: dict[str, float]) -> list[can.Message]:
@@ -133,3 +186,19 @@ class ControllerNode:
                 )
             return [self.hello()]
         return []
+
+
+def _safe_memory(memory: Memory) -> Memory:
+    """The memory after a safe-strategy step: engine off, mode 1, timers as ``decide`` runs them."""
+    d = SAFE_DECISION
+    eng = 1 if memory.engine_on != d.engine_on else memory.engine_steps + 1
+    mode = 1 if memory.mode != d.mode else memory.mode_steps + 1
+    return dataclasses.replace(
+        memory,
+        engine_on=d.engine_on,
+        mode=d.mode,
+        engine_speed_rpm=0.0,
+        engine_torque_nm=0.0,
+        engine_steps=min(eng, STEPS_SATURATED),
+        mode_steps=min(mode, STEPS_SATURATED),
+    )

@@ -2,32 +2,53 @@
 
 Two files per run: ``can.blf`` (Vector BLF, opens in CANalyzer/CANoe and replays
 with python-can) and ``can.log`` (candump format, for can-utils' canplayer).
+The candump file is flushed at least every ``flush_s`` seconds (and on close), so
+a run that dies -- controller crash, Ctrl-C, SIGTERM, a bug -- keeps its traffic so
+far; the BLF writer is closed in the runner's ``finally``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
 from pathlib import Path
 
 import can
 
+FLUSH_S = 0.5
+
 
 class CanLog:
-    def __init__(self, directory: Path | None) -> None:
+    def __init__(self, directory: Path | None, *, flush_s: float = FLUSH_S) -> None:
         self._writers: list[can.Listener] = []
+        self._text: can.CanutilsLogWriter | None = None
         if directory is not None:
             directory.mkdir(parents=True, exist_ok=True)
-            self._writers = [
-                can.BLFWriter(directory / "can.blf"),
-                can.CanutilsLogWriter(directory / "can.log", channel="vcan0"),
-            ]
+            self._text = can.CanutilsLogWriter(directory / "can.log", channel="vcan0")
+            self._writers = [can.BLFWriter(directory / "can.blf"), self._text]
         self.frames = 0
+        self._flush_s = flush_s
+        self._last_flush = time.monotonic()
 
     def write(self, msg: can.Message) -> None:
         self.frames += 1
         for w in self._writers:
             w.on_message_received(msg)
+        if self._text is not None:
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_s:
+                self.flush()
+                self._last_flush = now
+
+    def flush(self) -> None:
+        if self._text is not None:
+            fh = getattr(self._text, "file", None)
+            if fh is not None and not fh.closed:
+                fh.flush()
 
     def close(self) -> None:
         for w in self._writers:
-            w.stop()
+            with contextlib.suppress(Exception):  # one writer failing must not lose the other
+                w.stop()
         self._writers = []
+        self._text = None

@@ -13,9 +13,12 @@ hil-run busload
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 import time
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from controller.calibration import CalibrationError
@@ -55,7 +58,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "--response-timeout-ms",
         type=float,
         default=None,
-        help="lock-step: give up on the controller after this long (default 5 x deadline)",
+        help="how long the plant waits for each step's command; a miss holds the last "
+        "command, 4 misses in a row = safe state and the run stops (default: the deadline)",
     )
     p.add_argument(
         "--realtime",
@@ -75,6 +79,19 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault (repeatable): drop|corrupt|dup|replay|dlc=RATE, delay=DUR[..DUR], "
+        "silence=DUR@STEP, kill@STEP, freeze[=DUR]@STEP; options ,dir=p2c|c2p|both ,msg=NAME; "
+        "e.g. --fault drop=1%% --fault corrupt=0.01,dir=c2p --fault kill@300 "
+        "(docs/reliability.md)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -145,13 +162,27 @@ def _default_out(command: str) -> Path:
     return Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    from .session import RunInterrupted
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: let the cleanup finish
+    raise RunInterrupted(signal.Signals(signum).name)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command in ("paper", "cycle"):
             from .jobs import run_job
 
-            return run_job(args, args.out or _default_out(args.command))
+            previous = None
+            with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
+                previous = signal.signal(signal.SIGTERM, _on_sigterm)
+            try:
+                return run_job(args, args.out or _default_out(args.command))
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGTERM, previous)
         if args.command == "replay":
             from .replay import replay_main
 
@@ -167,8 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
         print(f"hil-run: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("hil-run: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"hil-run: interrupted ({exc or 'Ctrl-C'})", file=sys.stderr)
         return 130
     return 2
 

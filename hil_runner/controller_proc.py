@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import can
 
@@ -33,10 +36,12 @@ class ControllerProcess:
         spec: BusSpec,
         log_path: Path,
         deadline_ms: float,
+        dbc: Path | None = None,
         python: str = sys.executable,
     ) -> None:
         self.log_path = log_path
         self.last_peak_rss_mb: float | None = None
+        self.frozen = False
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")  # noqa: SIM115 - closed in close()
         cmd = [
@@ -54,6 +59,8 @@ class ControllerProcess:
             "--idle-exit-s",
             "30",
         ]
+        if dbc is not None:
+            cmd += ["--dbc", str(dbc)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env
@@ -63,19 +70,45 @@ class ControllerProcess:
         """None while running; otherwise a one-line account of how it ended."""
         code = self.proc.poll()
         if code is None:
-            return None
+            return "controller process is stopped (SIGSTOP)" if self.is_stopped() else None
         tail = self._tail()
-        return f"controller process exited with code {code}" + (f": {tail}" if tail else "")
+        how = f"(killed by {signal.Signals(-code).name})" if code < 0 else f"with code {code}"
+        return f"controller process exited {how}" + (f": {tail}" if tail else "")
 
-    def _tail(self) -> str:
+    def is_stopped(self) -> bool:
+        """True while the process is stopped (state T in /proc, e.g. after SIGSTOP)."""
         try:
-            self._log.flush()
-            lines = [
+            stat = Path(f"/proc/{self.proc.pid}/stat").read_text()
+        except OSError:
+            return False
+        return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
+
+    def _lines(self) -> list[str]:
+        try:
+            if not self._log.closed:
+                self._log.flush()
+            return [
                 ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()
             ]
         except OSError:
-            return ""
+            return []
+
+    def _tail(self) -> str:
+        lines = self._lines()
         return lines[-1].strip() if lines else ""
+
+    def counters(self) -> dict[str, Any] | None:
+        """The node's counters from its exit log line (None if it never wrote one)."""
+        from controller.__main__ import RX_COUNTERS_PREFIX
+
+        for ln in reversed(self._lines()):
+            if ln.startswith(RX_COUNTERS_PREFIX):
+                try:
+                    out = json.loads(ln[len(RX_COUNTERS_PREFIX):])
+                except ValueError:
+                    return None
+                return out if isinstance(out, dict) else None
+        return None
 
     def handshake(
         self,
@@ -139,6 +172,17 @@ class ControllerProcess:
         self.proc.kill()
         self.proc.wait()
 
+    def freeze(self) -> None:
+        """Fault injection: SIGSTOP, as a hung ECU (alive, silent)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGSTOP)
+            self.frozen = True
+
+    def resume(self) -> None:
+        if self.frozen and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+        self.frozen = False
+
     def peak_rss_mb(self) -> float | None:
         """The controller's peak resident memory so far (Linux VmHWM), None if unknown."""
         try:
@@ -152,6 +196,7 @@ class ControllerProcess:
 
     def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
         self.last_peak_rss_mb = self.peak_rss_mb()
+        self.resume()  # a stopped process cannot hear the shutdown (nor SIGTERM)
         if bus is not None and self.proc.poll() is None:
             with contextlib.suppress(can.CanError):
                 bus.send(
@@ -167,6 +212,7 @@ class ControllerProcess:
         self.close()
 
     def close(self, grace_s: float = 5.0) -> None:
+        self.resume()
         if self.proc.poll() is None:
             try:
                 self.proc.wait(timeout=grace_s)
@@ -185,6 +231,7 @@ class ControllerProcess:
     def __exit__(
         self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
     ) -> None:
+        self.resume()
         if self.proc.poll() is None:
             self.proc.terminate()
         self.close(grace_s=3.0)

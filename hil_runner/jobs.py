@@ -18,7 +18,7 @@ from .buses import bus_endpoint, resolve_bus_name
 from .calibrate import build_calibration
 from .paper import comparison, tables_text
 from .report import write_report
-from .session import RunResult, RunSpec, run_cycle, run_name
+from .session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
 
 PAPER_RUNS = (("ftp75", "rb"), ("ftp75", "ecms"), ("hwfet", "rb"), ("hwfet", "ecms"))
 
@@ -31,19 +31,26 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         realtime=args.realtime,
         duration_s=args.duration_s,
         soc_init=args.soc_init,
+        faults=tuple(getattr(args, "fault", None) or ()),
+        seed=getattr(args, "seed", 0),
     )
     if args.command == "paper":
-        return [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
-    return [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
+        specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
+    else:
+        specs = [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
+    offline = resolve_bus_name(args.bus) == "offline"
+    for spec in specs:  # a bad --fault is a one-line error before anything runs
+        fault_plan(spec, bus_run=not offline)
+    return specs
 
 
 def run_job(args: argparse.Namespace, out: Path) -> int:
+    specs = _specs(args)
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
     out.mkdir(parents=True, exist_ok=True)
     calibration = build_calibration(cfg)
     cal_path = out / "calibration.toml"
     calibration.save(cal_path)
-    specs = _specs(args)
     bus_name = resolve_bus_name(args.bus)
     summary: dict[str, Any] = {
         "command": args.command,
@@ -61,6 +68,64 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     }
     write_json_atomic(out / "summary.json", summary)
     results: list[RunResult] = []
+    failed: str | None = None
+    try:
+        failed = _run_all(args, out, specs, bus_name, cfg, calibration, cal_path, summary, results)
+    except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
+        failed = f"interrupted ({exc or 'Ctrl-C'})"
+    summary.update(comparison(summary))
+    summary["complete"] = failed is None
+    summary["reason"] = failed or "done"
+    summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    write_json_atomic(out / "summary.json", summary)
+    report_md = write_report(out)
+    if failed:
+        print(f"hil-run: run failed: {failed} (partial results in {out})", file=sys.stderr)
+        for r in results:
+            line = faults_line(r.summary.get("faults", {}))
+            if line:
+                print(f"hil-run: {r.summary['cycle']} {r.summary['strategy']} {line}",
+                      file=sys.stderr)
+        return 130 if "interrupted (" in failed else 1
+    if not args.quiet:
+        print()
+        if args.command == "paper":
+            print(tables_text(summary))
+        for r in results:
+            s = r.summary
+            t = s["timing"]
+            rtt = (
+                ""
+                if t["rtt_p99_ms"] is None
+                else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
+            )
+            print(
+                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
+                f"(balanced {s['mpg_balanced']:.1f}), "
+                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
+                f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
+                f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
+                f"deadline misses {t['misses']} of {t['steps']} "
+                f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
+            )
+            line = faults_line(s.get("faults", {}))
+            if line:
+                print(f"  {line}")
+        print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
+    return 0
+
+
+def _run_all(
+    args: argparse.Namespace,
+    out: Path,
+    specs: list[RunSpec],
+    bus_name: str,
+    cfg: PlantConfig,
+    calibration: Any,
+    cal_path: Path,
+    summary: dict[str, Any],
+    results: list[RunResult],
+) -> str | None:
     failed: str | None = None
     with bus_endpoint(bus_name) as endpoint:
         for spec in specs:
@@ -109,35 +174,4 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
             if not res.complete:
                 failed = f"{run_name(spec)}: {res.error}"
                 break
-    summary.update(comparison(summary))
-    summary["complete"] = failed is None
-    summary["reason"] = failed or "done"
-    summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    write_json_atomic(out / "summary.json", summary)
-    report_md = write_report(out)
-    if failed:
-        print(f"hil-run: run failed: {failed} (partial results in {out})", file=sys.stderr)
-        return 1
-    if not args.quiet:
-        print()
-        if args.command == "paper":
-            print(tables_text(summary))
-        for r in results:
-            s = r.summary
-            t = s["timing"]
-            rtt = (
-                ""
-                if t["rtt_p99_ms"] is None
-                else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
-            )
-            print(
-                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
-                f"(balanced {s['mpg_balanced']:.1f}), "
-                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
-                f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
-                f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
-                f"deadline misses {t['misses']} of {t['steps']} "
-                f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
-            )
-        print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
-    return 0
+    return failed

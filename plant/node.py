@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import can
 
 from dbc.codec import Codec, Decoded
+from dbc.tracker import RxMonitor
 
 from .model import Command, Demand, Measured
 
@@ -94,3 +95,43 @@ class PlantNode:
                 engine_torque_nm=float(s["EngTorqueReq"]),
             ),
         )
+
+
+#: The plant holds the last valid command for this many consecutive steps without one,
+#: then applies ``Plant.safe_command()`` (docs/reliability.md).
+COMMAND_HOLD_STEPS = 3
+
+
+class CommandReceiver:
+    """The plant's receive side: E2E/freshness checks on CTRL_COMMAND / CTRL_DIAG.
+
+    Every frame goes through an :class:`~dbc.tracker.RxMonitor` (bad CRC, wrong DLC,
+    repeated / wrong-sequence counters, out-of-range values are dropped and counted);
+    an accepted command is used only when it answers the step the plant is waiting for
+    (``CmdStep``), anything else is counted in ``wrong_step``. Never raises on bad frames.
+    Time is passed in: the runner uses simulated step time, so the tracker's timeout of
+    ``(COMMAND_HOLD_STEPS + 0.5)`` control periods coincides with the safe reaction.
+    """
+
+    def __init__(self, codec: Codec, control_period_s: float = 0.1) -> None:
+        t = (COMMAND_HOLD_STEPS + 0.5) * control_period_s
+        self.rx = RxMonitor(codec, [COMMAND_MESSAGE, DIAG_MESSAGE],
+                            timeout_s={COMMAND_MESSAGE: t, DIAG_MESSAGE: t})
+        self.wrong_step: dict[str, int] = {COMMAND_MESSAGE: 0, DIAG_MESSAGE: 0}
+
+    def feed(self, msg: can.Message, now_s: float, want_step: int) -> Decoded | None:
+        """An accepted CTRL_COMMAND or CTRL_DIAG for ``want_step``, else None (counted)."""
+        dec = self.rx.feed(msg, now_s)
+        if dec is None:
+            return None
+        key = "CmdStep" if dec.name == COMMAND_MESSAGE else "DiagStep"
+        if int(dec.signals[key]) != want_step % STEP_MODULO:
+            self.wrong_step[dec.name] += 1
+            return None
+        return dec
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        out = self.rx.counters()
+        for name, n in self.wrong_step.items():
+            out[name]["wrong_step"] = n
+        return out
