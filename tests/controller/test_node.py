@@ -1,0 +1,97 @@
+"""ControllerNode reactions: bounded hold of stale plant data, safe fallback, recovery."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller.calibration import Calibration
+from controller.carcontroller import FAULT_CRC_ERRORS, FAULT_FALLBACK, FAULT_PLANT_STALE
+from controller.node import HOLD_STEPS, ControllerNode
+from dbc import dbc_hash
+from dbc.codec import Codec
+
+
+@pytest.fixture(scope="module")
+def cal() -> Calibration:
+    return Calibration.load_default()
+
+
+def frames(codec: Codec, k: int, *, torque: float = 400.0, speed: float = 60.0) -> dict:
+    c = k % 16
+    return {
+        "PLANT_BATTERY": codec.encode("PLANT_BATTERY", {"Soc": 0.5, "BattVoltage": 300.0,
+                                                        "BattCurrent": 0.0}, counter=c),
+        "PLANT_POWERTRAIN": codec.encode("PLANT_POWERTRAIN", {
+            "EngineOn": 1, "ModeActual": 1, "TraceMiss": 0, "EngSpeed": 2000.0,
+            "VehSpeed": 12.0, "EngTorque": 80.0}, counter=c),
+        "PLANT_MG": codec.encode("PLANT_MG", {"Mg1Speed": 1000.0, "Mg2Speed": 3000.0,
+                                              "FrictionBrakeTorque": 0.0}, counter=c),
+        "PLANT_DEMAND": codec.encode("PLANT_DEMAND", {"Step": k, "OutTorqueReq": torque,
+                                                      "OutSpeed": speed}, counter=c),
+    }
+
+
+def step(node: ControllerNode, codec: Codec, k: int, skip: tuple[str, ...] = (),
+         dt: float = 0.1) -> list:
+    out: list = []
+    for name, msg in frames(codec, k).items():
+        if name not in skip:
+            out += node.on_message(msg, k * dt)
+    return out
+
+
+def test_node_holds_three_steps_then_safe_strategy_then_recovers(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    for k in range(5):
+        assert len(step(node, codec, k)) == 2
+    ids = []
+    for k in range(5, 12):  # PLANT_BATTERY silent
+        cmd, diag = step(node, codec, k, skip=("PLANT_BATTERY",))
+        d = codec.decode(diag).signals
+        ids.append(int(d["StrategyId"]))
+        flags = int(d["FaultFlags"])
+        assert flags & FAULT_PLANT_STALE
+        if ids[-1] == 3:
+            c = codec.decode(cmd).signals
+            assert (c["EngineOnReq"], c["ModeReq"], c["EngSpeedReq"], c["EngTorqueReq"]) == (
+                0, 1, 0.0, 0.0)
+            assert flags & FAULT_FALLBACK
+    assert ids == [2] * HOLD_STEPS + [3] * (7 - HOLD_STEPS)
+    # first battery frame after 8 silent steps: counter jump 8 > 3 = WRONG_SEQUENCE
+    # offline (sim time 0.8 s > 0.35 s timeout) the tracker resyncs: accepted, back to normal
+    _, diag = step(node, codec, 12)
+    assert int(codec.decode(diag).signals["StrategyId"]) == 2
+    assert node.stats.fallback_entries == 1 and node.stats.fallback_steps == 4
+
+
+def test_corrupted_demand_gets_no_command_and_sets_crc_flag(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    step(node, codec, 0)
+    f = frames(codec, 1)
+    for name in ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG"):
+        assert node.on_message(f[name], 0.1) == []
+    bad = f["PLANT_DEMAND"]
+    bad.data[3] ^= 0x10
+    assert node.on_message(bad, 0.1) == []
+    _, diag = step(node, codec, 2)
+    assert int(codec.decode(diag).signals["FaultFlags"]) & FAULT_CRC_ERRORS
+    assert node.report()["rx"]["PLANT_DEMAND"]["crc_errors"] == 1
+
+
+def test_old_demand_is_not_answered(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    for k in range(6):
+        step(node, codec, k)
+    old = frames(codec, 3)["PLANT_DEMAND"]  # counter 3 vs last 5: WRONG_SEQUENCE anyway
+    assert node.on_message(old, 0.6) == []
+    # a replay inside the E2E window (delta 1..3) is caught by the step check
+    node2 = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    for k in range(6):
+        step(node2, codec, k)
+    sneaky = codec.encode("PLANT_DEMAND", {"Step": 2, "OutTorqueReq": 0.0, "OutSpeed": 0.0},
+                          counter=6)
+    assert node2.on_message(sneaky, 0.6) == []
+    assert node2.report()["old_demands"] == 1
