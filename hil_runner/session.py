@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable
@@ -176,7 +177,7 @@ def run_cycle(
                 strategy=spec.strategy,
                 calibration=calibration_path,
                 spec=endpoint.spec,
-                log_path=(out_dir or Path(".")) / "controller.log",
+                log_path=(out_dir or Path(tempfile.mkdtemp(prefix="hil-run-"))) / "controller.log",
                 deadline_ms=spec.deadline_ms,
             )
             proc.handshake(bus, codec_plant, the_hash, calibration.hash)
