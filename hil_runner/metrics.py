@@ -3,12 +3,12 @@
 Definitions (see docs/results.md):
 
 - MPG = miles driven / US gallons of gasoline burnt (0.749 kg/L, 3.785411784 L/gal).
-- NEC (net energy change, SAE J1711) = energy into the battery terminals over the run,
-  ``-sum(batt_power_w * dt)``; ``nec_share`` = NEC / fuel energy (LHV 42.6 MJ/kg).
-  A run is *charge-balanced* when ``|nec_share| <= 1 %``.
-- ``mpg_balanced``: the fuel is corrected by the fuel the engine would burn (or save) to
-  put NEC back through the charging path, using the run's own energy-weighted engine
-  efficiency and charging-path efficiency (documented correction; both strategies use it).
+- NEC (net energy change, SAE J1711) = change of the battery's stored (chemical) energy
+  over the run, ``integral of Voc * I_in dt`` (the plant's audit); ``nec_share`` = NEC / fuel
+  energy (LHV 42.6 MJ/kg). A run is *charge-balanced* when ``|nec_share| <= 1 %``.
+- ``mpg_balanced``: the MPG at NEC = 0. One run can only give it when it is already
+  balanced (then it is its MPG); otherwise it is ``None`` here and ``hil_runner.balance``
+  finds it from SOC-iterated runs (linear interpolation of fuel to NEC = 0).
 - MG mean efficiency: energy-weighted over the run, motoring and generating together:
   (mechanical out while motoring + electrical out while generating) /
   (electrical in while motoring + mechanical in while generating).
@@ -61,7 +61,7 @@ class RunFigures:
     distance_km: float
     fuel_kg: float
     mpg: float
-    mpg_balanced: float
+    mpg_balanced: float | None
     soc_start: float
     soc_end: float
     nec_j: float
@@ -84,14 +84,22 @@ class RunFigures:
 
 
 def run_figures(
-    ts: pd.DataFrame, dt_s: float, soc_start: float, low_eff_threshold: float = LOW_EFF_THRESHOLD
+    ts: pd.DataFrame,
+    dt_s: float,
+    soc_start: float,
+    low_eff_threshold: float = LOW_EFF_THRESHOLD,
+    nec_j: float | None = None,
 ) -> RunFigures:
-    """Compute the headline figures from a run's time series (plant columns)."""
+    """Compute the headline figures from a run's time series (plant columns).
+
+    ``nec_j`` is the battery's stored-energy change (the plant audit's chemical energy);
+    without it the terminal energy is used, which also counts the battery's own losses.
+    """
     distance_m = float(ts["speed_mps"].sum() * dt_s)
     fuel_kg = float(ts["fuel_g"].sum() / 1000.0)
     fuel_j = fuel_kg * GASOLINE_LHV_J_PER_KG
-    batt_w = ts["batt_power_w"].to_numpy()
-    nec_j = float(-batt_w.sum() * dt_s)
+    if nec_j is None:
+        nec_j = float(-ts["batt_power_w"].to_numpy().sum() * dt_s)
     nec_share = (
         nec_j / fuel_j if fuel_j > 0 else (0.0 if nec_j == 0 else math.copysign(math.inf, nec_j))
     )
@@ -99,22 +107,6 @@ def run_figures(
     on = ts["engine_on"].to_numpy().astype(bool)
     engine_j = float(ts["engine_power_w"].to_numpy()[on].sum() * dt_s)
     eta_engine = engine_j / fuel_j if fuel_j > 0 else float("nan")
-
-    # Charging path: engine shaft -> generator -> inverter -> battery terminals, measured
-    # from the run's own generating energy (both machines).
-    gen_mech = 0.0
-    gen_elec = 0.0
-    for mg in ("mg1", "mg2"):
-        mech = (
-            ts[f"{mg}_torque_nm"].to_numpy() * ts[f"{mg}_speed_rpm"].to_numpy() * (math.pi / 30.0)
-        )
-        elec = ts[f"{mg}_elec_w"].to_numpy()
-        g = mech < 0
-        gen_mech += float(-mech[g].sum())
-        gen_elec += float(-elec[g].sum())
-    eta_charge = gen_elec / gen_mech if gen_mech > 0 else 0.85
-    eta_chain = eta_engine * eta_charge if math.isfinite(eta_engine) and eta_engine > 0 else 0.3
-    fuel_corr_kg = fuel_kg - nec_j / (GASOLINE_LHV_J_PER_KG * eta_chain)
 
     eff = ts["engine_efficiency"].to_numpy()
     n_on = int(on.sum())
@@ -124,7 +116,9 @@ def run_figures(
         distance_km=distance_m / 1000.0,
         fuel_kg=fuel_kg,
         mpg=mpg_from(fuel_kg, distance_m),
-        mpg_balanced=mpg_from(fuel_corr_kg, distance_m),
+        mpg_balanced=(
+            mpg_from(fuel_kg, distance_m) if abs(nec_share) <= CHARGE_BALANCE_LIMIT else None
+        ),
         soc_start=float(soc_start),
         soc_end=float(ts["soc"].iloc[-1]),
         nec_j=nec_j,

@@ -53,12 +53,16 @@ def comparison(summary: dict[str, Any]) -> dict[str, Any]:
         c, h = by.get((strat, "city")), by.get((strat, "highway"))
         if c and h and c.get("mpg") and h.get("mpg"):
             out["composite"][strat] = composite_mpg(c["mpg"], h["mpg"])
-            out["composite_balanced"][strat] = composite_mpg(c["mpg_balanced"], h["mpg_balanced"])
+            if c.get("mpg_balanced") and h.get("mpg_balanced"):
+                out["composite_balanced"][strat] = composite_mpg(
+                    c["mpg_balanced"], h["mpg_balanced"]
+                )
     for role in ("city", "highway"):
         rb, ec = by.get(("rb", role)), by.get(("ecms", role))
         if rb and ec and rb.get("mpg") and ec.get("mpg"):
             out["improvement"][role] = ec["mpg"] / rb["mpg"] - 1.0
-            out["improvement_balanced"][role] = ec["mpg_balanced"] / rb["mpg_balanced"] - 1.0
+            if ec.get("mpg_balanced") and rb.get("mpg_balanced"):
+                out["improvement_balanced"][role] = ec["mpg_balanced"] / rb["mpg_balanced"] - 1.0
     for key, comp in (("improvement", "composite"), ("improvement_balanced", "composite_balanced")):
         if "rb" in out[comp] and "ecms" in out[comp]:
             out[key]["composite"] = out[comp]["ecms"] / out[comp]["rb"] - 1.0

@@ -447,8 +447,14 @@ def build_run_summary(
     wall_s: float,
     error: str | None,
 ) -> dict[str, Any]:
+    audit = plant.audit()
+    # NEC is the stored (chemical) energy change, as SAE J1711's Ah x nominal voltage: the
+    # terminal energy would also count the battery's resistive loss as "charge".
+    nec_j = float(audit.battery_chemical_change_j)
     figs = (
-        run_figures(ts, spec.control_period_s, soc_start=cfg.soc_init).as_dict() if len(ts) else {}
+        run_figures(ts, spec.control_period_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
+        if len(ts)
+        else {}
     )
     rtt = ts["rtt_ms"].to_numpy()
     rtt = rtt[~np.isnan(rtt)]
@@ -458,7 +464,6 @@ def build_run_summary(
     timing["control_period_ms"] = spec.control_period_s * 1000.0
     timing["mode"] = "realtime" if spec.realtime else "lock-step"
     timing["commands_held"] = int(ts["command_held"].sum()) if len(ts) else 0
-    audit = plant.audit()
     out: dict[str, Any] = {
         "strategy": spec.strategy,
         "cycle": spec.cycle,

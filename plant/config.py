@@ -198,8 +198,9 @@ class MotorParams:
     #: the torque axis is scaled so the max-torque curve's peak power equals this
     peak_power_w: float = 60e3
     max_speed_rpm: float = 10000.0
-    #: eta_con of eq (20), applied on top of the map (see docs/model.md on double counting)
-    inverter_efficiency: float = 1.0   # PM58 map is motor + controller: 0.95 would double-count (docs/model.md)
+    #: eta_con of eq (20), applied on top of the map. 1.0: the PM58 map is motor + controller
+    #: already, so the SPEC's 0.95 would count the inverter twice (docs/model.md)
+    inverter_efficiency: float = 1.0
 
     def __post_init__(self) -> None:
         _paths(self)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from hil_runner.balance import find_balance
 from hil_runner.calibrate import build_calibration
 from hil_runner.dp import DpGrid, run_dp
 from hil_runner.session import RunSpec, run_cycle
@@ -80,10 +81,20 @@ def test_dp_beats_strategy_at_equal_soc_start_and_end(
     assert s["fuel_kg"] + short * 1.0 <= ref["fuel_kg"], (s["fuel_kg"], short, ref["fuel_kg"])
 
 
-def test_dp_mpg_beats_both_charge_balanced(dp_run: dict, baseline: dict) -> None:
-    """DP >= ECMS and DP >= RB, each run's mpg_balanced (RB/ECMS need not end at SOC0)."""
-    assert dp_run["mpg_balanced"] >= baseline["ecms"]["mpg_balanced"]
-    assert dp_run["mpg_balanced"] >= baseline["rb"]["mpg_balanced"]
+def test_dp_mpg_beats_both_charge_balanced(
+    cfg: PlantConfig, dp_run: dict, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """DP >= ECMS >= RB, each charge-balanced (SOC-iterated, fuel interpolated to NEC = 0)."""
+    d = tmp_path_factory.mktemp("bal")
+    cal = build_calibration(cfg)
+    cal.save(d / "cal.toml")
+    mpg = {}
+    for strategy in ("rb", "ecms"):
+        spec = RunSpec("ftp75", strategy, duration_s=DURATION_S)
+        b = find_balance(spec, cfg, cal, d / "cal.toml")
+        assert b.mpg_at_zero_nec is not None, b
+        mpg[strategy] = b.mpg_at_zero_nec
+    assert dp_run["mpg"] >= mpg["ecms"] >= mpg["rb"], (dp_run["mpg"], mpg)
 
 
 def test_refining_the_grid_changes_the_optimum_little(cfg: PlantConfig, dp_run: dict) -> None:

@@ -134,7 +134,8 @@ def test_every_run_has_a_row_in_the_per_run_tables(paper_report: tuple[Path, str
         assert got["SOC end"] == f"{r['soc_end']:.4f}"
         assert got["NEC / fuel energy"] == f"{r['nec_share'] * 100:+.2f} %"
         assert got["balanced"] == ("yes" if r["charge_balanced"] else "NO")
-        assert got["MPG balanced"] == f"{r['mpg_balanced']:.1f}"
+        want = "n/a" if r["mpg_balanced"] is None else f"{r['mpg_balanced']:.1f}"
+        assert got["MPG balanced"] == want
     trace = table(md, "Trace following")
     assert row(trace, "hwfet_rb")["trace misses (steps)"] == "6"
     assert row(trace, "ftp75_rb")["trace misses (steps)"] == "0"
