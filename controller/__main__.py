@@ -14,6 +14,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -138,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_sigterm)
     signal.signal(signal.SIGINT, on_sigterm)
     code = 0
+    # Everything loaded so far lives for the whole run: keep it out of the collector's
+    # scans so a full collection cannot stall a step (an ECU has no GC pauses either).
+    gc.freeze()
     try:
         bus.send(node.hello())
         last_rx = time.monotonic()

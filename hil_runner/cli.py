@@ -80,6 +80,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
     p.add_argument(
+        "--no-balance",
+        action="store_true",
+        help="skip the offline SOC iteration that finds each run's charge-balanced start "
+        "SOC (then runs start at --soc-init or the plant's default)",
+    )
+    p.add_argument(
         "--fault",
         action="append",
         default=[],
@@ -155,6 +161,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
+
+    from .dp import add_dp_parser
+    from .sweep import add_sweep_parser
+    from .tune import add_tune_parser
+
+    add_dp_parser(sub)
+    add_tune_parser(sub)
+    add_sweep_parser(sub)
     return parser
 
 
@@ -195,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
             return report_main(args.run_dir)
         if args.command == "busload":
             return _busload()
+        if hasattr(args, "func"):
+            return int(args.func(args))
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
         print(f"hil-run: {exc}", file=sys.stderr)
         return 2
@@ -225,7 +241,7 @@ def _busload() -> int:
     from dbc import load_database
     from dbc.busload import bus_load
 
-    print(bus_load(load_database()))
+    print(bus_load(load_database()).summary())
     return 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import platform
 import sys
 import time
@@ -14,6 +15,7 @@ from tqdm import tqdm
 from plant.config import PlantConfig
 
 from .atomic import write_json_atomic
+from .balance import Balance, find_balances
 from .buses import bus_endpoint, resolve_bus_name
 from .calibrate import build_calibration
 from .paper import comparison, tables_text
@@ -69,8 +71,19 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     write_json_atomic(out / "summary.json", summary)
     results: list[RunResult] = []
     failed: str | None = None
+    balances: list[Balance | None] = [None] * len(specs)
     try:
-        failed = _run_all(args, out, specs, bus_name, cfg, calibration, cal_path, summary, results)
+        if args.soc_init is None and not args.no_balance:
+            balances = list(_balance(args, specs, cfg, cal_path))
+            specs = [
+                dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
+                for spec, b in zip(specs, balances, strict=True)
+            ]
+            summary["balance"] = [b.as_dict() if b else None for b in balances]
+            write_json_atomic(out / "summary.json", summary)
+        failed = _run_all(
+            args, out, specs, bus_name, cfg, calibration, cal_path, summary, results, balances
+        )
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
     summary.update(comparison(summary))
@@ -84,8 +97,9 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         for r in results:
             line = faults_line(r.summary.get("faults", {}))
             if line:
-                print(f"hil-run: {r.summary['cycle']} {r.summary['strategy']} {line}",
-                      file=sys.stderr)
+                print(
+                    f"hil-run: {r.summary['cycle']} {r.summary['strategy']} {line}", file=sys.stderr
+                )
         return 130 if "interrupted (" in failed else 1
     if not args.quiet:
         print()
@@ -101,7 +115,7 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
             )
             print(
                 f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
-                f"(balanced {s['mpg_balanced']:.1f}), "
+                f"(balanced {_mpg(s['mpg_balanced'])}), "
                 f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
                 f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
                 f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
@@ -115,6 +129,33 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     return 0
 
 
+def _mpg(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.1f}"
+
+
+def _balance(
+    args: argparse.Namespace, specs: list[RunSpec], cfg: PlantConfig, cal_path: Path
+) -> list[Balance]:
+    """Each run's charge-balanced start SOC, by offline SOC iteration (2 worker processes)."""
+    if not args.quiet:
+        print(
+            "finding each run's charge-balanced start SOC (offline SOC iteration, SAE J1711 style)"
+        )
+    t0 = time.perf_counter()
+    clean = [dataclasses.replace(s, faults=(), realtime=False) for s in specs]
+    balances = find_balances(clean, cfg, cal_path)
+    if not args.quiet:
+        for b in balances:
+            its = " -> ".join(f"{p.soc_start:.3f}" for p in b.points)
+            print(
+                f"  {b.cycle} {b.strategy}: start SOC {its}, "
+                f"NEC {b.points[-1].nec_share * 100:+.2f} % of fuel"
+                + ("" if b.converged else " (did not converge)")
+            )
+        print(f"  ({time.perf_counter() - t0:.0f} s)")
+    return balances
+
+
 def _run_all(
     args: argparse.Namespace,
     out: Path,
@@ -125,10 +166,11 @@ def _run_all(
     cal_path: Path,
     summary: dict[str, Any],
     results: list[RunResult],
+    balances: list[Balance | None],
 ) -> str | None:
     failed: str | None = None
     with bus_endpoint(bus_name) as endpoint:
-        for spec in specs:
+        for spec, balance in zip(specs, balances, strict=True):
             bar = (
                 None
                 if args.quiet
@@ -168,6 +210,12 @@ def _run_all(
             )
             if bar is not None:
                 bar.close()
+            if balance is not None and not spec.faults:
+                # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
+                # iteration's (same numbers offline and on the bus).
+                res.summary["mpg_balanced"] = balance.mpg_at_zero_nec
+                res.summary["balance_method"] = balance.method
+                res.summary["balance_extrapolated"] = balance.extrapolated
             results.append(res)
             summary["runs"].append(res.summary)
             write_json_atomic(out / "summary.json", summary)

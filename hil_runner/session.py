@@ -10,6 +10,7 @@ replaced by the last valid one.
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import sys
 import tempfile
@@ -195,6 +196,10 @@ def run_cycle(
         last_cmd = Plant.safe_command()  # before the first valid command the plant is safe
         misses = 0
         t_next = time.perf_counter()
+        # No cyclic-GC pauses inside the timed loop: a full collection over the run's
+        # records takes tens of ms, longer than the deadline. Re-enabled in finally.
+        gc.freeze()
+        gc.disable()
         while not plant.done:
             if spec.realtime:
                 t_next += dt
@@ -276,6 +281,8 @@ def run_cycle(
         if tb is None:
             traceback.print_exc()
     finally:
+        gc.enable()
+        gc.unfreeze()
         with contextlib.suppress(Exception):
             if proc is not None:
                 proc.shutdown(bus, codec_plant, the_hash)
@@ -464,6 +471,8 @@ def build_run_summary(
     timing["control_period_ms"] = spec.control_period_s * 1000.0
     timing["mode"] = "realtime" if spec.realtime else "lock-step"
     timing["commands_held"] = int(ts["command_held"].sum()) if len(ts) else 0
+    # A step whose command came too late or not at all missed its deadline too.
+    timing["misses"] = int(ts["deadline_miss"].sum()) if len(ts) else 0
     out: dict[str, Any] = {
         "strategy": spec.strategy,
         "cycle": spec.cycle,
