@@ -158,6 +158,7 @@ def run_cycle(
     resume_at: float | None = None
     t_wall0 = time.perf_counter()
     k = 0
+    switch_interval = sys.getswitchinterval()
     try:
         if endpoint is None:
             cnode = ControllerNode(
@@ -200,6 +201,10 @@ def run_cycle(
         # records takes tens of ms, longer than the deadline. Re-enabled in finally.
         gc.freeze()
         gc.disable()
+        # The loopback hub's threads share this process's GIL with the plant: hand it
+        # over within 0.5 ms instead of Python's default 5 ms, or a frame can wait a
+        # whole switch interval per hop.
+        sys.setswitchinterval(0.0005)
         while not plant.done:
             if spec.realtime:
                 t_next += dt
@@ -283,6 +288,7 @@ def run_cycle(
     finally:
         gc.enable()
         gc.unfreeze()
+        sys.setswitchinterval(switch_interval)
         with contextlib.suppress(Exception):
             if proc is not None:
                 proc.shutdown(bus, codec_plant, the_hash)
