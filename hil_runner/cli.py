@@ -119,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_options(p)
 
+    p.add_argument(
+        "--dp",
+        action="store_true",
+        help="also solve the dynamic-programming optimum of each cycle (about 20 s) "
+        "and show DP / ECMS / RB",
+    )
+
     p = sub.add_parser(
         "cycle",
         help="one cycle with one strategy",

@@ -590,7 +590,7 @@ def dp_main(args: argparse.Namespace) -> int:
     s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=args.out)
     dp = s["dp"]
     print(
-        f"dp {args.cycle}: {s['mpg']:.2f} mpg (balanced {s['mpg_balanced']:.2f}), "
+        f"dp {args.cycle}: {s['mpg']:.2f} mpg, "
         f"SOC {s['soc_start']:.4f} -> {s['soc_end']:.4f}, NEC {s['nec_share'] * 100:+.3f} %, "
         f"trace misses {s['trace_misses']}, solve {dp['solve_s']:.1f} s, "
         f"grid {grid.soc_points} SOC x {grid.decisions} decisions x {dp['stages']} stages"

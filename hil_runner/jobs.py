@@ -18,7 +18,7 @@ from .atomic import write_json_atomic
 from .balance import Balance, find_balances
 from .buses import bus_endpoint, resolve_bus_name
 from .calibrate import build_calibration
-from .paper import comparison, tables_text
+from .paper import comparison, dp_text, tables_text
 from .report import write_report
 from .session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
 
@@ -86,6 +86,8 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         )
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
+    if failed is None and getattr(args, "dp", False):
+        summary["dp"] = _dp_runs(args, out, cfg)
     summary.update(comparison(summary))
     summary["complete"] = failed is None
     summary["reason"] = failed or "done"
@@ -105,6 +107,8 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         print()
         if args.command == "paper":
             print(tables_text(summary))
+            if summary.get("dp"):
+                print("\n" + dp_text(summary))
         for r in results:
             s = r.summary
             t = s["timing"]
@@ -127,6 +131,20 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
                 print(f"  {line}")
         print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
     return 0
+
+
+def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict[str, Any]]:
+    """The DP optimum of each paper cycle, written beside the runs (OUT/<cycle>_dp/)."""
+    from .dp import DpGrid, run_dp
+
+    keep = ("cycle", "mpg", "mpg_balanced", "soc_start", "soc_end", "nec_share", "trace_misses")
+    runs = []
+    for cycle in ("ftp75", "hwfet"):
+        if not args.quiet:
+            print(f"dynamic programming optimum on {cycle} ...", flush=True)
+        s = run_dp(cycle, cfg, DpGrid(), duration_s=args.duration_s, out_dir=out)
+        runs.append({k: s.get(k) for k in keep} | {"cycle": cycle, "solve_s": s["dp"]["solve_s"]})
+    return runs
 
 
 def _mpg(x: float | None) -> str:

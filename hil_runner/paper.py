@@ -166,3 +166,32 @@ def tables_text(summary: dict[str, Any]) -> str:
             f"{'yes' if r.get('charge_balanced') else 'NO'} | {r.get('trace_misses')} |"
         )
     return "\n".join(lines)
+
+
+def dp_rows(summary: dict[str, Any]) -> list[tuple[str, float | None, float | None, float | None]]:
+    """(cycle, DP MPG, ECMS balanced MPG, RB balanced MPG) for each cycle the DP was run on."""
+    by = {(r["strategy"], r["cycle"]): r for r in summary.get("runs", [])}
+    rows = []
+    for d in summary.get("dp") or []:
+        ecms = by.get(("ecms", d["cycle"]), {}).get("mpg_balanced")
+        rb = by.get(("rb", d["cycle"]), {}).get("mpg_balanced")
+        rows.append((d["cycle"], d.get("mpg"), ecms, rb))
+    return rows
+
+
+def dp_text(summary: dict[str, Any]) -> str:
+    rows = dp_rows(summary)
+    if not rows:
+        return ""
+    lines = [
+        "DP optimum vs ECMS vs RB (charge-balanced MPG; gap = strategy / DP - 1)",
+        "| cycle | DP | ECMS | RB | ECMS gap to optimum | RB gap to optimum |",
+        "|---|---|---|---|---|---|",
+    ]
+    for cyc, dp, ec, rb in rows:
+
+        def gap(x: float | None, dp: float | None = dp) -> str:
+            return "n/a" if x is None or not dp else f"{(x / dp - 1) * 100:+.1f} %"
+
+        lines.append(f"| {cyc} | {_f(dp)} | {_f(ec)} | {_f(rb)} | {gap(ec)} | {gap(rb)} |")
+    return "\n".join(lines)

@@ -24,6 +24,7 @@ from .paper import (
     PAPER_LOW_EFF_SHARE,
     PAPER_MG_EFFICIENCY,
     PAPER_RB_MPG,
+    dp_rows,
 )
 from .report_data import RunData, RunFolder, cycle_key, cycle_label, strategy_label
 
@@ -56,10 +57,10 @@ def _numeric_column(t: Table, j: int) -> bool:
 
 def md_table(t: Table) -> str:
     """A GitHub-style Markdown table; numeric columns right-aligned, the others left."""
-    align = [":---" if j == 0 or not _numeric_column(t, j) else "---:"
-             for j in range(len(t.header))]
-    lines = ["| " + " | ".join(_esc(h) for h in t.header) + " |",
-             "|" + "|".join(align) + "|"]
+    align = [
+        ":---" if j == 0 or not _numeric_column(t, j) else "---:" for j in range(len(t.header))
+    ]
+    lines = ["| " + " | ".join(_esc(h) for h in t.header) + " |", "|" + "|".join(align) + "|"]
     for row in t.rows:
         cells = list(row) + [""] * (len(t.header) - len(row))
         lines.append("| " + " | ".join(_esc(c) for c in cells) + " |")
@@ -146,14 +147,36 @@ class _Index:
 
 
 def status_table(folder: RunFolder) -> Table:
-    rows = [[_run_label(r), cycle_label(r.cycle), strategy_label(r.strategy), _status(r),
-             r.steps_text(), str(r.info.get("error") or ""), r.ts_note or ""]
-            for r in folder.runs]
-    rows += [[f"{c}_{s}", cycle_label(c), strategy_label(s), "not run", "0 steps",
-              "never started (an earlier run failed or the job stopped)", ""]
-             for c, s in folder.missing_runs]
-    return Table("status", "Runs in this folder",
-                 ["run", "cycle", "strategy", "complete", "steps", "error", "data"], rows)
+    rows = [
+        [
+            _run_label(r),
+            cycle_label(r.cycle),
+            strategy_label(r.strategy),
+            _status(r),
+            r.steps_text(),
+            str(r.info.get("error") or ""),
+            r.ts_note or "",
+        ]
+        for r in folder.runs
+    ]
+    rows += [
+        [
+            f"{c}_{s}",
+            cycle_label(c),
+            strategy_label(s),
+            "not run",
+            "0 steps",
+            "never started (an earlier run failed or the job stopped)",
+            "",
+        ]
+        for c, s in folder.missing_runs
+    ]
+    return Table(
+        "status",
+        "Runs in this folder",
+        ["run", "cycle", "strategy", "complete", "steps", "error", "data"],
+        rows,
+    )
 
 
 def _vs(ix: _Index, strategy: str, role: str, key: str, ref: dict[str, float]) -> str:
@@ -175,12 +198,18 @@ def table3(folder: RunFolder) -> Table:
         ["charge-balanced RB vs official"]
         + [_vs(ix, "rb", r, "mpg_balanced", OFFICIAL_MPG) for r in ROLES],
     ]
-    return Table("table3", "Table 3 - rule-based baseline vs official data (MPG)",
-                 ["item", "city", "highway", "composite"], rows,
-                 ["Composite = 1 / (0.55 / city + 0.45 / highway) (EPA), recomputed from the "
-                  "saved per-run MPG. Differences are (x - reference) / reference.",
-                  "The paper prints -2.1 % / +5.4 % / +1.6 % for its Table 3; its rounded "
-                  "composite 43 vs 42 gives the +2.4 % above."])
+    return Table(
+        "table3",
+        "Table 3 - rule-based baseline vs official data (MPG)",
+        ["item", "city", "highway", "composite"],
+        rows,
+        [
+            "Composite = 1 / (0.55 / city + 0.45 / highway) (EPA), recomputed from the "
+            "saved per-run MPG. Differences are (x - reference) / reference.",
+            "The paper prints -2.1 % / +5.4 % / +1.6 % for its Table 3; its rounded "
+            "composite 43 vs 42 gives the +2.4 % above.",
+        ],
+    )
 
 
 def table5(folder: RunFolder) -> Table:
@@ -204,10 +233,16 @@ def table5(folder: RunFolder) -> Table:
         + [ix.cell("ecms", r, "mpg_balanced") for r in ROLES],
         ["our improvement, charge-balanced"] + [imp(r, "mpg_balanced") for r in ROLES],
     ]
-    return Table("table5", "Table 5 - ECMS vs rule-based baseline (MPG)",
-                 ["item", "city", "highway", "composite"], rows,
-                 ["Improvement compares like with like: raw with raw, charge-balanced with "
-                  "charge-balanced (see the charge balance table)."])
+    return Table(
+        "table5",
+        "Table 5 - ECMS vs rule-based baseline (MPG)",
+        ["item", "city", "highway", "composite"],
+        rows,
+        [
+            "Improvement compares like with like: raw with raw, charge-balanced with "
+            "charge-balanced (see the charge balance table)."
+        ],
+    )
 
 
 def table46(folder: RunFolder) -> Table:
@@ -219,20 +254,37 @@ def table46(folder: RunFolder) -> Table:
             for role in ("city", "highway"):
                 paper_v = PAPER_MG_EFFICIENCY[(strat, role)][i]
                 ours, partial = ix.value(strat, role, f"{mg.lower()}_efficiency")
-                row += [fmt(paper_v, "{:.2f}"), _mark(fmt(ours, "{:.3f}"), partial),
-                        pct_diff(ours, paper_v)]
+                row += [
+                    fmt(paper_v, "{:.2f}"),
+                    _mark(fmt(ours, "{:.3f}"), partial),
+                    pct_diff(ours, paper_v),
+                ]
             rows.append(row)
-    return Table("table46", "Tables 4 and 6 - motor/generator mean efficiency",
-                 ["item", "city paper", "city ours", "city diff", "highway paper",
-                  "highway ours", "highway diff"], rows,
-                 ["Ours: energy-weighted over the run, motoring and generating together, "
-                  "inverter included (hil_runner/metrics.py)."])
+    return Table(
+        "table46",
+        "Tables 4 and 6 - motor/generator mean efficiency",
+        [
+            "item",
+            "city paper",
+            "city ours",
+            "city diff",
+            "highway paper",
+            "highway ours",
+            "highway diff",
+        ],
+        rows,
+        [
+            "Ours: energy-weighted over the run, motoring and generating together, "
+            "inverter included (hil_runner/metrics.py)."
+        ],
+    )
 
 
 def low_eff_table(folder: RunFolder) -> Table:
     ix = _Index(folder)
-    thresholds = sorted({float(r.info.get("low_eff_threshold") or LOW_EFF_THRESHOLD)
-                         for r in folder.runs}) or [LOW_EFF_THRESHOLD]
+    thresholds = sorted(
+        {float(r.info.get("low_eff_threshold") or LOW_EFF_THRESHOLD) for r in folder.runs}
+    ) or [LOW_EFF_THRESHOLD]
     rows = []
     for strat in ("rb", "ecms"):
         row = [strategy_label(strat)]
@@ -243,28 +295,64 @@ def low_eff_table(folder: RunFolder) -> Table:
             row += [pct(paper_v, "{:.0f} %"), _mark(pct(ours, "{:.0f} %"), partial), diff]
         rows.append(row)
     thr = ", ".join(f"{t:.2f}" for t in thresholds)
-    return Table("low_eff", "Engine-on time in the low-efficiency region (section 4, Figs 15-18)",
-                 ["strategy", "city paper", "city ours", "city diff", "highway paper",
-                  "highway ours", "highway diff"], rows,
-                 [f"Low-efficiency region (the paper does not define it): brake efficiency "
-                  f"below {thr}. Share of engine-on time; pp = percentage points."])
+    return Table(
+        "low_eff",
+        "Engine-on time in the low-efficiency region (section 4, Figs 15-18)",
+        [
+            "strategy",
+            "city paper",
+            "city ours",
+            "city diff",
+            "highway paper",
+            "highway ours",
+            "highway diff",
+        ],
+        rows,
+        [
+            f"Low-efficiency region (the paper does not define it): brake efficiency "
+            f"below {thr}. Share of engine-on time; pp = percentage points."
+        ],
+    )
 
 
 def per_run_table(folder: RunFolder) -> Table:
     rows = []
     for r in folder.runs:
         i = r.info
-        rows.append([_run_label(r), _status(r), fmt(i.get("distance_km"), "{:.2f}"),
-                     fmt(i.get("fuel_kg"), "{:.3f}"), fmt(i.get("mpg")),
-                     fmt(i.get("mpg_balanced")), pct(i.get("engine_on_share"), "{:.0f} %"),
-                     fmt(i.get("engine_efficiency_mean"), "{:.3f}"),
-                     pct(i.get("engine_low_eff_share"), "{:.0f} %"),
-                     fmt(i.get("mg1_efficiency"), "{:.3f}"),
-                     fmt(i.get("mg2_efficiency"), "{:.3f}")])
-    return Table("per_run", "Per-run figures",
-                 ["run", "complete", "distance (km)", "fuel (kg)", "MPG", "MPG balanced",
-                  "engine on", "engine eff. (mean)", "low-eff. time", "MG1 eff.", "MG2 eff."],
-                 rows, ["An incomplete run's figures cover only the steps it ran."])
+        rows.append(
+            [
+                _run_label(r),
+                _status(r),
+                fmt(i.get("distance_km"), "{:.2f}"),
+                fmt(i.get("fuel_kg"), "{:.3f}"),
+                fmt(i.get("mpg")),
+                fmt(i.get("mpg_balanced")),
+                pct(i.get("engine_on_share"), "{:.0f} %"),
+                fmt(i.get("engine_efficiency_mean"), "{:.3f}"),
+                pct(i.get("engine_low_eff_share"), "{:.0f} %"),
+                fmt(i.get("mg1_efficiency"), "{:.3f}"),
+                fmt(i.get("mg2_efficiency"), "{:.3f}"),
+            ]
+        )
+    return Table(
+        "per_run",
+        "Per-run figures",
+        [
+            "run",
+            "complete",
+            "distance (km)",
+            "fuel (kg)",
+            "MPG",
+            "MPG balanced",
+            "engine on",
+            "engine eff. (mean)",
+            "low-eff. time",
+            "MG1 eff.",
+            "MG2 eff.",
+        ],
+        rows,
+        ["An incomplete run's figures cover only the steps it ran."],
+    )
 
 
 def charge_balance_table(folder: RunFolder) -> Table:
@@ -276,19 +364,43 @@ def charge_balance_table(folder: RunFolder) -> Table:
         nec = _num(i.get("nec_j"))
         bal = i.get("charge_balanced")
         bal_s = NA if bal is None else ("yes" if bal else "NO")
-        rows.append([_run_label(r), fmt(s0, "{:.4f}"), fmt(s1, "{:.4f}"), dsoc,
-                     NA if nec is None else f"{nec / 1000:+.1f}",
-                     fmt(None if _num(i.get("nec_share")) is None else i["nec_share"] * 100,
-                         "{:+.2f} %"),
-                     fmt(i.get("mpg")), fmt(i.get("mpg_balanced")),
-                     _mark(bal_s, not r.complete)])
-    return Table("charge_balance", "Charge balance (SAE J1711)",
-                 ["run", "SOC start", "SOC end", "delta SOC", "NEC (kJ)", "NEC / fuel energy",
-                  "MPG", "MPG balanced", "balanced"], rows,
-                 [f"NEC = energy into the battery terminals over the run; balanced when "
-                  f"|NEC| <= {CHARGE_BALANCE_LIMIT * 100:.0f} % of the fuel energy (LHV). "
-                  "'MPG balanced' corrects the fuel by what the engine would burn (or save) "
-                  "to put NEC back through the charging path (hil_runner/metrics.py)."])
+        rows.append(
+            [
+                _run_label(r),
+                fmt(s0, "{:.4f}"),
+                fmt(s1, "{:.4f}"),
+                dsoc,
+                NA if nec is None else f"{nec / 1000:+.1f}",
+                fmt(
+                    None if _num(i.get("nec_share")) is None else i["nec_share"] * 100, "{:+.2f} %"
+                ),
+                fmt(i.get("mpg")),
+                fmt(i.get("mpg_balanced")),
+                _mark(bal_s, not r.complete),
+            ]
+        )
+    return Table(
+        "charge_balance",
+        "Charge balance (SAE J1711)",
+        [
+            "run",
+            "SOC start",
+            "SOC end",
+            "delta SOC",
+            "NEC (kJ)",
+            "NEC / fuel energy",
+            "MPG",
+            "MPG balanced",
+            "balanced",
+        ],
+        rows,
+        [
+            f"NEC = energy into the battery terminals over the run; balanced when "
+            f"|NEC| <= {CHARGE_BALANCE_LIMIT * 100:.0f} % of the fuel energy (LHV). "
+            "'MPG balanced' corrects the fuel by what the engine would burn (or save) "
+            "to put NEC back through the charging path (hil_runner/metrics.py)."
+        ],
+    )
 
 
 def trace_table(folder: RunFolder) -> Table:
@@ -298,13 +410,33 @@ def trace_table(folder: RunFolder) -> Table:
         misses = _num(i.get("trace_misses"))
         steps = _num(i.get("steps_run"))
         share = NA if misses is None or not steps else f"{misses / steps * 100:.2f} %"
-        rows.append([_run_label(r), NA if misses is None else f"{misses:.0f}", share,
-                     fmt(i.get("max_shortfall_nm"), "{:.1f}"), r.steps_text(), _status(r)])
-    return Table("trace", "Trace following",
-                 ["run", "trace misses (steps)", "share of steps", "max torque shortfall (Nm)",
-                  "steps", "complete"], rows,
-                 ["A trace miss is a step where the powertrain could not deliver the cycle's "
-                  "output torque (the vehicle falls behind the speed trace)."])
+        rows.append(
+            [
+                _run_label(r),
+                NA if misses is None else f"{misses:.0f}",
+                share,
+                fmt(i.get("max_shortfall_nm"), "{:.1f}"),
+                r.steps_text(),
+                _status(r),
+            ]
+        )
+    return Table(
+        "trace",
+        "Trace following",
+        [
+            "run",
+            "trace misses (steps)",
+            "share of steps",
+            "max torque shortfall (Nm)",
+            "steps",
+            "complete",
+        ],
+        rows,
+        [
+            "A trace miss is a step where the powertrain could not deliver the cycle's "
+            "output torque (the vehicle falls behind the speed trace)."
+        ],
+    )
 
 
 def bus_table(folder: RunFolder) -> Table:
@@ -318,17 +450,44 @@ def bus_table(folder: RunFolder) -> Table:
         sim_s = None if period is None or steps is None else period * steps / 1000.0
         wall = _num(r.info.get("wall_s"))
         speed = NA if sim_s is None or not wall else f"{sim_s / wall:.1f} x"
-        rows.append([_run_label(r), str(t.get("bus") or r.info.get("bus") or NA),
-                     str(t.get("mode") or NA), fmt(period, "{:g}"),
-                     fmt(t.get("deadline_ms"), "{:g}"), fmt(misses, "{:.0f}"),
-                     share, str(t.get("commands_held", NA)), fmt(wall, "{:.1f}"),
-                     fmt(sim_s, "{:.1f}"), speed])
-    return Table("bus", "Bus and deadline",
-                 ["run", "bus", "mode", "control period (ms)", "deadline (ms)", "deadline misses",
-                  "miss share", "commands held", "wall (s)", "simulated (s)", "sim / wall"], rows,
-                 ["Deadline miss: round-trip time over the deadline on a bus; controller "
-                  "execution time over it offline. 'commands held': steps where the plant kept "
-                  "the last valid command (realtime mode)."])
+        rows.append(
+            [
+                _run_label(r),
+                str(t.get("bus") or r.info.get("bus") or NA),
+                str(t.get("mode") or NA),
+                fmt(period, "{:g}"),
+                fmt(t.get("deadline_ms"), "{:g}"),
+                fmt(misses, "{:.0f}"),
+                share,
+                str(t.get("commands_held", NA)),
+                fmt(wall, "{:.1f}"),
+                fmt(sim_s, "{:.1f}"),
+                speed,
+            ]
+        )
+    return Table(
+        "bus",
+        "Bus and deadline",
+        [
+            "run",
+            "bus",
+            "mode",
+            "control period (ms)",
+            "deadline (ms)",
+            "deadline misses",
+            "miss share",
+            "commands held",
+            "wall (s)",
+            "simulated (s)",
+            "sim / wall",
+        ],
+        rows,
+        [
+            "Deadline miss: round-trip time over the deadline on a bus; controller "
+            "execution time over it offline. 'commands held': steps where the plant kept "
+            "the last valid command (realtime mode)."
+        ],
+    )
 
 
 def timing_table(folder: RunFolder) -> Table:
@@ -342,16 +501,46 @@ def timing_table(folder: RunFolder) -> Table:
         has_rtt = _num(t.get("rtt_p50_ms")) is not None
         rtt = [fmt(t.get(k), "{:.3f}") for k in ("rtt_p50_ms", "rtt_p99_ms", "rtt_max_ms")]
         if not has_rtt:
-            rtt = ["none (offline)" if (t.get("bus") or r.info.get("bus")) == "offline"
-                   else "none recorded", "", ""]
-        rows.append([_run_label(r), str(t.get("bus") or NA), str(t.get("steps", NA)),
-                     fmt(t.get("exec_p50_ms"), "{:.3f}"), fmt(t.get("exec_p99_ms"), "{:.3f}"),
-                     fmt(t.get("exec_max_ms"), "{:.3f}"), str(t.get("exec_overruns", NA)),
-                     *rtt, str(t.get("misses", NA))])
+            rtt = [
+                "none (offline)"
+                if (t.get("bus") or r.info.get("bus")) == "offline"
+                else "none recorded",
+                "",
+                "",
+            ]
+        rows.append(
+            [
+                _run_label(r),
+                str(t.get("bus") or NA),
+                str(t.get("steps", NA)),
+                fmt(t.get("exec_p50_ms"), "{:.3f}"),
+                fmt(t.get("exec_p99_ms"), "{:.3f}"),
+                fmt(t.get("exec_max_ms"), "{:.3f}"),
+                str(t.get("exec_overruns", NA)),
+                *rtt,
+                str(t.get("misses", NA)),
+            ]
+        )
     notes = [f"What was timed: {w}." for w in whats]
-    return Table("timing", "Per-step timing (ms)",
-                 ["run", "bus", "steps", "exec p50", "exec p99", "exec max", "exec overruns",
-                  "RTT p50", "RTT p99", "RTT max", "deadline misses"], rows, notes)
+    return Table(
+        "timing",
+        "Per-step timing (ms)",
+        [
+            "run",
+            "bus",
+            "steps",
+            "exec p50",
+            "exec p99",
+            "exec max",
+            "exec overruns",
+            "RTT p50",
+            "RTT p99",
+            "RTT max",
+            "deadline misses",
+        ],
+        rows,
+        notes,
+    )
 
 
 def _rel_link(target: Path, base: Path) -> str:
@@ -365,7 +554,7 @@ def parameter_tables(folder: RunFolder) -> list[Table]:
     runs = folder.runs
     labels: list[str] = []
     for r in runs:
-        for k in (r.info.get("component_files") or {}):
+        for k in r.info.get("component_files") or {}:
             if k not in labels:
                 labels.append(k)
     per_run = [r.info.get("component_files") or {} for r in runs]
@@ -376,17 +565,26 @@ def parameter_tables(folder: RunFolder) -> list[Table]:
         vals = [str(per_run[0].get(k, NA))] if same else [str(p.get(k, NA)) for p in per_run]
         rows.append([k, *vals])
     model = _rel_link(MODEL_DOC, folder.path)
-    comp_notes = [f"Parameter set and sources of every value: [docs/model.md]({model}). "
-                  "'plant:data/...' = the packaged ADVISOR file."]
+    comp_notes = [
+        f"Parameter set and sources of every value: [docs/model.md]({model}). "
+        "'plant:data/...' = the packaged ADVISOR file."
+    ]
     if folder.engine_note:
         comp_notes.append(folder.engine_note)
     comp = Table("components", "Component files used", ["component", *cols], rows, comp_notes)
-    hrows = [[r.name, str(r.info.get("calibration_hash", NA)), str(r.info.get("dbc_hash", NA))]
-             for r in runs]
+    hrows = [
+        [r.name, str(r.info.get("calibration_hash", NA)), str(r.info.get("dbc_hash", NA))]
+        for r in runs
+    ]
     cal_file = folder.summary.get("calibration_file")
     hnotes = [f"Calibration file: `{cal_file}`."] if cal_file else []
-    hashes = Table("hashes", "Calibration and DBC", ["run", "calibration hash (CRC-32)",
-                                                    "DBC hash (CRC-32)"], hrows, hnotes)
+    hashes = Table(
+        "hashes",
+        "Calibration and DBC",
+        ["run", "calibration hash (CRC-32)", "DBC hash (CRC-32)"],
+        hrows,
+        hnotes,
+    )
     return [comp, hashes]
 
 
@@ -421,10 +619,40 @@ def audit_table(folder: RunFolder) -> Table | None:
             else:
                 row.append(f"{n / 1e6:.4f}" if in_mj else f"{n:.6g}")
         rows.append(row)
-    return Table("audit", "Energy audit (plant)", ["quantity", *[r.name for r in folder.runs]],
-                 rows, ["As reported by the plant's EnergyAudit; energies (`*_j`) in MJ, the "
-                        "closure residual in J."])
+    return Table(
+        "audit",
+        "Energy audit (plant)",
+        ["quantity", *[r.name for r in folder.runs]],
+        rows,
+        [
+            "As reported by the plant's EnergyAudit; energies (`*_j`) in MJ, the "
+            "closure residual in J."
+        ],
+    )
+
+
+def dp_table(folder: RunFolder) -> Table | None:
+    """DP optimum beside the charge-balanced ECMS and RB (when the run folder has DP runs)."""
+    rows = dp_rows(folder.summary)
+    if not rows:
+        return None
+
+    def gap(x: float | None, dp: float | None) -> str:
+        return NA if x is None or not dp else f"{(x / dp - 1) * 100:+.1f} %"
+
+    return Table(
+        "dp",
+        "Global optimum (dynamic programming) vs ECMS vs RB (charge-balanced MPG)",
+        ["cycle", "DP", "ECMS", "RB", "ECMS gap to optimum", "RB gap to optimum"],
+        [[cyc, fmt(dp), fmt(ec), fmt(rb), gap(ec, dp), gap(rb, dp)] for cyc, dp, ec, rb in rows],
+        [
+            "DP: same plant, SOC grid x (engine on/off, mode, operating point) per 0.5 s stage, "
+            "charge-sustaining, re-simulated through the plant (docs/optimum.md)."
+        ],
+    )
 
 
 def paper_tables(folder: RunFolder) -> list[Table]:
-    return [table3(folder), table5(folder), table46(folder), low_eff_table(folder)]
+    tables = [table3(folder), table5(folder), table46(folder), low_eff_table(folder)]
+    dp = dp_table(folder)
+    return tables + ([dp] if dp else [])
