@@ -7,6 +7,7 @@ fsynced, then renamed over the target (``os.replace`` is atomic on POSIX).
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -27,6 +28,19 @@ def _write_via_temp(path: Path, writer: Callable[[Path], object]) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def json_safe(obj: Any) -> Any:
+    """JSON has no NaN/inf: make them null (recursively; numpy scalars become Python ones)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "shape", None) == ():
+        return json_safe(obj.item())
+    return obj
 
 
 def write_text_atomic(path: Path, text: str) -> None:

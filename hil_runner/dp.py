@@ -54,7 +54,7 @@ from plant.model import Command, Plant
 from plant.transmission import lumped_inertias, speed_coefficients, torque_coefficients
 from plant.vehicle import cycle_demand
 
-from .atomic import write_csv_atomic, write_json_atomic
+from .atomic import json_safe, write_csv_atomic, write_json_atomic
 from .metrics import run_figures
 
 BIG = 1e9  # "infeasible" cost (finite, so interpolation never makes NaN)
@@ -527,7 +527,7 @@ def run_dp(
             "duration_s": duration_s,
         },
     }
-    summary = _finite(summary)
+    summary = json_safe(summary)
     if out_dir is not None:
         run_dir = out_dir / f"{_cycle_stem(cycle_name)}_dp"
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -541,16 +541,6 @@ def _cycle_stem(cycle: str) -> str:
     return Path(cycle).stem if cycle.endswith(".csv") else cycle
 
 
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _finite(obj.item())
-    return obj
 
 
 # ----------------------------------------------------------------------------- CLI

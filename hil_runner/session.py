@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import math
 import sys
 import tempfile
 import time
@@ -33,7 +32,7 @@ from plant.cycles import load_cycle
 from plant.model import Plant
 from plant.node import COMMAND_HOLD_STEPS, CommandReceiver, PlantNode
 
-from .atomic import write_csv_atomic, write_json_atomic, write_text_atomic
+from .atomic import json_safe, write_csv_atomic, write_json_atomic, write_text_atomic
 from .buses import BusEndpoint, open_bus
 from .canlog import CanLog
 from .controller_proc import ControllerProcess
@@ -313,7 +312,7 @@ def run_cycle(
     controller_counts = cnode.report() if cnode is not None else (
         proc.counters() if proc is not None else None
     )
-    summary["faults"] = _finite(
+    summary["faults"] = json_safe(
         fault_summary(plan, injector, receiver, controller_counts, ts, ev)
     )
     if proc is not None:
@@ -496,20 +495,9 @@ def build_run_summary(
         "dbc_hash": f"{dbc_hash():08x}",
         "component_files": cfg.component_files() if hasattr(cfg, "component_files") else {},
     }
-    return _finite(out)
+    return json_safe(out)
 
 
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN/inf: write them as null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _finite(obj.item())
-    return obj
 
 
 def stderr_line(text: str) -> None:

@@ -20,6 +20,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from controller.calibration import Calibration
+from hil_runner.calibrate import build_calibration
 from hil_runner.metrics import run_figures, timing_figures
 from hil_runner.paper import comparison
 from plant.components import EngineMap, load_engine
@@ -210,3 +212,20 @@ def make_run_folder(tmp_path: Path) -> Callable[..., Path]:
 def paper_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A complete offline ``paper`` folder (4 runs). Shared: tests must not modify it."""
     return build_run_folder(tmp_path_factory.mktemp("paper") / "paper")
+
+
+@pytest.fixture(scope="module")
+def plant_config() -> PlantConfig:
+    """The shipped plant configuration (runs, faults, sessions)."""
+    return PlantConfig.default()
+
+
+@pytest.fixture(scope="module")
+def cal_file(
+    tmp_path_factory: pytest.TempPathFactory, plant_config: PlantConfig
+) -> tuple[Calibration, Path]:
+    """The controller calibration built from ``plant_config``, and the file it is saved in."""
+    cal = build_calibration(plant_config)
+    path = tmp_path_factory.mktemp("cal") / "calibration.toml"
+    cal.save(path)
+    return cal, path

@@ -18,7 +18,6 @@ from controller.calibration import Calibration
 from dbc import dbc_hash
 from dbc.codec import Codec
 from hil_runner.buses import bus_endpoint, open_bus
-from hil_runner.calibrate import build_calibration
 from hil_runner.cli import main
 from hil_runner.controller_proc import ControllerProcess
 from hil_runner.errors import ControllerStartError
@@ -27,21 +26,6 @@ from hil_runner.session import RunResult, RunSpec, run_cycle
 from plant.config import PlantConfig
 
 DUR_S = 20.0  # 200 steps: enough events at a few % rates, fast offline
-
-
-@pytest.fixture(scope="module")
-def plant_config() -> PlantConfig:
-    return PlantConfig.default()
-
-
-@pytest.fixture(scope="module")
-def cal_file(
-    tmp_path_factory: pytest.TempPathFactory, plant_config: PlantConfig
-) -> tuple[Calibration, Path]:
-    cal = build_calibration(plant_config)
-    path = tmp_path_factory.mktemp("cal") / "calibration.toml"
-    cal.save(path)
-    return cal, path
 
 
 def _run(

@@ -11,27 +11,11 @@ import pytest
 
 from controller.calibration import Calibration
 from hil_runner.buses import bus_endpoint
-from hil_runner.calibrate import build_calibration
 from hil_runner.session import RunResult, RunSpec, run_cycle
 from plant.config import PlantConfig
 
 COMMAND_COLS = ["engine_on", "mode", "engine_speed_rpm", "engine_torque_nm"]
 RESULT_COLS = ["fuel_g", "soc", "batt_power_w", "mg1_torque_nm", "mg2_torque_nm"]
-
-
-@pytest.fixture(scope="module")
-def plant_config() -> PlantConfig:
-    return PlantConfig.default()
-
-
-@pytest.fixture(scope="module")
-def cal_file(
-    tmp_path_factory: pytest.TempPathFactory, plant_config: PlantConfig
-) -> tuple[Calibration, Path]:
-    cal = build_calibration(plant_config)
-    path = tmp_path_factory.mktemp("cal") / "calibration.toml"
-    cal.save(path)
-    return cal, path
 
 
 def _run(
