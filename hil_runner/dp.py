@@ -495,7 +495,8 @@ def run_dp(
     t_solve = time.perf_counter() - t0
     plant, ts, _ = simulate(sol, cycle, cfg, comps)
     wall = time.perf_counter() - t0
-    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init).as_dict()
+    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
+    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
     summary: dict[str, Any] = {
         "strategy": "dp",
         "cycle": cycle_name,
