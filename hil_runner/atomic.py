@@ -24,6 +24,7 @@ def _write_via_temp(path: Path, writer: Callable[[Path], object]) -> None:
         writer(tmp)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone who reads the run
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
