@@ -37,6 +37,8 @@ SOC_MIN, SOC_MAX = 0.40, 0.60
 SOC_START_MAX = 0.70
 NEC_TOLERANCE = 0.005  # iterate to within half of J1711's 1 % so the bus run is clearly balanced
 MAX_ITERATIONS = 6
+#: extrapolate fuel to NEC = 0 only from runs this close to it (fuel is linear in NEC only near 0)
+MAX_EXTRAPOLATION = 0.05
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def mpg_at_zero_nec(points: tuple[BalancePoint, ...]) -> tuple[float | None, boo
     Two runs bracketing NEC = 0: linear interpolation of fuel. Otherwise the run
     closest to zero if it is within J1711's 1 % (no correction needed); otherwise a
     linear extrapolation through the two runs closest to zero when their NECs differ
-    enough to define a line (flagged); otherwise None.
+    enough to define a line and the closer is within 5 % (flagged); otherwise None.
     """
     pts = [p for p in points if math.isfinite(p.nec_j)]
     if not pts:
@@ -100,7 +102,7 @@ def mpg_at_zero_nec(points: tuple[BalancePoint, ...]) -> tuple[float | None, boo
     if abs(best.nec_share) <= 0.01:
         return best.mpg, False
     a, b = sorted(pts, key=lambda p: abs(p.nec_share))[:2] if len(pts) > 1 else (best, best)
-    if abs(a.nec_share - b.nec_share) < 0.002:
+    if abs(a.nec_share - b.nec_share) < 0.002 or abs(best.nec_share) > MAX_EXTRAPOLATION:
         return None, True
     return _fuel_line_mpg(a, b), True
 

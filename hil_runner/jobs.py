@@ -13,6 +13,7 @@ from typing import Any
 from tqdm import tqdm
 
 from plant.config import PlantConfig
+from plant.cycles import load_cycle
 
 from .atomic import write_json_atomic
 from .balance import Balance, find_balances
@@ -40,6 +41,8 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
     else:
         specs = [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
+    for spec in specs:  # a bad cycle file is a one-line error before anything runs
+        load_cycle(spec.cycle, dt_s=spec.control_period_s)
     offline = resolve_bus_name(args.bus) == "offline"
     for spec in specs:  # a bad --fault is a one-line error before anything runs
         fault_plan(spec, bus_run=not offline)
@@ -119,7 +122,8 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
             )
             print(
                 f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
-                f"(balanced {_mpg(s['mpg_balanced'])}), "
+                f"(balanced {_mpg(s['mpg_balanced'])}"
+                f"{', extrapolated' if s.get('balance_extrapolated') else ''}), "
                 f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
                 f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
                 f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "

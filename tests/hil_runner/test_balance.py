@@ -53,3 +53,7 @@ def test_soc_iteration_finds_a_charge_balanced_start(strategy: str, tmp_path: Pa
     assert b.points[0].soc_start == cfg.soc_init
     assert b.soc_start == b.points[-1].soc_start
     assert b.mpg_at_zero_nec is not None
+
+
+def test_no_extrapolation_from_far_away_runs() -> None:
+    assert mpg_at_zero_nec((pt(0.40, 0.9), pt(0.30, 0.8))) == (None, True)
