@@ -89,7 +89,7 @@ class ControllerNode:
         self.rx = RxMonitor(codec, STATE_MESSAGES, timeout_s=timeouts)
         self.in_fallback = False
         self._cc = CarController(codec)
-        self._memory = Memory.initial() if hasattr(Memory, "initial") else Memory()
+        self._memory = Memory.initial()
         self.stats = NodeStats()
         self.shutdown_requested = False
 
