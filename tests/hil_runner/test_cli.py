@@ -59,3 +59,38 @@ def test_bad_cycle_is_one_line_error(tmp_path, capsys: pytest.CaptureFixture[str
     err = capsys.readouterr().err
     assert code != 0
     assert "bad.csv" in err and len(err.strip().splitlines()) == 1
+
+
+def test_paper_offline_end_to_end(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The main job, shortened: balance, four runs, summary with composite and improvement,
+    the paper's tables printed, and the report written."""
+    import json
+
+    out = tmp_path / "paper"
+    code = main(["paper", "--bus", "offline", "--duration-s", "60", "--out", str(out)])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert printed.err == ""  # nothing but errors on stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is True and s["reason"] == "done"
+    assert [(r["cycle"], r["strategy"]) for r in s["runs"]] == [
+        ("ftp75", "rb"),
+        ("ftp75", "ecms"),
+        ("hwfet", "rb"),
+        ("hwfet", "ecms"),
+    ]
+    assert set(s["composite"]) == {"rb", "ecms"}
+    assert set(s["improvement"]) == {"city", "highway", "composite"}
+    assert len(s["balance"]) == 4
+    for r in s["runs"]:
+        assert r["soc_start"] == pytest.approx(
+            next(
+                b["soc_start"]
+                for b in s["balance"]
+                if (b["cycle"], b["strategy"]) == (r["cycle"], r["strategy"])
+            )
+        )
+        assert r["bus"] == "offline" and r["timing"]["bus"] == "offline"
+    assert "Table 3" in printed.out and "Table 5" in printed.out
+    assert (out / "report.html").stat().st_size > 10_000
+    assert (out / "ftp75_ecms" / "can.blf").exists()
