@@ -5,7 +5,7 @@ from pathlib import Path
 import can
 import pytest
 
-from controller.busspec import BusSpecError, parse_bus_spec
+from controller.busspec import OFF_MACHINE_INTERFACES, BusSpecError, parse_bus_spec
 from hil_runner.buses import LoopbackHub, bus_endpoint, open_bus, resolve_bus_name, vcan0_is_up
 from hil_runner.errors import BusOpenError
 
@@ -26,9 +26,13 @@ def test_bad_specs_are_rejected_with_a_hint(bad: str) -> None:
         parse_bus_spec(bad)
 
 
-def test_udp_multicast_is_flagged_as_leaving_the_machine() -> None:
-    assert parse_bus_spec("udp_multicast:239.74.163.2").leaves_machine
+def test_interfaces_that_leave_the_machine_are_flagged() -> None:
+    # Parsing only: no bus is opened, nothing is sent.
+    assert OFF_MACHINE_INTERFACES
+    for name in OFF_MACHINE_INTERFACES:
+        assert parse_bus_spec(f"{name}:239.74.163.2").leaves_machine
     assert not parse_bus_spec("vcan0").leaves_machine
+    assert not parse_bus_spec("remote:ws://127.0.0.1:5000/").leaves_machine
 
 
 def test_auto_never_picks_anything_but_vcan0_or_loopback() -> None:
