@@ -158,16 +158,18 @@ def _constants(cal: Calibration) -> list[str]:
     out.append(f"#define {PREFIX}_ECMS_CANDIDATE_COUNT ({cal.ecms.candidate_count})")
     rb = cal.rb
     rows, cols = len(rb.torque_edges_nm) + 1, len(rb.soc_edges) + 1
+    # Table 2 as double, the type the Python controller compares in: a float 0.4f edge is
+    # 6e-9 above 0.4, so a CAN SOC of exactly 0.4 would fall into the other band.
     out += ["", "/* Table 2 (rule-based): bands include the lower edge, exclude the upper one */",
             f"#define {PREFIX}_RB_ROWS ({rows})", f"#define {PREFIX}_RB_COLS ({cols})",
-            f"static const float ahs2_rb_torque_edges_nm[{rows - 1}] = {{"
-            + ", ".join(f"{v!r}f" for v in rb.torque_edges_nm) + "};",
-            f"static const float ahs2_rb_soc_edges[{cols - 1}] = {{"
-            + ", ".join(f"{v!r}f" for v in rb.soc_edges) + "};"]
+            f"static const double ahs2_rb_torque_edges_nm[{rows - 1}] = {{"
+            + ", ".join(_c_float(v) for v in rb.torque_edges_nm) + "};",
+            f"static const double ahs2_rb_soc_edges[{cols - 1}] = {{"
+            + ", ".join(_c_float(v) for v in rb.soc_edges) + "};"]
     for name, tab in (("engine_torque_nm", rb.engine_torque_nm),
                       ("engine_speed_rpm", rb.engine_speed_rpm)):
-        out.append(f"static const float ahs2_rb_{name}[{rows}][{cols}] = {{")
-        out += ["    {" + ", ".join(f"{v!r}f" for v in row) + "}," for row in tab]
+        out.append(f"static const double ahs2_rb_{name}[{rows}][{cols}] = {{")
+        out += ["    {" + ", ".join(_c_float(v) for v in row) + "}," for row in tab]
         out.append("};")
     return out
 

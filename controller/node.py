@@ -31,7 +31,10 @@ from .carcontroller import (
 )
 from .carstate import STATE_MESSAGES, CarState
 from .interface import STEPS_SATURATED
-from .strategy import Decision, Memory, decide
+from .strategy import Decision, Inputs, Memory, decide
+
+#: ``decide``'s signature: the Python strategy or the C core (:mod:`controller.ccore`).
+DecideFn = Callable[[Inputs, Memory, Calibration, str], tuple[Decision, Memory]]
 
 BENCH_START = 1
 BENCH_SHUTDOWN = 2
@@ -73,6 +76,7 @@ class ControllerNode:
         dbc_hash: int,
         deadline_s: float = 0.010,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        decide_fn: DecideFn = decide,
     ) -> None:
         if strategy not in ("rb", "ecms"):
             raise ValueError(f"unknown strategy {strategy!r}; expected 'rb' or 'ecms'")
@@ -82,6 +86,7 @@ class ControllerNode:
         self._dbc_hash = dbc_hash
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
+        self._decide = decide_fn
         self._state = CarState()
         timeouts = {
             n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
@@ -129,7 +134,7 @@ class ControllerNode:
             self._memory = _safe_memory(self._memory)
         else:
             self.in_fallback = False
-            decision, self._memory = decide(
+            decision, self._memory = self._decide(
                 step_state.inputs, self._memory, self.calibration, self.strategy
             )
         command = self._cc.command(step_state.inputs.step, decision)

@@ -1,0 +1,174 @@
+"""The C firmware core (``controller/firmware``) behind the Python ``decide`` signature.
+
+``make -C controller/firmware lib`` builds ``controller/firmware/build/libahs2core.so``;
+:func:`load` opens it with ``ctypes`` (or the file named by ``$AHS2_CCORE_LIB``) and
+:meth:`CCore.decide` runs one step with the same arguments and results as
+:func:`controller.strategy.decide`. The calibration is compiled into the library, so the
+library refuses (``CCoreError``) a ``Calibration`` whose hash differs from the one it was
+built with; nothing here needs a compiler unless the library is asked for.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from pathlib import Path
+
+from .calibration import Calibration
+from .errors import ControllerError
+from .interface import STEPS_SATURATED, Decision, Inputs, Memory
+
+__all__ = ["CCore", "CCoreError", "decide", "library_path", "load"]
+
+LIB_ENV = "AHS2_CCORE_LIB"
+FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
+STRATEGY_IDS = {"rb": 1, "ecms": 2}
+C_STEPS_SATURATED = 1_000_000
+REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode1_high_speed",
+           "zero_demand", "ev_infeasible", "bad_inputs")
+FLAG_HELD, FLAG_STEER = 0x01, 0x02
+
+
+class CCoreError(ControllerError, RuntimeError):
+    """The C core is not built, does not load, or was built for another calibration."""
+
+
+class CInputs(ctypes.Structure):
+    _fields_ = [("out_torque_req_nm", ctypes.c_double), ("out_speed_radps", ctypes.c_double),
+                ("veh_speed_mps", ctypes.c_double), ("soc", ctypes.c_double),
+                ("batt_voltage_v", ctypes.c_double), ("batt_current_a", ctypes.c_double),
+                ("eng_speed_rpm", ctypes.c_double), ("mode", ctypes.c_int32),
+                ("engine_on", ctypes.c_uint8), ("pad_", ctypes.c_uint8 * 3)]
+
+
+class CMemory(ctypes.Structure):
+    _fields_ = [("engine_speed_rpm", ctypes.c_double), ("engine_torque_nm", ctypes.c_double),
+                ("mode", ctypes.c_int32), ("engine_steps", ctypes.c_int32),
+                ("mode_steps", ctypes.c_int32), ("engine_on", ctypes.c_uint8),
+                ("soc_latch", ctypes.c_uint8), ("pad_", ctypes.c_uint8 * 2)]
+
+
+class CDecision(ctypes.Structure):
+    _fields_ = [("engine_speed_rpm", ctypes.c_double), ("engine_torque_nm", ctypes.c_double),
+                ("mode", ctypes.c_int32), ("engine_on", ctypes.c_uint8),
+                ("fallback", ctypes.c_uint8), ("reason", ctypes.c_uint8),
+                ("reason_flags", ctypes.c_uint8)]
+
+
+def _abi() -> int:
+    return (ctypes.sizeof(CInputs) << 16) | (ctypes.sizeof(CMemory) << 8) | ctypes.sizeof(
+        CDecision)
+
+
+def library_path() -> Path:
+    """``$AHS2_CCORE_LIB`` if set, else the library ``make`` builds in the firmware tree."""
+    env = os.environ.get(LIB_ENV)
+    return Path(env) if env else FIRMWARE_DIR / "build" / "libahs2core.so"
+
+
+def reason_text(code: int, flags: int) -> str:
+    text = REASONS[code] if 0 <= code < len(REASONS) else f"reason{code}"
+    if flags & FLAG_HELD:
+        text += "+held"
+    if flags & FLAG_STEER:
+        text += "+steer"
+    return text
+
+
+def to_c_memory(m: Memory) -> CMemory:
+    return CMemory(engine_speed_rpm=m.engine_speed_rpm, engine_torque_nm=m.engine_torque_nm,
+                   mode=m.mode, engine_steps=m.engine_steps, mode_steps=m.mode_steps,
+                   engine_on=int(m.engine_on), soc_latch=int(m.soc_latch))
+
+
+def from_c_memory(c: CMemory) -> Memory:
+    return Memory(engine_on=bool(c.engine_on), mode=int(c.mode),
+                  engine_speed_rpm=float(c.engine_speed_rpm),
+                  engine_torque_nm=float(c.engine_torque_nm), engine_steps=int(c.engine_steps),
+                  mode_steps=int(c.mode_steps), soc_latch=bool(c.soc_latch))
+
+
+class CCore:
+    """One loaded library. ``decide`` has :func:`controller.strategy.decide`'s signature."""
+
+    def __init__(self, path: Path) -> None:
+        if not path.is_file():
+            raise CCoreError(f"C core {path} is not built: run 'make -C {FIRMWARE_DIR} lib' "
+                             "(needs gcc and make)")
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as exc:
+            raise CCoreError(f"C core {path} does not load: {exc}") from None
+        lib.ahs2_decide.argtypes = [ctypes.POINTER(CInputs), ctypes.POINTER(CMemory),
+                                    ctypes.c_int32, ctypes.POINTER(CDecision),
+                                    ctypes.POINTER(CMemory)]
+        lib.ahs2_decide.restype = ctypes.c_int
+        lib.ahs2_core_calibration_crc32.restype = ctypes.c_uint32
+        lib.ahs2_core_abi.restype = ctypes.c_uint32
+        if lib.ahs2_core_abi() != _abi():
+            raise CCoreError(f"C core {path}: struct layout {lib.ahs2_core_abi():#x} != "
+                             f"{_abi():#x} expected by controller/ccore.py; rebuild it")
+        if C_STEPS_SATURATED != STEPS_SATURATED:
+            raise CCoreError(f"STEPS_SATURATED {STEPS_SATURATED} != the C core's "
+                             f"{C_STEPS_SATURATED}")
+        self.path = path
+        self.calibration_crc32 = int(lib.ahs2_core_calibration_crc32())
+        self._decide = lib.ahs2_decide
+        self._in = CInputs()
+        self._mem = CMemory()
+        self._dec = CDecision()
+        self._next = CMemory()
+
+    def check_calibration(self, cal: Calibration) -> None:
+        if cal.hash != self.calibration_crc32:
+            raise CCoreError(
+                f"C core {self.path} was built for calibration {self.calibration_crc32:08x}, "
+                f"asked to run {cal.hash:08x}: rebuild with "
+                f"'make -C {FIRMWARE_DIR} CALIBRATION=<that file>'")
+
+    def decide(self, inputs: Inputs, memory: Memory, cal: Calibration,
+               strategy: str) -> tuple[Decision, Memory]:
+        sid = STRATEGY_IDS.get(strategy)
+        if sid is None:
+            raise CCoreError(f"C core: unknown strategy {strategy!r}; expected one of "
+                             f"{tuple(STRATEGY_IDS)}")
+        self.check_calibration(cal)
+        c = self._in
+        c.out_torque_req_nm = inputs.out_torque_req_nm
+        c.out_speed_radps = inputs.out_speed_radps
+        c.veh_speed_mps = inputs.veh_speed_mps
+        c.soc = inputs.soc
+        c.batt_voltage_v = inputs.batt_voltage_v
+        c.batt_current_a = inputs.batt_current_a
+        c.eng_speed_rpm = inputs.eng_speed_rpm
+        c.mode = inputs.mode
+        c.engine_on = int(inputs.engine_on)
+        self._mem = to_c_memory(memory)
+        rc = self._decide(ctypes.byref(c), ctypes.byref(self._mem), sid, ctypes.byref(self._dec),
+                          ctypes.byref(self._next))
+        if rc != 0:
+            raise CCoreError(f"C core: ahs2_decide returned {rc}")
+        d = self._dec
+        decision = Decision(bool(d.engine_on), int(d.mode), float(d.engine_speed_rpm),
+                            float(d.engine_torque_nm), fallback=bool(d.fallback),
+                            reason=reason_text(d.reason, d.reason_flags))
+        return decision, from_c_memory(self._next)
+
+
+_LOADED: dict[Path, CCore] = {}
+
+
+def load(path: Path | None = None) -> CCore:
+    """The C core at ``path`` (default :func:`library_path`), loaded once per process."""
+    p = (path or library_path()).resolve()
+    core = _LOADED.get(p)
+    if core is None:
+        core = CCore(p)
+        _LOADED[p] = core
+    return core
+
+
+def decide(inputs: Inputs, memory: Memory, cal: Calibration,
+           strategy: str) -> tuple[Decision, Memory]:
+    """:func:`controller.strategy.decide` on the C core (the default library)."""
+    return load().decide(inputs, memory, cal, strategy)

@@ -1,0 +1,75 @@
+# AHS-II reference ECU firmware: portable core + Linux SocketCAN platform layer.
+#
+#   make -C controller/firmware            # everything: build/libahs2core.so, build/ahs2_ecu
+#   make -C controller/firmware lib        # the core as a shared library (controller/ccore.py)
+#   make -C controller/firmware size stack # text/data/bss of the core, worst stack (-fstack-usage)
+#
+# The codec (cantools generate_c_source) and the calibration header (controller/export_c.py)
+# are generated into build/gen by every make run (gen.py rewrites a file only when its
+# content changes), never committed: they cannot be stale. See docs/ecu.md.
+
+ROOT := $(abspath ../..)
+PYTHON ?= $(shell test -x $(ROOT)/.venv/bin/python && echo $(ROOT)/.venv/bin/python || echo python3)
+CALIBRATION ?=
+DBC ?=
+CC ?= gcc
+
+BUILD := build
+GEN := $(BUILD)/gen
+OBJ := $(BUILD)/obj
+
+CFLAGS_BASE := -std=c11 -Wall -Wextra -Werror -O2 -ffp-contract=off -fno-fast-math \
+               -fPIC -fstack-usage -Isrc -I$(GEN)
+CFLAGS ?=
+ALL_CFLAGS := $(CFLAGS_BASE) $(CFLAGS)
+
+CORE_SRC := src/ahs2_core.c src/ahs2_e2e.c
+CORE_OBJ := $(CORE_SRC:src/%.c=$(OBJ)/%.o)
+ECU_SRC := src/ahs2_node.c src/platform_linux.c
+ECU_OBJ := $(ECU_SRC:src/%.c=$(OBJ)/%.o) $(OBJ)/ahs2_bench.o
+
+GEN_FILES := $(GEN)/ahs2_cal.h $(GEN)/ahs2_bench.h $(GEN)/ahs2_bench.c $(GEN)/ahs2_build_info.h
+GEN_ARGS := $(if $(CALIBRATION),--calibration $(abspath $(CALIBRATION))) \
+            $(if $(DBC),--dbc $(abspath $(DBC)))
+
+.PHONY: all lib ecu gen size stack clean FORCE
+
+all: lib ecu
+
+lib: $(BUILD)/libahs2core.so
+ecu: $(BUILD)/ahs2_ecu
+
+# Runs on every make: regenerates from the DBC and the calibration, rewrites only what
+# changed, so the objects below recompile exactly when their generated inputs changed.
+$(GEN)/inputs.json: FORCE
+	@mkdir -p $(GEN)
+	cd $(ROOT) && $(PYTHON) -m controller.firmware.gen --out $(abspath $(GEN)) $(GEN_ARGS)
+
+$(GEN_FILES): $(GEN)/inputs.json ;
+
+gen: $(GEN)/inputs.json
+
+$(OBJ)/%.o: src/%.c $(GEN_FILES) $(wildcard src/*.h)
+	@mkdir -p $(OBJ)
+	$(CC) $(ALL_CFLAGS) -c -o $@ $<
+
+$(OBJ)/ahs2_bench.o: $(GEN)/ahs2_bench.c $(GEN)/ahs2_bench.h
+	@mkdir -p $(OBJ)
+	$(CC) $(ALL_CFLAGS) -c -o $@ $<
+
+$(BUILD)/libahs2core.so: $(CORE_OBJ)
+	$(CC) -shared -o $@ $^ -lm
+
+$(BUILD)/ahs2_ecu: $(ECU_OBJ) $(CORE_OBJ)
+	$(CC) -o $@ $^ -lm
+
+size: $(CORE_OBJ)
+	size $(CORE_OBJ)
+
+stack: $(CORE_OBJ)
+	@cat $(CORE_OBJ:.o=.su) | sort -t'	' -k2 -n -r
+
+clean:
+	rm -rf $(BUILD)
+
+FORCE:

@@ -1,0 +1,773 @@
+/* Portable energy-management core: see ahs2_core.h.
+ *
+ * Every expression below keeps the operand order of the Python module named next to it,
+ * because IEEE double arithmetic is only reproducible in the same order. Comments name the
+ * Python function each piece mirrors; the reasons behind the rules are in
+ * docs/controller.md.
+ */
+#include "ahs2_core.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "ahs2_cal.h"
+
+#define PI (3.141592653589793) /* numpy.pi */
+#define I32_MIN_D (-2147483648.0)
+#define I32_MAX_D (2147483647.0)
+
+static const double RPM_PER_RADPS = 30.0 / PI;
+static const double RADPS_PER_RPM = PI / 30.0;
+
+/* Candidate set (controller/ecms.py): grid speeds plus four step-dependent ones. */
+#define N_EXTRA_SPEEDS (4)
+#define N_SPEEDS (AHS2_ECMS_SPEED_COUNT + N_EXTRA_SPEEDS)
+#define N_TORQUES (AHS2_ECMS_TORQUE_COUNT)
+#define N_PER_MODE (N_SPEEDS * N_TORQUES)
+#if 2 * N_PER_MODE != AHS2_ECMS_CANDIDATE_COUNT
+#error "candidate set of ahs2_core.c differs from the calibration's candidate_count"
+#endif
+
+/* ------------------------------------------------------------------ tables (tables.py) */
+
+/* Axis.to_raw: round to nearest (ties up), saturated to int32. */
+static int32_t to_raw(double x, double scale)
+{
+    double r = x / scale + 0.5;
+    if (r <= I32_MIN_D) {
+        return INT32_MIN;
+    }
+    if (r >= I32_MAX_D) {
+        return INT32_MAX;
+    }
+    return (int32_t)floor(r);
+}
+
+#define LOOKUP1(name, NAME, x)                                                        \
+    ((double)ahs2_##name##_lookup(to_raw((x), AHS2_##NAME##_X_SCALE)) * AHS2_##NAME##_SCALE \
+     + AHS2_##NAME##_OFFSET)
+static double dmax(double a, double b)
+{
+    return (b > a) ? b : a; /* Python max(a, b) and np.maximum for non-NaN */
+}
+
+static double dmin(double a, double b)
+{
+    return (b < a) ? b : a;
+}
+
+/* max(x, 0) / d for d > 0, without the division when x <= 0 (the result is 0 then; the
+ * sign of a zero violation never matters, violations are only compared). */
+static double excess(double x, double d)
+{
+    return (x > 0.0) ? x / d : 0.0;
+}
+
+/* Peak of the MG torque table: the normaliser of MG torque violations (powerflow._t_ref). */
+static double mg_torque_ref(void)
+{
+    double best = -1.0e300;
+    for (uint32_t i = 0u; i < AHS2_MG_MAX_TORQUE_X_N; i++) {
+        double v = (double)ahs2_mg_max_torque[i] * AHS2_MG_MAX_TORQUE_SCALE
+                   + AHS2_MG_MAX_TORQUE_OFFSET;
+        best = dmax(best, v);
+    }
+    return dmax(best, 1e-9);
+}
+
+/* ------------------------------------------------------------------ powerflow.py */
+
+typedef struct {
+    double soc, voc_v, r_dis_ohm, r_chg_ohm, p_max_w, p_min_w;
+} battery_t;
+
+static battery_t battery_state(double soc)
+{
+    battery_t b;
+    b.soc = soc;
+    b.voc_v = LOOKUP1(batt_voc, BATT_VOC, soc);
+    b.r_dis_ohm = dmax(LOOKUP1(batt_r_dis, BATT_R_DIS, soc), 1e-6);
+    b.r_chg_ohm = dmax(LOOKUP1(batt_r_chg, BATT_R_CHG, soc), 1e-6);
+    b.p_max_w = dmin(AHS2_LIMITS_BATT_POWER_MAX_W, b.voc_v * b.voc_v / (4.0 * b.r_dis_ohm));
+    b.p_min_w = AHS2_LIMITS_BATT_POWER_MIN_W;
+    return b;
+}
+
+/* kinematics.mg_speeds: eqs (5)-(6) in mode 1, (9)-(10) in mode 2. */
+static void mg_speeds(int32_t mode, double w_e, double w_out, double *w1, double *w2)
+{
+    const double i1 = AHS2_POWERTRAIN_I1;
+    const double i2 = AHS2_POWERTRAIN_I2;
+    const double k = 1.0 - i1 - i1 * i2;
+    if (mode == 2) {
+        *w1 = -i2 / k * w_e + (1.0 - i1) * (1.0 + i2) / k * w_out;
+        *w2 = w_e / k - i1 * (1.0 + i2) / k * w_out;
+    } else {
+        *w1 = w_e / i1 - (1.0 - i1) * (1.0 + i2) / (i1 * i2) * w_out;
+        *w2 = (1.0 + i2) / i2 * w_out;
+    }
+}
+
+/* kinematics.mg_torques: eqs (7)-(8) in mode 1, (11)-(12) in mode 2. */
+static void mg_torques(int32_t mode, double t_e, double t_out, double *t1, double *t2)
+{
+    const double i1 = AHS2_POWERTRAIN_I1;
+    const double i2 = AHS2_POWERTRAIN_I2;
+    if (mode == 2) {
+        *t1 = -i1 * t_e + t_out / (1.0 + i2);
+    } else {
+        *t1 = -i1 * t_e + 0.0 * t_out;
+    }
+    *t2 = (-(1.0 - i1) * t_e + i2 / (1.0 + i2) * t_out) + 0.0;
+}
+
+/* One machine's terms that depend on its speed only / on its torque only, so that the
+ * ECMS loop computes each once per speed and once per torque (same values, same order). */
+typedef struct {
+    double w, t_max, v_speed;
+    int32_t x_raw;
+} mg_speed_t;
+
+typedef struct {
+    double t, abs_t;
+    int32_t y_raw;
+} mg_torque_t;
+
+typedef struct {
+    double p_w, viol;
+} mg_t;
+
+static mg_speed_t mg_speed_terms(double w)
+{
+    mg_speed_t sp;
+    double n = w * RPM_PER_RADPS;
+    double an = fabs(n);
+    sp.w = w;
+    sp.x_raw = to_raw(n, AHS2_MG_ELEC_POWER_X_SCALE);
+    sp.t_max = LOOKUP1(mg_max_torque, MG_MAX_TORQUE, an);
+    sp.v_speed = dmax(an - AHS2_LIMITS_MG_SPEED_MAX_RPM, 0.0) * (1.0 / AHS2_LIMITS_MG_SPEED_MAX_RPM);
+    return sp;
+}
+
+static mg_torque_t mg_torque_terms(double t)
+{
+    mg_torque_t tq;
+    tq.t = t;
+    tq.abs_t = fabs(t);
+    tq.y_raw = to_raw(t, AHS2_MG_ELEC_POWER_Y_SCALE);
+    return tq;
+}
+
+/* Electrical power (quantized table) and normalised violation of one machine. */
+static mg_t mg_point(const mg_speed_t *sp, const mg_torque_t *tq, double inv_t_ref)
+{
+    mg_t m;
+    double v = sp->v_speed;
+    m.p_w = (double)ahs2_mg_elec_power_lookup(sp->x_raw, tq->y_raw) * AHS2_MG_ELEC_POWER_SCALE
+            + AHS2_MG_ELEC_POWER_OFFSET;
+    v += dmax(tq->abs_t - sp->t_max, 0.0) * inv_t_ref;
+    v += dmax(fabs(tq->t * sp->w) - AHS2_LIMITS_MG_POWER_MAX_W, 0.0)
+         * (1.0 / AHS2_LIMITS_MG_POWER_MAX_W);
+    m.viol = v;
+    return m;
+}
+
+static mg_t mg_terms(double w, double t, double inv_t_ref)
+{
+    mg_speed_t sp = mg_speed_terms(w);
+    mg_torque_t tq = mg_torque_terms(t);
+    return mg_point(&sp, &tq, inv_t_ref);
+}
+
+/* powerflow.chemical_power: Voc * I with the root of eq (22) that -> 0 with P. */
+static double chemical_power(const battery_t *b, double p)
+{
+    double r = (p > 0.0) ? b->r_dis_ohm : b->r_chg_ohm;
+    double disc = dmax(b->voc_v * b->voc_v - 4.0 * r * p, 0.0);
+    double current = 2.0 * p / (b->voc_v + sqrt(disc));
+    return b->voc_v * current;
+}
+
+typedef struct {
+    double p_batt_w, p_chem_w, violation;
+} flow_t;
+
+/* Battery side of powerflow.evaluate from both machines' terms. */
+static flow_t battery_side(const battery_t *b, mg_t m1, mg_t m2, double engine_violation)
+{
+    double p = m1.p_w + m2.p_w;
+    double viol = m1.viol + m2.viol;
+    flow_t f;
+    viol += engine_violation;
+    viol += excess(p - b->p_max_w, dmax(b->p_max_w, 1.0));
+    viol += excess(b->p_min_w - p, dmax(-b->p_min_w, 1.0));
+    if (b->soc <= AHS2_LIMITS_SOC_MIN) {
+        viol += (p > 0.0) ? (1e-6 + p / dmax(b->p_max_w, 1.0)) : 0.0;
+    }
+    if (b->soc >= AHS2_LIMITS_SOC_MAX) {
+        viol += (p < 0.0) ? (1e-6 - p / dmax(-b->p_min_w, 1.0)) : 0.0;
+    }
+    f.p_batt_w = p;
+    f.p_chem_w = chemical_power(b, p);
+    f.violation = viol;
+    return f;
+}
+
+/* powerflow.evaluate for one point. */
+static flow_t evaluate(const battery_t *b, int32_t mode, double w_e, double t_e, double w_out,
+                       double t_out, double engine_violation, double inv_t_ref)
+{
+    double w1, w2, t1, t2;
+    mg_t m1, m2;
+    mg_speeds(mode, w_e, w_out, &w1, &w2);
+    mg_torques(mode, t_e, t_out, &t1, &t2);
+    m1 = mg_terms(w1, t1, inv_t_ref);
+    m2 = mg_terms(w2, t2, inv_t_ref);
+    return battery_side(b, m1, m2, engine_violation);
+}
+
+/* ------------------------------------------------------------------ mode.py */
+
+static bool dwell_ok(int32_t mode_steps)
+{
+    return (double)mode_steps * AHS2_CONTROL_PERIOD_S >= AHS2_MODE_MIN_DWELL_S - 1e-9;
+}
+
+static double out_speed_start_radps(const ahs2_inputs_t *in)
+{
+    return in->veh_speed_mps * AHS2_POWERTRAIN_FINAL_DRIVE / AHS2_POWERTRAIN_TIRE_RADIUS_M;
+}
+
+static double out_speed_end_radps(const ahs2_inputs_t *in)
+{
+    return dmax(2.0 * in->out_speed_radps - out_speed_start_radps(in), 0.0);
+}
+
+static bool is_synchronous(const ahs2_inputs_t *in, int32_t mode)
+{
+    double w1, w2;
+    mg_speeds(mode, in->eng_speed_rpm * PI / 30.0, out_speed_start_radps(in), &w1, &w2);
+    return fabs(w1 * RPM_PER_RADPS) <= AHS2_MODE_SYNC_TOLERANCE_RPM;
+}
+
+static double sync_speed_next_rpm(const ahs2_inputs_t *in)
+{
+    return AHS2_POWERTRAIN_SYNC_RATIO * out_speed_end_radps(in) * RPM_PER_RADPS;
+}
+
+static int32_t natural_mode(double engine_speed_rpm, double w_out_radps, int32_t current_mode)
+{
+    const double r_sync = AHS2_POWERTRAIN_SYNC_RATIO;
+    const double h = AHS2_MODE_SYNC_HYSTERESIS;
+    double n_out;
+    if (w_out_radps < AHS2_MODE_MIN_OUT_SPEED_RADPS) {
+        return 1;
+    }
+    n_out = w_out_radps * RPM_PER_RADPS;
+    if (current_mode == 2) {
+        return (engine_speed_rpm > r_sync * (1.0 + h) * n_out) ? 1 : 2;
+    }
+    return (engine_speed_rpm < r_sync * (1.0 - h) * n_out) ? 2 : 1;
+}
+
+/* ev_mode: index 0 = mode 1. */
+static int32_t ev_mode(const flow_t ev[2], int32_t current_mode, bool synchronous, bool may_shift)
+{
+    int32_t cur = current_mode - 1;
+    int32_t other = 1 - cur;
+    bool feasible_cur = ev[cur].violation <= 0.0;
+    bool feasible_other = ev[other].violation <= 0.0;
+    double margin;
+    if (!feasible_other) {
+        return current_mode;
+    }
+    if (synchronous) {
+        margin = 1.0;
+    } else if (may_shift) {
+        margin = AHS2_MODE_EV_SHIFT_GAIN_W;
+    } else {
+        return current_mode;
+    }
+    if (!feasible_cur || ev[other].p_batt_w < ev[cur].p_batt_w - margin) {
+        return other + 1;
+    }
+    return current_mode;
+}
+
+/* ------------------------------------------------------------------ switch.py */
+
+typedef struct {
+    bool engine_on;
+    bool soc_latch;
+    uint8_t reason;
+    uint8_t flags;
+} switch_t;
+
+static bool update_latch(double soc, bool latch)
+{
+    if (latch && soc < AHS2_SWITCH_SOC_LATCH_RELEASE) {
+        latch = false;
+    }
+    if (soc > AHS2_SWITCH_SOC_LATCH_SET) {
+        latch = true;
+    }
+    return latch;
+}
+
+/* Rules 1-3, the paper's Figure 10 (latch already updated). */
+static bool paper_rule(double soc, double veh_speed_mps, int32_t mode, bool latch,
+                       uint8_t *reason)
+{
+    double v_kph;
+    if (latch) {
+        *reason = AHS2_REASON_SOC_LATCH;
+        return false;
+    }
+    if (mode == 2) {
+        *reason = AHS2_REASON_MODE2;
+        return soc <= AHS2_SWITCH_SOC_ON_MAX_MODE2;
+    }
+    v_kph = veh_speed_mps * 3.6;
+    if (v_kph < AHS2_SWITCH_V_LOW_KPH) {
+        *reason = AHS2_REASON_MODE1_LOW_SPEED;
+        return soc < AHS2_SWITCH_SOC_OFF_LOW_SPEED;
+    }
+    if (v_kph < AHS2_SWITCH_V_HIGH_KPH) {
+        *reason = AHS2_REASON_MODE1_MID_SPEED;
+        return soc < AHS2_SWITCH_SOC_OFF_MID_SPEED;
+    }
+    *reason = AHS2_REASON_MODE1_HIGH_SPEED;
+    return soc < AHS2_SWITCH_SOC_OFF_HIGH_SPEED;
+}
+
+static switch_t engine_switch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, bool ev_feasible)
+{
+    switch_t s;
+    bool zero_demand;
+    bool mem_on = mem->engine_on != 0u;
+    s.flags = 0u;
+    s.soc_latch = update_latch(in->soc, mem->soc_latch != 0u);
+    s.engine_on = paper_rule(in->soc, in->veh_speed_mps, mem->mode, s.soc_latch, &s.reason);
+    zero_demand = in->out_torque_req_nm <= AHS2_SWITCH_ZERO_DEMAND_TORQUE_NM;
+    if (zero_demand) {
+        s.engine_on = false;
+        s.reason = AHS2_REASON_ZERO_DEMAND;
+    }
+    if (s.engine_on != mem_on && !(zero_demand && !s.engine_on)) {
+        double held_s = mem_on ? AHS2_SWITCH_MIN_ON_TIME_S : AHS2_SWITCH_MIN_OFF_TIME_S;
+        if ((double)mem->engine_steps * AHS2_CONTROL_PERIOD_S < held_s - 1e-9) {
+            s.engine_on = mem_on;
+            s.flags |= AHS2_REASON_FLAG_HELD;
+        }
+    }
+    if (!s.engine_on && !ev_feasible) {
+        s.engine_on = true;
+        s.reason = AHS2_REASON_EV_INFEASIBLE;
+        s.flags = 0u;
+    }
+    return s;
+}
+
+/* ------------------------------------------------------------------ rules.py */
+
+static uint32_t band(const double *edges, uint32_t n, double value)
+{
+    uint32_t i = 0u; /* bisect_right: edges <= value */
+    while (i < n && edges[i] <= value) {
+        i++;
+    }
+    return i;
+}
+
+static void rb_setpoint(double out_torque_nm, double soc, double *n_out, double *t_out)
+{
+    uint32_t r = band(ahs2_rb_torque_edges_nm, AHS2_RB_ROWS - 1, out_torque_nm);
+    uint32_t c = band(ahs2_rb_soc_edges, AHS2_RB_COLS - 1, soc);
+    double n = ahs2_rb_engine_speed_rpm[r][c];
+    double t = ahs2_rb_engine_torque_nm[r][c];
+    double t_max, t_pow;
+    n = dmin(dmax(n, AHS2_LIMITS_ENG_SPEED_MIN_RPM), AHS2_LIMITS_ENG_SPEED_MAX_RPM);
+    t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
+    t_pow = AHS2_LIMITS_ENG_POWER_MAX_W / (n * PI / 30.0);
+    *n_out = n;
+    *t_out = dmax(0.0, dmin(dmin(t, t_max), t_pow));
+}
+
+/* strategy._rb_decision */
+static void rb_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, bool may_shift,
+                        ahs2_decision_t *d)
+{
+    double n, t;
+    int32_t mode = mem->mode;
+    int32_t want;
+    rb_setpoint(in->out_torque_req_nm, in->soc, &n, &t);
+    want = natural_mode(n, in->out_speed_radps, mode);
+    if (want != mode && may_shift) {
+        if (is_synchronous(in, mode)) {
+            mode = want;
+        } else {
+            double n_sync = sync_speed_next_rpm(in);
+            if (AHS2_LIMITS_ENG_SPEED_MIN_RPM <= n_sync && n_sync <= AHS2_LIMITS_ENG_SPEED_MAX_RPM) {
+                n = n_sync;
+                d->reason_flags |= AHS2_REASON_FLAG_STEER;
+            }
+        }
+    }
+    d->engine_on = 1u;
+    d->mode = mode;
+    d->engine_speed_rpm = n;
+    d->engine_torque_nm = t;
+}
+
+/* ------------------------------------------------------------------ ecms.py */
+
+/* Candidate generation: the speeds of one step (grid, then measured -/0/+ rate step and
+ * the next synchronous speed, clamped) and the torque of index j. */
+static void ecms_speeds(const ahs2_inputs_t *in, double step, double n_sync,
+                        double speeds[N_SPEEDS])
+{
+    const double extra[N_EXTRA_SPEEDS] = {in->eng_speed_rpm - step, in->eng_speed_rpm,
+                                          in->eng_speed_rpm + step, n_sync};
+    for (int32_t s = 0; s < AHS2_ECMS_SPEED_COUNT; s++) {
+        speeds[s] = AHS2_ECMS_SPEED_START_RPM + AHS2_ECMS_SPEED_STEP_RPM * (double)s;
+    }
+    for (int32_t e = 0; e < N_EXTRA_SPEEDS; e++) {
+        speeds[AHS2_ECMS_SPEED_COUNT + e] =
+            dmin(dmax(extra[e], AHS2_LIMITS_ENG_SPEED_MIN_RPM), AHS2_LIMITS_ENG_SPEED_MAX_RPM);
+    }
+}
+
+static double ecms_torque(int32_t j)
+{
+    return AHS2_ECMS_TORQUE_START_NM + AHS2_ECMS_TORQUE_STEP_NM * (double)j;
+}
+
+/* ecms.engine_terms: fuel rate and the engine's own limit violation. */
+static void engine_terms(double n, double t, double t_max, int32_t n_raw, int32_t t_raw,
+                         double *fuel, double *viol)
+{
+    *viol = excess(AHS2_LIMITS_ENG_SPEED_MIN_RPM - n, AHS2_LIMITS_ENG_SPEED_MIN_RPM)
+            + excess(n - AHS2_LIMITS_ENG_SPEED_MAX_RPM, AHS2_LIMITS_ENG_SPEED_MAX_RPM)
+            + excess(t - t_max, dmax(t_max, 1.0))
+            + excess(t * n * RADPS_PER_RPM - AHS2_LIMITS_ENG_POWER_MAX_W,
+                     AHS2_LIMITS_ENG_POWER_MAX_W);
+    /* n_raw / t_raw: the axis counts of n and t, converted once per speed / torque */
+    *fuel = (double)ahs2_engine_fuel_rate_lookup(n_raw, t_raw) * AHS2_ENGINE_FUEL_RATE_SCALE
+            + AHS2_ENGINE_FUEL_RATE_OFFSET;
+}
+
+static double soc_factor(double soc)
+{
+    const double half = 0.5 * (AHS2_LIMITS_SOC_MAX - AHS2_LIMITS_SOC_MIN);
+    double p = 1.0 + AHS2_ECMS_SOC_GAIN * (AHS2_ECMS_SOC_REF - soc) / half;
+    return dmin(dmax(p, AHS2_ECMS_FACTOR_MIN), AHS2_ECMS_FACTOR_MAX);
+}
+
+/* Cost evaluation, eqs (31)-(33): J = m_fc + m_eqv for one candidate. */
+static double ecms_cost(double fuel, double p_chem_w, double factor)
+{
+    double s = (p_chem_w > 0.0) ? AHS2_ECMS_S_DIS : AHS2_ECMS_S_CHG;
+    return fuel + factor * s * AHS2_ECMS_BSFC_REF_G_PER_KWH * p_chem_w / 3.6e6;
+}
+
+/* Running argmin with numpy's tie rule (first index). */
+typedef struct {
+    double cost;
+    int32_t idx;
+} pick_t;
+
+static void pick_init(pick_t *p)
+{
+    p->cost = 0.0;
+    p->idx = -1;
+}
+
+static void pick_offer(pick_t *p, double cost, int32_t idx)
+{
+    if (p->idx < 0 || cost < p->cost || (cost == p->cost && idx < p->idx)) {
+        p->cost = cost;
+        p->idx = idx;
+    }
+}
+
+/* Least violation, then cheapest among the least (the fallback's rule). */
+typedef struct {
+    double viol;
+    pick_t pick;
+} least_t;
+
+static void least_offer(least_t *l, double viol, double cost, int32_t idx)
+{
+    if (l->pick.idx < 0 || viol < l->viol) {
+        l->viol = viol;
+        l->pick.cost = cost;
+        l->pick.idx = idx;
+    } else if (viol == l->viol) {
+        pick_offer(&l->pick, cost, idx);
+    }
+}
+
+/* Mode selection and choice over the evaluated set (ecms.ecms_point after the costs). */
+typedef struct {
+    pick_t best;                /* commandable & feasible */
+    pick_t cur, oth;            /* feasible, engaged / other mode, any speed */
+    pick_t steer[N_SPEEDS];     /* commandable & feasible & engaged mode, per speed */
+    least_t pool_cmd, pool_cur; /* fallback pools: commandable & engaged, engaged */
+} choice_t;
+
+static void choice_init(choice_t *c)
+{
+    pick_init(&c->best);
+    pick_init(&c->cur);
+    pick_init(&c->oth);
+    for (int32_t s = 0; s < N_SPEEDS; s++) {
+        pick_init(&c->steer[s]);
+    }
+    pick_init(&c->pool_cmd.pick);
+    pick_init(&c->pool_cur.pick);
+    c->pool_cmd.viol = 0.0;
+    c->pool_cur.viol = 0.0;
+}
+
+static void choice_offer(choice_t *c, int32_t idx, int32_t s, bool is_cur, bool commandable,
+                         double cost, double viol)
+{
+    bool feasible = viol <= 0.0;
+    if (commandable && feasible) {
+        pick_offer(&c->best, cost, idx);
+    }
+    if (feasible) {
+        pick_offer(is_cur ? &c->cur : &c->oth, cost, idx);
+    }
+    if (is_cur) {
+        if (commandable && feasible) {
+            pick_offer(&c->steer[s], cost, idx);
+        }
+        if (commandable) {
+            least_offer(&c->pool_cmd, viol, cost, idx);
+        }
+        least_offer(&c->pool_cur, viol, cost, idx);
+    }
+}
+
+/* Steering target: among the engaged mode's commandable feasible speeds, those nearest the
+ * next synchronous speed (within 1e-6 rpm), the cheapest point there. */
+static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], double n_sync)
+{
+    double dist_min = 0.0;
+    bool any = false;
+    pick_t near;
+    for (int32_t s = 0; s < N_SPEEDS; s++) {
+        if (c->steer[s].idx >= 0) {
+            double d = fabs(speeds[s] - n_sync);
+            if (!any || d < dist_min) {
+                dist_min = d;
+                any = true;
+            }
+        }
+    }
+    pick_init(&near);
+    for (int32_t s = 0; any && s < N_SPEEDS; s++) {
+        if (c->steer[s].idx >= 0 && fabs(speeds[s] - n_sync) <= dist_min + 1e-6) {
+            pick_offer(&near, c->steer[s].cost, c->steer[s].idx);
+        }
+    }
+    return near.idx;
+}
+
+static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t current_mode,
+                          bool may_shift, ahs2_decision_t *d)
+{
+    const double n0 = in->eng_speed_rpm;
+    const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
+    const double n_sync = sync_speed_next_rpm(in);
+    const double factor = soc_factor(b->soc);
+    const double inv_t_ref = 1.0 / mg_torque_ref();
+    const int32_t modes[2] = {current_mode, 3 - current_mode};
+    const bool running = in->engine_on != 0u && n0 >= AHS2_LIMITS_ENG_SPEED_MIN_RPM;
+    const bool shift_now = may_shift && is_synchronous(in, current_mode);
+    double speeds[N_SPEEDS];
+    mg_torque_t tq[2][2][N_TORQUES]; /* [mode block][machine][torque] */
+    mg_t mg2_mode1[N_TORQUES];
+    int32_t t_raw[N_TORQUES]; /* candidate torques in fuel-table counts */
+    choice_t c;
+    int32_t best, rem, s_best;
+    bool steering = false;
+
+    ecms_speeds(in, step, n_sync, speeds);
+    for (int32_t j = 0; j < N_TORQUES; j++) {
+        t_raw[j] = to_raw(ecms_torque(j), AHS2_ENGINE_FUEL_RATE_Y_SCALE);
+        for (int32_t blk = 0; blk < 2; blk++) {
+            double t1, t2;
+            mg_torques(modes[blk], ecms_torque(j), in->out_torque_req_nm, &t1, &t2);
+            tq[blk][0][j] = mg_torque_terms(t1);
+            tq[blk][1][j] = mg_torque_terms(t2);
+        }
+    }
+    choice_init(&c);
+    for (int32_t s = 0; s < N_SPEEDS; s++) {
+        const double n = speeds[s];
+        const double w_e = n * RADPS_PER_RPM;
+        const bool reach = !running || fabs(n - n0) <= step + 1e-6;
+        const double eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
+        const int32_t n_raw = to_raw(n, AHS2_ENGINE_FUEL_RATE_X_SCALE);
+        mg_speed_t sp[2][2];
+        for (int32_t blk = 0; blk < 2; blk++) {
+            double w1, w2;
+            mg_speeds(modes[blk], w_e, in->out_speed_radps, &w1, &w2);
+            sp[blk][0] = mg_speed_terms(w1);
+            sp[blk][1] = mg_speed_terms(w2);
+        }
+        for (int32_t j = 0; j < N_TORQUES; j++) {
+            double fuel, eviol;
+            engine_terms(n, ecms_torque(j), eng_t_max, n_raw, t_raw[j], &fuel, &eviol);
+            for (int32_t blk = 0; blk < 2; blk++) {
+                const bool is_cur = blk == 0;
+                mg_t m1 = mg_point(&sp[blk][0], &tq[blk][0][j], inv_t_ref);
+                mg_t m2;
+                flow_t f;
+                double cost;
+                if (modes[blk] == 1) {
+                    /* mode 1: MG2 runs at (1+i2)/i2 w_out whatever n_e: one lookup per torque */
+                    if (s == 0) {
+                        mg2_mode1[j] = mg_point(&sp[blk][1], &tq[blk][1][j], inv_t_ref);
+                    }
+                    m2 = mg2_mode1[j];
+                } else {
+                    m2 = mg_point(&sp[blk][1], &tq[blk][1][j], inv_t_ref);
+                }
+                f = battery_side(b, m1, m2, eviol);
+                cost = ecms_cost(fuel, f.p_chem_w, factor);
+                choice_offer(&c, blk * N_PER_MODE + s * N_TORQUES + j, s, is_cur,
+                             reach && (is_cur || shift_now), cost, f.violation);
+            }
+        }
+    }
+
+    best = c.best.idx;
+    if (best >= 0 && running && may_shift && !shift_now && c.oth.idx >= 0
+        && (c.cur.idx < 0 || c.oth.cost < c.cur.cost - AHS2_MODE_SHIFT_MARGIN_GPS)) {
+        int32_t pick = steer_pick(&c, speeds, n_sync);
+        if (pick >= 0) {
+            best = pick;
+            steering = true;
+        }
+    }
+    d->fallback = 0u;
+    if (best < 0) {
+        d->fallback = 1u;
+        best = (c.pool_cmd.pick.idx >= 0) ? c.pool_cmd.pick.idx : c.pool_cur.pick.idx;
+    }
+    rem = best % N_PER_MODE;
+    s_best = rem / N_TORQUES;
+    d->engine_on = 1u;
+    d->mode = modes[best / N_PER_MODE];
+    d->engine_speed_rpm = speeds[s_best];
+    d->engine_torque_nm = ecms_torque(rem % N_TORQUES);
+    if (steering) {
+        d->reason_flags |= AHS2_REASON_FLAG_STEER;
+    }
+}
+
+/* ------------------------------------------------------------------ strategy.py */
+
+static int32_t saturate_steps(int32_t steps)
+{
+    return (steps >= AHS2_STEPS_SATURATED) ? AHS2_STEPS_SATURATED : steps + 1;
+}
+
+static void next_memory(const ahs2_memory_t *m, const ahs2_decision_t *d, bool latch,
+                        ahs2_memory_t *out)
+{
+    ahs2_memory_t n;
+    memset(&n, 0, sizeof n);
+    n.engine_steps = (d->engine_on != m->engine_on) ? 1 : saturate_steps(m->engine_steps);
+    n.mode_steps = (d->mode != m->mode) ? 1 : saturate_steps(m->mode_steps);
+    n.engine_on = d->engine_on;
+    n.mode = d->mode;
+    n.engine_speed_rpm = d->engine_speed_rpm;
+    n.engine_torque_nm = d->engine_torque_nm;
+    n.soc_latch = latch ? 1u : 0u;
+    *out = n;
+}
+
+void ahs2_memory_initial(ahs2_memory_t *memory)
+{
+    memset(memory, 0, sizeof *memory);
+    memory->mode = 1;
+    memory->engine_steps = AHS2_STEPS_SATURATED;
+    memory->mode_steps = AHS2_STEPS_SATURATED;
+}
+
+static bool inputs_finite(const ahs2_inputs_t *in)
+{
+    return isfinite(in->out_torque_req_nm) && isfinite(in->out_speed_radps)
+           && isfinite(in->veh_speed_mps) && isfinite(in->soc) && isfinite(in->batt_voltage_v)
+           && isfinite(in->batt_current_a) && isfinite(in->eng_speed_rpm);
+}
+
+int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
+                ahs2_decision_t *decision, ahs2_memory_t *next)
+{
+    ahs2_memory_t mem = *memory; /* in and next may alias */
+    ahs2_decision_t d;
+    battery_t b;
+    flow_t ev[2];
+    bool may_shift, traction, ev_feasible;
+    switch_t sw;
+
+    if (strategy != AHS2_STRATEGY_RB && strategy != AHS2_STRATEGY_ECMS) {
+        return -1;
+    }
+    mem.mode = (mem.mode == 2) ? 2 : 1; /* only 1 and 2 exist */
+    memset(&d, 0, sizeof d);
+    d.mode = mem.mode;
+    if (!inputs_finite(in)) {
+        d.fallback = 1u;
+        d.reason = AHS2_REASON_BAD_INPUTS;
+        *decision = d;
+        next_memory(&mem, &d, mem.soc_latch != 0u, next);
+        return 0;
+    }
+
+    b = battery_state(in->soc);
+    may_shift = dwell_ok(mem.mode_steps);
+    for (int32_t m = 0; m < 2; m++) {
+        ev[m] = evaluate(&b, m + 1, 0.0, 0.0, in->out_speed_radps, in->out_torque_req_nm, 0.0,
+                         1.0 / mg_torque_ref());
+    }
+    traction = in->out_torque_req_nm > AHS2_SWITCH_ZERO_DEMAND_TORQUE_NM;
+    ev_feasible = !traction;
+    for (int32_t m = 0; m < 2; m++) {
+        if (ev[m].violation <= 0.0
+            && ev[m].p_batt_w <= AHS2_SWITCH_EV_POWER_MARGIN * b.p_max_w) {
+            ev_feasible = true;
+        }
+    }
+    sw = engine_switch(in, &mem, ev_feasible);
+    d.reason = sw.reason;
+    d.reason_flags = sw.flags;
+
+    if (!sw.engine_on) {
+        bool sync = may_shift && is_synchronous(in, mem.mode);
+        d.mode = ev_mode(ev, mem.mode, sync, may_shift);
+    } else if (strategy == AHS2_STRATEGY_RB) {
+        rb_decision(in, &mem, may_shift, &d);
+    } else {
+        ecms_decision(in, &b, mem.mode, may_shift, &d);
+    }
+    *decision = d;
+    next_memory(&mem, &d, sw.soc_latch, next);
+    return 0;
+}
+
+uint32_t ahs2_core_calibration_crc32(void)
+{
+    return AHS2_CAL_CRC32;
+}
+
+uint32_t ahs2_core_abi(void)
+{
+    return (uint32_t)(sizeof(ahs2_inputs_t) << 16 | sizeof(ahs2_memory_t) << 8
+                      | sizeof(ahs2_decision_t));
+}

@@ -1,0 +1,90 @@
+/* Portable energy-management core of the AHS-II reference ECU.
+ *
+ * The same step as controller/strategy.py decide(): engine switch (paper 3.4), mode
+ * selection, Table 2 (rb) or ECMS eqs (31)-(33) over the bounded candidate set (ecms),
+ * on the fixed-point tables of the generated calibration header (ahs2_cal.h).
+ *
+ * MCU rules: no allocation, no static mutable state (the caller owns the memory
+ * struct), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
+ * and sqrt / floor / fabs / isfinite from <math.h>. Arithmetic is IEEE double in the
+ * same evaluation order as the Python controller (no FMA contraction), so both give
+ * bit-identical commands.
+ */
+#ifndef AHS2_CORE_H
+#define AHS2_CORE_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#define AHS2_STRATEGY_RB (1)
+#define AHS2_STRATEGY_ECMS (2)
+
+/* Step counters saturate here ("long ago"), as controller/interface.py STEPS_SATURATED. */
+#define AHS2_STEPS_SATURATED (1000000)
+
+/* Decision.reason as a base code plus flags (Python: "<base>[+held][+steer]"). */
+enum ahs2_reason {
+    AHS2_REASON_NONE = 0,
+    AHS2_REASON_SOC_LATCH = 1,
+    AHS2_REASON_MODE2 = 2,
+    AHS2_REASON_MODE1_LOW_SPEED = 3,
+    AHS2_REASON_MODE1_MID_SPEED = 4,
+    AHS2_REASON_MODE1_HIGH_SPEED = 5,
+    AHS2_REASON_ZERO_DEMAND = 6,
+    AHS2_REASON_EV_INFEASIBLE = 7,
+    AHS2_REASON_BAD_INPUTS = 8
+};
+#define AHS2_REASON_FLAG_HELD (0x01u)
+#define AHS2_REASON_FLAG_STEER (0x02u)
+
+/* One step's measured state and demand (controller/interface.py Inputs). */
+typedef struct {
+    double out_torque_req_nm; /* transmission output shaft torque demand */
+    double out_speed_radps;   /* transmission output shaft speed, step mean */
+    double veh_speed_mps;     /* start of step */
+    double soc;               /* 0..1 */
+    double batt_voltage_v;
+    double batt_current_a;    /* positive = discharge */
+    double eng_speed_rpm;
+    int32_t mode;             /* engaged, 1 or 2 */
+    uint8_t engine_on;
+    uint8_t pad_[3];
+} ahs2_inputs_t;
+
+/* State carried from step to step, owned by the caller (controller/interface.py Memory). */
+typedef struct {
+    double engine_speed_rpm;
+    double engine_torque_nm;
+    int32_t mode;
+    int32_t engine_steps;     /* decisions since the engine state last changed */
+    int32_t mode_steps;       /* decisions since the mode last changed */
+    uint8_t engine_on;
+    uint8_t soc_latch;
+    uint8_t pad_[2];
+} ahs2_memory_t;
+
+/* The command for the coming step (controller/interface.py Decision). */
+typedef struct {
+    double engine_speed_rpm;
+    double engine_torque_nm;
+    int32_t mode;
+    uint8_t engine_on;
+    uint8_t fallback;
+    uint8_t reason;           /* enum ahs2_reason */
+    uint8_t reason_flags;     /* AHS2_REASON_FLAG_* */
+} ahs2_decision_t;
+
+void ahs2_memory_initial(ahs2_memory_t *memory);
+
+/* One step. Returns 0, or -1 for an unknown strategy (outputs untouched). in and out
+ * memory may be the same object. */
+int ahs2_decide(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, int32_t strategy,
+                ahs2_decision_t *decision, ahs2_memory_t *next_memory);
+
+/* CRC-32 of the calibration the core was compiled with (Calibration.hash). */
+uint32_t ahs2_core_calibration_crc32(void);
+
+/* Size of the structs above, so a foreign caller (ctypes) can check its layout. */
+uint32_t ahs2_core_abi(void);
+
+#endif /* AHS2_CORE_H */

@@ -1,0 +1,91 @@
+"""The C core's decide() equals the Python strategy's on random and edge inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from firmware_build import built_core
+
+from controller import ccore
+from controller.calibration import Calibration
+from controller.strategy import Inputs, Memory, decide
+
+
+@pytest.fixture(scope="module")
+def c_core() -> ccore.CCore:
+    return built_core()
+
+
+@pytest.fixture(scope="module")
+def cal() -> Calibration:
+    return Calibration.load_default()
+
+
+def random_case(rng: np.random.Generator, k: int) -> tuple[Inputs, Memory]:
+    v = float(rng.uniform(0.0, 35.0))
+    per_v = 3.0 / 0.352
+    # edges on purpose: band edges of Table 2 and of the switch, CAN-quantized SOC values
+    soc = float(rng.choice([0.4, 0.45, 0.5, 0.55, 0.6, 20000 * 2e-05,
+                            round(float(rng.uniform(0.35, 0.65)) / 2e-05) * 2e-05]))
+    torque = float(rng.choice([0.0, 30.0, 50.0, 300.0, round(float(rng.uniform(-300, 450)), 1)]))
+    on = bool(rng.random() < 0.7)
+    n_e = float(rng.choice([0.0, 1000.0, round(float(rng.uniform(800.0, 5000.0)) * 4) / 4]))
+    inp = Inputs(step=k, out_torque_req_nm=torque,
+                 out_speed_radps=max(v * per_v * float(rng.uniform(0.9, 1.1)), 0.0),
+                 veh_speed_mps=v, soc=soc, batt_voltage_v=300.0, batt_current_a=0.0,
+                 engine_on=on, mode=int(rng.integers(1, 3)), eng_speed_rpm=n_e)
+    mem = Memory(engine_on=bool(rng.random() < 0.6), mode=int(rng.integers(1, 3)),
+                 engine_speed_rpm=n_e, engine_torque_nm=float(rng.uniform(0, 200)),
+                 engine_steps=int(rng.choice([1, 19, 20, 21, 1_000_000])),
+                 mode_steps=int(rng.choice([1, 9, 10, 11, 1_000_000])),
+                 soc_latch=bool(rng.random() < 0.2))
+    return inp, mem
+
+
+@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+def test_c_core_equals_python_on_random_inputs(c_core: ccore.CCore, cal: Calibration,
+                                               strategy: str) -> None:
+    rng = np.random.default_rng(14)
+    diffs = []
+    reasons = set()
+    for k in range(1500):
+        inp, mem = random_case(rng, k)
+        py = decide(inp, mem, cal, strategy)
+        c = c_core.decide(inp, mem, cal, strategy)
+        reasons.add(py[0].reason)
+        if py != c:
+            diffs.append((inp, mem, py, c))
+    assert not diffs, f"{len(diffs)} of 1500 differ, first: {diffs[0]}"
+    # the sample exercised the rules, not one corner
+    assert {"zero_demand", "soc_latch", "mode2", "mode1_low_speed"} <= {
+        r.split("+")[0] for r in reasons}
+
+
+@pytest.mark.parametrize("field", ["soc", "out_speed_radps", "eng_speed_rpm"])
+def test_non_finite_inputs_give_the_same_safe_decision(c_core: ccore.CCore, cal: Calibration,
+                                                       field: str) -> None:
+    inp = Inputs(step=1, out_torque_req_nm=100.0, out_speed_radps=50.0, veh_speed_mps=6.0,
+                 soc=0.5, batt_voltage_v=300.0, batt_current_a=0.0, engine_on=True, mode=2,
+                 eng_speed_rpm=2000.0)
+    bad = dataclasses.replace(inp, **{field: math.nan})
+    mem = Memory(engine_on=True, mode=2, engine_steps=5, mode_steps=5)
+    py, c = decide(bad, mem, cal, "ecms"), c_core.decide(bad, mem, cal, "ecms")
+    assert py == c
+    assert c[0].fallback and c[0].reason == "bad_inputs" and not c[0].engine_on
+
+
+def test_other_calibration_is_refused(c_core: ccore.CCore, cal: Calibration) -> None:
+    other = dataclasses.replace(cal, ecms=dataclasses.replace(cal.ecms, s_dis=cal.ecms.s_dis + 0.1))
+    assert other.hash != cal.hash
+    inp, mem = random_case(np.random.default_rng(0), 0)
+    with pytest.raises(ccore.CCoreError, match="built for calibration"):
+        c_core.decide(inp, mem, other, "rb")
+
+
+def test_unknown_strategy_is_refused(c_core: ccore.CCore, cal: Calibration) -> None:
+    inp, mem = random_case(np.random.default_rng(0), 0)
+    with pytest.raises(ccore.CCoreError, match="unknown strategy"):
+        c_core.decide(inp, mem, cal, "dp")

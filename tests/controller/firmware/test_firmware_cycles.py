@@ -1,0 +1,67 @@
+"""C core vs Python strategy on every step of FTP-75 and HWFET, fed the same plant frames.
+
+The Python controller drives the offline plant loop and the C core decides in its shadow on
+the same decoded inputs and memory at every step: RB and ECMS must give identical decisions
+(set-points, mode, fallback, reason) and identical next memory. Then the C core drives the
+loop itself and its MPG must be within 0.1 % of Python's. The comparison runs against
+whatever controller/ Python code is in the tree, so a change on either side shows here.
+"""
+
+from __future__ import annotations
+
+import pytest
+from firmware_build import built_core
+from firmware_loop import LoopResult, run_loop
+
+from controller import ccore
+from controller.calibration import Calibration
+from controller.strategy import decide
+
+
+@pytest.fixture(scope="module")
+def c_core() -> ccore.CCore:
+    return built_core()
+
+
+pytestmark = pytest.mark.slow
+
+CASES = [(c, s) for c in ("ftp75", "hwfet") for s in ("rb", "ecms")]
+
+
+@pytest.fixture(scope="module")
+def cal() -> Calibration:
+    return Calibration.load_default()
+
+
+@pytest.fixture(scope="module")
+def shadow_runs(c_core: ccore.CCore, cal: Calibration) -> dict[tuple[str, str], LoopResult]:
+    return {(c, s): run_loop(cal, s, c, decide, shadow=c_core.decide) for c, s in CASES}
+
+
+def describe(r: LoopResult, limit: int = 15) -> str:
+    lines = [f"{r.cycle} {r.strategy}: {len(r.differences)} differences on {r.differing_steps} "
+             f"of {r.compared} steps"]
+    lines += [f"  step {d.step} {d.what}: python {d.driver!r} c {d.shadow!r}"
+              + (f" (|diff| {d.size:.3g})" if d.size is not None else "")
+              for d in r.differences[:limit]]
+    return "\n".join(lines)
+
+
+@pytest.mark.parametrize(("cycle", "strategy"), CASES)
+def test_c_core_decides_as_python_on_every_step(
+        shadow_runs: dict[tuple[str, str], LoopResult], cycle: str, strategy: str) -> None:
+    r = shadow_runs[(cycle, strategy)]
+    assert r.compared == r.steps > 5000
+    assert not r.differences, describe(r)
+
+
+@pytest.mark.parametrize(("cycle", "strategy"), CASES)
+def test_c_core_in_the_loop_gives_python_mpg(
+        shadow_runs: dict[tuple[str, str], LoopResult], c_core: ccore.CCore, cal: Calibration,
+        cycle: str, strategy: str) -> None:
+    py = shadow_runs[(cycle, strategy)].figures
+    c = run_loop(cal, strategy, cycle, c_core.decide).figures
+    assert py["mpg"] > 10.0
+    assert abs(c["mpg"] - py["mpg"]) <= 1e-3 * py["mpg"], (
+        f"{cycle} {strategy}: C {c['mpg']:.4f} mpg vs Python {py['mpg']:.4f} mpg "
+        f"(SOC {c['soc_start']:.3f} -> C {c['soc_end']:.4f} / Python {py['soc_end']:.4f})")
