@@ -8,6 +8,7 @@ Examples::
 
     python -m controller --strategy ecms --bus vcan0
     python -m controller --strategy rb --calibration my_cal.toml --bus socketcan:can0
+    python -m controller --strategy ecms --core c --bus vcan0   # decide() in the C firmware core
     python -m controller export-c --calibration my_cal.toml --out ahs2_cal.h
 """
 
@@ -63,6 +64,13 @@ def _build_parser() -> argparse.ArgumentParser:
         help="execution-time budget per step; longer steps count as overruns (default 10)",
     )
     p.add_argument(
+        "--core",
+        choices=("python", "c"),
+        default="python",
+        help="python = controller/strategy.py (default); c = the C firmware core built by "
+        "'make -C controller/firmware lib' (same decisions, faster)",
+    )
+    p.add_argument(
         "--idle-exit-s",
         type=float,
         default=0.0,
@@ -104,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
     from dbc.errors import DbcError
 
     from .calibration import Calibration, CalibrationError
-    from .node import ControllerNode, DbcMismatchError
+    from .node import ControllerNode, DbcMismatchError, DecideFn
+    from .strategy import decide
 
     def fail(text: str) -> int:
         print(f"controller: {text}", file=sys.stderr)
@@ -118,12 +127,23 @@ def run(args: argparse.Namespace) -> int:
         spec = parse_bus_spec(args.bus)
     except (DbcError, CalibrationError, BusSpecError, OSError) as exc:
         return fail(str(exc))
+    decide_fn: DecideFn = decide
+    if args.core == "c":
+        from .ccore import CCoreError, load
+
+        try:
+            core = load()
+            core.check_calibration(calibration)
+        except CCoreError as exc:
+            return fail(str(exc))
+        decide_fn = core.decide
     node = ControllerNode(
         calibration,
         args.strategy,
         Codec(db),
         dbc_hash=dbc_hash(args.dbc),
         deadline_s=args.deadline_ms / 1000.0,
+        decide_fn=decide_fn,
     )
     try:
         bus = can.Bus(**spec.bus_kwargs())
@@ -171,7 +191,8 @@ def run(args: argparse.Namespace) -> int:
     # one machine-readable line first (the runner's summary reads it), the human line last
     print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
     print(
-        f"controller: {args.strategy} stopped after {s.steps} steps, {s.overruns} overruns, "
+        f"controller: {args.strategy} ({args.core} core) stopped after {s.steps} steps, "
+        f"{s.overruns} overruns, "
         f"{s.fallback_steps} safe-fallback steps, rx errors {dict(s.rx_errors) or 0}",
         file=sys.stderr,
     )

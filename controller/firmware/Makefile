@@ -19,7 +19,7 @@ GEN := $(BUILD)/gen
 OBJ := $(BUILD)/obj
 
 CFLAGS_BASE := -std=c11 -Wall -Wextra -Werror -O2 -ffp-contract=off -fno-fast-math \
-               -fPIC -fstack-usage -Isrc -I$(GEN)
+               -fPIC -fstack-usage -fcallgraph-info=su -Isrc -I$(GEN)
 CFLAGS ?=
 ALL_CFLAGS := $(CFLAGS_BASE) $(CFLAGS)
 
@@ -32,12 +32,13 @@ GEN_FILES := $(GEN)/ahs2_cal.h $(GEN)/ahs2_bench.h $(GEN)/ahs2_bench.c $(GEN)/ah
 GEN_ARGS := $(if $(CALIBRATION),--calibration $(abspath $(CALIBRATION))) \
             $(if $(DBC),--dbc $(abspath $(DBC)))
 
-.PHONY: all lib ecu gen size stack clean FORCE
+.PHONY: all lib ecu bench gen size stack clean FORCE
 
 all: lib ecu
 
 lib: $(BUILD)/libahs2core.so
 ecu: $(BUILD)/ahs2_ecu
+bench: $(BUILD)/bench_decide
 
 # Runs on every make: regenerates from the DBC and the calibration, rewrites only what
 # changed, so the objects below recompile exactly when their generated inputs changed.
@@ -49,13 +50,17 @@ $(GEN_FILES): $(GEN)/inputs.json ;
 
 gen: $(GEN)/inputs.json
 
-$(OBJ)/%.o: src/%.c $(GEN_FILES) $(wildcard src/*.h)
+$(OBJ)/%.o: src/%.c $(GEN_FILES) $(wildcard src/*.h) Makefile
 	@mkdir -p $(OBJ)
 	$(CC) $(ALL_CFLAGS) -c -o $@ $<
 
-$(OBJ)/ahs2_bench.o: $(GEN)/ahs2_bench.c $(GEN)/ahs2_bench.h
+$(OBJ)/ahs2_bench.o: $(GEN)/ahs2_bench.c $(GEN)/ahs2_bench.h Makefile
 	@mkdir -p $(OBJ)
 	$(CC) $(ALL_CFLAGS) -c -o $@ $<
+
+# host tool for benchmarks/bench_firmware.py (not part of the firmware)
+$(BUILD)/bench_decide: src/host/bench_decide.c $(CORE_OBJ)
+	$(CC) $(ALL_CFLAGS) -o $@ $^ -lm
 
 $(BUILD)/libahs2core.so: $(CORE_OBJ)
 	$(CC) -shared -o $@ $^ -lm

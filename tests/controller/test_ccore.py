@@ -32,3 +32,14 @@ def test_library_path_follows_the_environment(monkeypatch: pytest.MonkeyPatch,
 def test_reason_text_matches_the_python_tags() -> None:
     assert ccore.reason_text(2, ccore.FLAG_HELD | ccore.FLAG_STEER) == "mode2+held+steer"
     assert ccore.reason_text(6, 0) == "zero_demand"
+
+
+def test_controller_core_c_without_library_fails_in_one_line(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from controller.__main__ import main
+
+    monkeypatch.setenv(ccore.LIB_ENV, str(tmp_path / "missing.so"))
+    assert main(["--strategy", "rb", "--core", "c", "--bus", "virtual:ccore-missing"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not built" in err[0] and err[0].startswith("controller: ")

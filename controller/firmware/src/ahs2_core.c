@@ -188,8 +188,10 @@ static double chemical_power(const battery_t *b, double p)
     return b->voc_v * current;
 }
 
+/* Battery power and violation of a point; its chemical power (eq 22) is computed only where
+ * a cost is needed (chemical_power), which spares a sqrt and a division per point. */
 typedef struct {
-    double p_batt_w, p_chem_w, violation;
+    double p_batt_w, violation;
 } flow_t;
 
 /* Battery side of powerflow.evaluate from both machines' terms. */
@@ -208,7 +210,6 @@ static flow_t battery_side(const battery_t *b, mg_t m1, mg_t m2, double engine_v
         viol += (p < 0.0) ? (1e-6 - p / dmax(-b->p_min_w, 1.0)) : 0.0;
     }
     f.p_batt_w = p;
-    f.p_chem_w = chemical_power(b, p);
     f.violation = viol;
     return f;
 }
@@ -575,6 +576,22 @@ static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], doub
     return near.idx;
 }
 
+/* Does a point's cost matter? Only when it is feasible or could be the least-violating
+ * point of a fallback pool; otherwise every choice ignores it. */
+static bool cost_needed(const choice_t *c, bool is_cur, bool commandable, double viol)
+{
+    if (viol <= 0.0) {
+        return true;
+    }
+    if (!is_cur) {
+        return false;
+    }
+    if (c->pool_cur.pick.idx < 0 || viol <= c->pool_cur.viol) {
+        return true;
+    }
+    return commandable && (c->pool_cmd.pick.idx < 0 || viol <= c->pool_cmd.viol);
+}
+
 static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t current_mode,
                           bool may_shift, ahs2_decision_t *d)
 {
@@ -627,6 +644,7 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t c
                 mg_t m2;
                 flow_t f;
                 double cost;
+                bool commandable;
                 if (modes[blk] == 1) {
                     /* mode 1: MG2 runs at (1+i2)/i2 w_out whatever n_e: one lookup per torque */
                     if (s == 0) {
@@ -637,9 +655,13 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t c
                     m2 = mg_point(&sp[blk][1], &tq[blk][1][j], inv_t_ref);
                 }
                 f = battery_side(b, m1, m2, eviol);
-                cost = ecms_cost(fuel, f.p_chem_w, factor);
-                choice_offer(&c, blk * N_PER_MODE + s * N_TORQUES + j, s, is_cur,
-                             reach && (is_cur || shift_now), cost, f.violation);
+                commandable = reach && (is_cur || shift_now);
+                /* 0.0 stands in for a cost no choice reads (see cost_needed) */
+                cost = cost_needed(&c, is_cur, commandable, f.violation)
+                           ? ecms_cost(fuel, chemical_power(b, f.p_batt_w), factor)
+                           : 0.0;
+                choice_offer(&c, blk * N_PER_MODE + s * N_TORQUES + j, s, is_cur, commandable,
+                             cost, f.violation);
             }
         }
     }
