@@ -6,6 +6,7 @@ a second conftest.py below tests/controller would shadow theirs.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import shutil
 import subprocess
@@ -42,3 +43,47 @@ def build_firmware(target: str) -> None:
 def built_core() -> ccore.CCore:
     build_firmware("lib")
     return ccore.load(FIRMWARE / "build" / "libahs2core.so")
+
+
+class CNode:
+    """The firmware's portable node (ahs2_node.c) in the shared library, driven by frames.
+
+    No clock (ExecTime 0), so its frames are reproducible and comparable byte for byte.
+    """
+
+    class Frame(ctypes.Structure):
+        _fields_ = [("id", ctypes.c_uint32), ("dlc", ctypes.c_uint8), ("flags", ctypes.c_uint8),
+                    ("data", ctypes.c_uint8 * 8)]
+
+    def __init__(self, core: ccore.CCore, strategy: str, dbc_crc32: int) -> None:
+        lib = ctypes.CDLL(str(core.path))
+        lib.ahs2_node_size.restype = ctypes.c_uint32
+        lib.ahs2_node_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_uint32,
+                                       ctypes.c_uint32, ctypes.c_uint64, ctypes.c_void_p,
+                                       ctypes.c_void_p]
+        lib.ahs2_node_on_frame.argtypes = [ctypes.c_void_p, ctypes.POINTER(self.Frame),
+                                           ctypes.c_uint64, ctypes.POINTER(self.Frame),
+                                           ctypes.POINTER(ctypes.c_uint32)]
+        lib.ahs2_node_on_frame.restype = ctypes.c_int
+        lib.ahs2_node_hello.argtypes = [ctypes.c_void_p, ctypes.POINTER(self.Frame)]
+        self._lib = lib
+        self._buf = ctypes.create_string_buffer(lib.ahs2_node_size())
+        lib.ahs2_node_init(self._buf, ccore.STRATEGY_IDS[strategy], dbc_crc32,
+                           core.calibration_crc32, 10_000_000, None, None)
+        self._out = (self.Frame * 2)()
+        self._n = ctypes.c_uint32(0)
+        self.event = 0
+
+    def hello(self) -> tuple[int, bytes]:
+        f = self.Frame()
+        self._lib.ahs2_node_hello(self._buf, ctypes.byref(f))
+        return f.id, bytes(f.data)
+
+    def on_frame(self, frame_id: int, data: bytes, now_s: float,
+                 dlc: int = 8) -> list[tuple[int, bytes]]:
+        f = self.Frame(id=frame_id, dlc=dlc, flags=0)
+        f.data[:] = list(data.ljust(8, b"\0")[:8])
+        self.event = self._lib.ahs2_node_on_frame(self._buf, ctypes.byref(f),
+                                                  int(round(now_s * 1e9)), self._out,
+                                                  ctypes.byref(self._n))
+        return [(self._out[k].id, bytes(self._out[k].data)) for k in range(self._n.value)]

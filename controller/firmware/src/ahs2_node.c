@@ -1,0 +1,427 @@
+/* The ECU's bench protocol: see ahs2_node.h. Portable: no OS, no allocation. */
+#include "ahs2_node.h"
+
+#include <string.h>
+
+#include "ahs2_bench.h"
+
+#define STEP_MODULO (65536)
+#define I_BATTERY (0u)
+#define I_POWERTRAIN (1u)
+#define I_MG (2u)
+#define I_DEMAND (3u)
+#define TX_HELLO (0u)
+#define TX_COMMAND (1u)
+#define TX_DIAG (2u)
+#define STRATEGY_SAFE (3u)
+
+static const uint32_t MSG_IDS[AHS2_N_STATE_MSGS] = {
+    AHS2_BENCH_PLANT_BATTERY_FRAME_ID, AHS2_BENCH_PLANT_POWERTRAIN_FRAME_ID,
+    AHS2_BENCH_PLANT_MG_FRAME_ID, AHS2_BENCH_PLANT_DEMAND_FRAME_ID};
+static const char *const MSG_NAMES[AHS2_N_STATE_MSGS] = {"PLANT_BATTERY", "PLANT_POWERTRAIN",
+                                                         "PLANT_MG", "PLANT_DEMAND"};
+
+uint32_t ahs2_node_size(void)
+{
+    return (uint32_t)sizeof(ahs2_node_t);
+}
+
+static uint64_t node_clock(const ahs2_node_t *node)
+{
+    return (node->clock_ns != NULL) ? node->clock_ns(node->clock_ctx) : 0u;
+}
+
+const char *ahs2_node_message_name(uint32_t i)
+{
+    return (i < AHS2_N_STATE_MSGS) ? MSG_NAMES[i] : "";
+}
+
+void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
+                    uint32_t calibration_crc32, uint64_t deadline_ns,
+                    uint64_t (*clock_ns)(void *ctx), void *clock_ctx)
+{
+    memset(node, 0, sizeof *node);
+    node->strategy = strategy;
+    node->dbc_crc32 = dbc_crc32;
+    node->calibration_crc32 = calibration_crc32;
+    node->deadline_ns = deadline_ns;
+    /* controller/node.py: (HOLD_STEPS + 0.5) x the DBC cycle time (100 ms) */
+    node->timeout_ns = (uint64_t)(AHS2_HOLD_STEPS * 2 + 1) * 50000000u;
+    node->clock_ns = clock_ns;
+    node->clock_ctx = clock_ctx;
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
+        ahs2_e2e_receiver_reset(&node->rx[i].e2e);
+    }
+    ahs2_memory_initial(&node->memory);
+}
+
+/* ------------------------------------------------------------------ transmit */
+
+static uint8_t next_counter(ahs2_node_t *node, uint32_t which)
+{
+    uint8_t c = node->tx_counter[which];
+    node->tx_counter[which] = (uint8_t)((c + 1u) % AHS2_E2E_COUNTER_MODULO);
+    return c;
+}
+
+static void finish(ahs2_frame_t *out, uint32_t id, uint8_t counter)
+{
+    out->id = id;
+    out->dlc = AHS2_E2E_FRAME_LENGTH;
+    out->flags = 0u;
+    ahs2_e2e_protect(out->data, (uint16_t)id, counter);
+}
+
+void ahs2_node_hello(ahs2_node_t *node, ahs2_frame_t *out)
+{
+    struct ahs2_bench_ctrl_hello_t m;
+    uint8_t c = next_counter(node, TX_HELLO);
+    memset(&m, 0, sizeof m);
+    m.ctrl_hello_counter = c;
+    m.hello_strategy_id = (uint8_t)node->strategy;
+    m.hello_dbc_hash = node->dbc_crc32;
+    m.hello_calibration_hash = (uint16_t)(node->calibration_crc32 & 0xFFFFu);
+    memset(out->data, 0, sizeof out->data);
+    (void)ahs2_bench_ctrl_hello_pack(out->data, &m, sizeof out->data);
+    finish(out, AHS2_BENCH_CTRL_HELLO_FRAME_ID, c);
+}
+
+static void command_frame(ahs2_node_t *node, uint32_t step, const ahs2_decision_t *d,
+                          ahs2_frame_t *out)
+{
+    struct ahs2_bench_ctrl_command_t m;
+    uint8_t c = next_counter(node, TX_COMMAND);
+    bool on = d->engine_on != 0u;
+    memset(&m, 0, sizeof m);
+    m.ctrl_command_counter = c;
+    m.engine_on_req = on ? 1u : 0u;
+    m.mode_req = (uint8_t)d->mode;
+    m.cmd_step = (uint16_t)(step % STEP_MODULO);
+    m.eng_speed_req = ahs2_bench_ctrl_command_eng_speed_req_encode(on ? d->engine_speed_rpm : 0.0);
+    m.eng_torque_req =
+        ahs2_bench_ctrl_command_eng_torque_req_encode(on ? d->engine_torque_nm : 0.0);
+    memset(out->data, 0, sizeof out->data);
+    (void)ahs2_bench_ctrl_command_pack(out->data, &m, sizeof out->data);
+    finish(out, AHS2_BENCH_CTRL_COMMAND_FRAME_ID, c);
+}
+
+static void diag_frame(ahs2_node_t *node, uint32_t step, uint8_t strategy_id, uint64_t exec_us,
+                       uint8_t flags, ahs2_frame_t *out)
+{
+    struct ahs2_bench_ctrl_diag_t m;
+    uint8_t c = next_counter(node, TX_DIAG);
+    memset(&m, 0, sizeof m);
+    m.ctrl_diag_counter = c;
+    m.strategy_id = strategy_id;
+    m.diag_step = (uint16_t)(step % STEP_MODULO);
+    m.exec_time = (uint16_t)((exec_us > 65535u) ? 65535u : exec_us);
+    m.overrun_count = (uint8_t)((node->overruns > 255u) ? 255u : node->overruns);
+    m.fault_flags = flags;
+    memset(out->data, 0, sizeof out->data);
+    (void)ahs2_bench_ctrl_diag_pack(out->data, &m, sizeof out->data);
+    finish(out, AHS2_BENCH_CTRL_DIAG_FRAME_ID, c);
+}
+
+/* ------------------------------------------------------------------ receive (tracker.py) */
+
+static bool is_fresh(const ahs2_node_t *node, const ahs2_tracker_t *tr, uint64_t now_ns)
+{
+    return tr->has_rx && now_ns - tr->last_rx_ns <= node->timeout_ns;
+}
+
+/* can_valid with its bookkeeping: count a silence once and resync the E2E receiver. */
+static void notice_timeout(const ahs2_node_t *node, ahs2_tracker_t *tr, uint64_t now_ns)
+{
+    if (!is_fresh(node, tr, now_ns) && tr->has_rx && !tr->stale_latched) {
+        tr->stale_latched = true;
+        tr->n.timeouts++;
+        ahs2_e2e_receiver_resync(&tr->e2e);
+    }
+}
+
+typedef enum { FRAME_OK = 0, FRAME_FORMAT, FRAME_CRC, FRAME_RANGE } frame_check_t;
+
+static frame_check_t check_shape_and_crc(const ahs2_frame_t *f)
+{
+    if ((f->flags & (AHS2_FRAME_REMOTE | AHS2_FRAME_ERROR | AHS2_FRAME_FD)) != 0u
+        || f->dlc != AHS2_E2E_FRAME_LENGTH) {
+        return FRAME_FORMAT;
+    }
+    return ahs2_e2e_crc_ok(f->data, (uint16_t)f->id) ? FRAME_OK : FRAME_CRC;
+}
+
+/* DBC range checks and physical values of one state frame (dbc/codec.py decode). */
+static frame_check_t decode_state(uint32_t i, const uint8_t *data, ahs2_state_frame_t *out)
+{
+    memset(out, 0, sizeof *out);
+    if (i == I_BATTERY) {
+        struct ahs2_bench_plant_battery_t m;
+        (void)ahs2_bench_plant_battery_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
+        if (!ahs2_bench_plant_battery_soc_is_in_range(m.soc)
+            || !ahs2_bench_plant_battery_batt_voltage_is_in_range(m.batt_voltage)
+            || !ahs2_bench_plant_battery_batt_current_is_in_range(m.batt_current)) {
+            return FRAME_RANGE;
+        }
+        out->v[0] = ahs2_bench_plant_battery_soc_decode(m.soc);
+        out->v[1] = ahs2_bench_plant_battery_batt_voltage_decode(m.batt_voltage);
+        out->v[2] = ahs2_bench_plant_battery_batt_current_decode(m.batt_current);
+    } else if (i == I_POWERTRAIN) {
+        struct ahs2_bench_plant_powertrain_t m;
+        (void)ahs2_bench_plant_powertrain_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
+        if (!ahs2_bench_plant_powertrain_engine_on_is_in_range(m.engine_on)
+            || !ahs2_bench_plant_powertrain_mode_actual_is_in_range(m.mode_actual)
+            || !ahs2_bench_plant_powertrain_trace_miss_is_in_range(m.trace_miss)
+            || !ahs2_bench_plant_powertrain_eng_speed_is_in_range(m.eng_speed)
+            || !ahs2_bench_plant_powertrain_veh_speed_is_in_range(m.veh_speed)
+            || !ahs2_bench_plant_powertrain_eng_torque_is_in_range(m.eng_torque)) {
+            return FRAME_RANGE;
+        }
+        out->v[0] = ahs2_bench_plant_powertrain_eng_speed_decode(m.eng_speed);
+        out->v[1] = ahs2_bench_plant_powertrain_veh_speed_decode(m.veh_speed);
+        out->i[0] = m.engine_on;
+        out->i[1] = m.mode_actual;
+    } else if (i == I_MG) {
+        struct ahs2_bench_plant_mg_t m;
+        (void)ahs2_bench_plant_mg_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
+        if (!ahs2_bench_plant_mg_mg1_speed_is_in_range(m.mg1_speed)
+            || !ahs2_bench_plant_mg_mg2_speed_is_in_range(m.mg2_speed)
+            || !ahs2_bench_plant_mg_friction_brake_torque_is_in_range(m.friction_brake_torque)) {
+            return FRAME_RANGE;
+        }
+    } else {
+        struct ahs2_bench_plant_demand_t m;
+        (void)ahs2_bench_plant_demand_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
+        if (!ahs2_bench_plant_demand_step_is_in_range(m.step)
+            || !ahs2_bench_plant_demand_out_torque_req_is_in_range(m.out_torque_req)
+            || !ahs2_bench_plant_demand_out_speed_is_in_range(m.out_speed)) {
+            return FRAME_RANGE;
+        }
+        out->v[0] = ahs2_bench_plant_demand_out_torque_req_decode(m.out_torque_req);
+        out->v[1] = ahs2_bench_plant_demand_out_speed_decode(m.out_speed);
+        out->i[0] = m.step;
+    }
+    out->counter = (uint8_t)(data[1] & 0x0Fu);
+    out->valid = true;
+    return FRAME_OK;
+}
+
+/* RxMonitor.feed: the frame's data when it is usable, else false (counted). */
+static bool feed(ahs2_node_t *node, uint32_t i, const ahs2_frame_t *f, uint64_t now_ns,
+                 ahs2_state_frame_t *out)
+{
+    ahs2_tracker_t *tr = &node->rx[i];
+    frame_check_t chk;
+    ahs2_e2e_status_t st;
+    notice_timeout(node, tr, now_ns); /* a silence ended by this frame is still a timeout */
+    tr->n.received++;
+    chk = check_shape_and_crc(f);
+    if (chk == FRAME_OK) {
+        chk = decode_state(i, f->data, out);
+    }
+    if (chk == FRAME_FORMAT) {
+        tr->n.format_errors++;
+        return false;
+    }
+    if (chk == FRAME_CRC) {
+        tr->n.crc_errors++;
+        return false;
+    }
+    if (chk == FRAME_RANGE) {
+        tr->n.range_errors++;
+        return false;
+    }
+    st = ahs2_e2e_check(&tr->e2e, out->counter, true);
+    switch (st) {
+    case AHS2_E2E_OK:
+        tr->n.ok++;
+        break;
+    case AHS2_E2E_OK_SOME_LOST:
+        tr->n.ok++;
+        tr->n.some_lost++;
+        tr->n.lost += tr->e2e.lost_data;
+        break;
+    case AHS2_E2E_INITIAL:
+        tr->n.ok++;
+        tr->n.initial++;
+        break;
+    case AHS2_E2E_REPEATED:
+        tr->n.repeated++;
+        return false;
+    default:
+        tr->n.wrong_sequence++;
+        return false;
+    }
+    tr->last_rx_ns = now_ns;
+    tr->has_rx = true;
+    tr->stale_latched = false;
+    return true;
+}
+
+/* ------------------------------------------------------------------ step (node.py) */
+
+static void safe_memory(ahs2_memory_t *m)
+{
+    int32_t eng = (m->engine_on != 0u) ? 1 : m->engine_steps + 1;
+    int32_t mode = (m->mode != 1) ? 1 : m->mode_steps + 1;
+    m->engine_on = 0u;
+    m->mode = 1;
+    m->engine_speed_rpm = 0.0;
+    m->engine_torque_nm = 0.0;
+    m->engine_steps = (eng > AHS2_STEPS_SATURATED) ? AHS2_STEPS_SATURATED : eng;
+    m->mode_steps = (mode > AHS2_STEPS_SATURATED) ? AHS2_STEPS_SATURATED : mode;
+}
+
+static uint8_t fault_flags(const ahs2_node_t *node, bool stale)
+{
+    uint32_t crc = 0u, seq = 0u;
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
+        const ahs2_rx_counters_t *n = &node->rx[i].n;
+        crc += n->crc_errors;
+        seq += n->repeated + n->wrong_sequence + n->lost;
+    }
+    return (uint8_t)((stale ? AHS2_FAULT_PLANT_STALE : 0u) | (crc ? AHS2_FAULT_CRC_ERRORS : 0u)
+                     | (seq ? AHS2_FAULT_COUNTER_ERRORS : 0u)
+                     | (node->in_fallback ? AHS2_FAULT_FALLBACK : 0u));
+}
+
+/* CarState.update for a usable PLANT_DEMAND, then decide and answer. */
+static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint64_t now_ns,
+                          uint64_t t0, ahs2_frame_t *out)
+{
+    uint32_t raw_step = (uint32_t)dem->i[0];
+    int64_t step;
+    int64_t max_age = 0;
+    bool stale = false, too_old;
+    ahs2_inputs_t in;
+    ahs2_decision_t d;
+    uint64_t exec_ns;
+
+    if (!node->has_last_step) {
+        step = raw_step;
+    } else {
+        int64_t ahead = ((int64_t)raw_step - node->last_step) % STEP_MODULO;
+        if (ahead < 0) {
+            ahead += STEP_MODULO;
+        }
+        if (ahead == 0 || ahead > STEP_MODULO / 2) {
+            node->old_demands++; /* a step already answered (duplicate / replay): ignore */
+            return 0u;
+        }
+        step = node->last_step + ahead;
+    }
+    node->last_step = step;
+    node->has_last_step = true;
+    /* only this step's frames (same E2E counter) refresh the data */
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS - 1u; i++) {
+        if (node->fresh[i].valid && node->fresh[i].counter == dem->counter) {
+            node->latest[i] = node->fresh[i];
+            node->data_step[i] = step;
+        }
+        node->fresh[i].valid = false;
+    }
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS - 1u; i++) {
+        int64_t age;
+        if (!node->latest[i].valid) {
+            return 0u;
+        }
+        age = step - node->data_step[i];
+        stale = stale || age > 0;
+        max_age = (age > max_age) ? age : max_age;
+    }
+    if (stale) {
+        node->stale_steps++;
+    }
+    too_old = max_age > AHS2_HOLD_STEPS;
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS - 1u; i++) {
+        too_old = too_old || !is_fresh(node, &node->rx[i], now_ns);
+    }
+    memset(&in, 0, sizeof in);
+    in.out_torque_req_nm = dem->v[0];
+    in.out_speed_radps = dem->v[1];
+    in.soc = node->latest[I_BATTERY].v[0];
+    in.batt_voltage_v = node->latest[I_BATTERY].v[1];
+    in.batt_current_a = node->latest[I_BATTERY].v[2];
+    in.eng_speed_rpm = node->latest[I_POWERTRAIN].v[0];
+    in.veh_speed_mps = node->latest[I_POWERTRAIN].v[1];
+    in.engine_on = (uint8_t)(node->latest[I_POWERTRAIN].i[0] != 0);
+    in.mode = node->latest[I_POWERTRAIN].i[1];
+    if (too_old) {
+        if (!node->in_fallback) {
+            node->fallback_entries++;
+        }
+        node->in_fallback = true;
+        node->fallback_steps++;
+        memset(&d, 0, sizeof d);
+        d.mode = 1;
+        d.fallback = 1u;
+        safe_memory(&node->memory);
+    } else {
+        node->in_fallback = false;
+        (void)ahs2_decide(&in, &node->memory, node->strategy, &d, &node->memory);
+    }
+    command_frame(node, raw_step, &d, &out[0]);
+    exec_ns = node_clock(node) - t0;
+    node->steps++;
+    if (exec_ns > node->deadline_ns) {
+        node->overruns++;
+    }
+    node->last_exec_us = (uint32_t)(exec_ns / 1000u);
+    diag_frame(node, raw_step, too_old ? STRATEGY_SAFE : (uint8_t)node->strategy,
+               exec_ns / 1000u, fault_flags(node, stale), &out[1]);
+    return 2u;
+}
+
+static ahs2_node_event_t on_bench_control(ahs2_node_t *node, const ahs2_frame_t *f,
+                                          ahs2_frame_t *out, uint32_t *n_out)
+{
+    struct ahs2_bench_bench_control_t m;
+    if (check_shape_and_crc(f) != FRAME_OK) {
+        node->bench_rx_errors++;
+        return AHS2_NODE_CONTINUE;
+    }
+    (void)ahs2_bench_bench_control_unpack(&m, f->data, AHS2_E2E_FRAME_LENGTH);
+    if (!ahs2_bench_bench_control_bench_command_is_in_range(m.bench_command)) {
+        node->bench_rx_errors++;
+        return AHS2_NODE_CONTINUE;
+    }
+    if (m.bench_command == 2u) {
+        return AHS2_NODE_SHUTDOWN;
+    }
+    if (m.bench_command == 1u) {
+        if (m.bench_dbc_hash != node->dbc_crc32) {
+            return AHS2_NODE_DBC_MISMATCH;
+        }
+        ahs2_node_hello(node, &out[0]);
+        *n_out = 1u;
+    }
+    return AHS2_NODE_CONTINUE;
+}
+
+ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
+                                     uint64_t now_ns, ahs2_frame_t *out, uint32_t *n_out)
+{
+    uint64_t t0 = node_clock(node);
+    ahs2_state_frame_t data;
+    *n_out = 0u;
+    if ((in->flags & AHS2_FRAME_EXTENDED) != 0u) {
+        return AHS2_NODE_CONTINUE; /* not a bench frame */
+    }
+    if (in->id == AHS2_BENCH_BENCH_CONTROL_FRAME_ID) {
+        return on_bench_control(node, in, out, n_out);
+    }
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
+        if (in->id != MSG_IDS[i]) {
+            continue;
+        }
+        if (!feed(node, i, in, now_ns, &data)) {
+            return AHS2_NODE_CONTINUE;
+        }
+        if (i == I_DEMAND) {
+            *n_out = on_demand(node, &data, now_ns, t0, out);
+        } else {
+            node->fresh[i] = data;
+        }
+        return AHS2_NODE_CONTINUE;
+    }
+    return AHS2_NODE_CONTINUE; /* our own frames echoed back, or traffic that is not ours */
+}

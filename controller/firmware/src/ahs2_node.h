@@ -1,0 +1,114 @@
+/* The ECU's bench protocol, portable (no OS): receive, check, decide, send.
+ *
+ * Mirrors controller/node.py, carstate.py and carcontroller.py with dbc/tracker.py's
+ * receive rules: E2E Profile 2 CRC and counter per plant message, DBC range checks, the
+ * step's state frames matched to its PLANT_DEMAND by the E2E counter, a message's last
+ * valid data held for at most AHS2_HOLD_STEPS steps (and (HOLD_STEPS + 0.5) cycle times),
+ * then the safe strategy (engine off, mode 1) until every message is fresh again.
+ * BENCH_CONTROL start is answered with CTRL_HELLO; shutdown ends the loop.
+ *
+ * The platform passes every received frame with its arrival time and a clock for the
+ * execution time (CTRL_DIAG ExecTime: check + decide + encode, measured here).
+ */
+#ifndef AHS2_NODE_H
+#define AHS2_NODE_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "ahs2_core.h"
+#include "ahs2_e2e.h"
+
+#define AHS2_HOLD_STEPS (3)
+#define AHS2_N_STATE_MSGS (4) /* BATTERY, POWERTRAIN, MG, then DEMAND */
+#define AHS2_NODE_MAX_OUT (2u)
+
+#define AHS2_FRAME_EXTENDED (0x01u)
+#define AHS2_FRAME_REMOTE (0x02u)
+#define AHS2_FRAME_ERROR (0x04u)
+#define AHS2_FRAME_FD (0x08u)
+
+#define AHS2_FAULT_PLANT_STALE (0x01u)
+#define AHS2_FAULT_CRC_ERRORS (0x02u)
+#define AHS2_FAULT_COUNTER_ERRORS (0x04u)
+#define AHS2_FAULT_FALLBACK (0x08u)
+
+typedef struct {
+    uint32_t id;
+    uint8_t dlc;
+    uint8_t flags; /* AHS2_FRAME_* */
+    uint8_t data[8];
+} ahs2_frame_t;
+
+typedef enum {
+    AHS2_NODE_CONTINUE = 0,
+    AHS2_NODE_SHUTDOWN,     /* BENCH_CONTROL shutdown received */
+    AHS2_NODE_DBC_MISMATCH  /* BENCH_CONTROL start with another DBC hash: refuse to run */
+} ahs2_node_event_t;
+
+/* Per-message receive counters (dbc/tracker.py COUNTER_KEYS). */
+typedef struct {
+    uint32_t received, ok, initial, some_lost, lost, crc_errors, repeated, wrong_sequence,
+        format_errors, range_errors, timeouts;
+} ahs2_rx_counters_t;
+
+typedef struct {
+    ahs2_e2e_receiver_t e2e;
+    ahs2_rx_counters_t n;
+    uint64_t last_rx_ns;
+    bool has_rx;
+    bool stale_latched;
+} ahs2_tracker_t;
+
+/* The data of one accepted state frame (the fields the strategy reads). */
+typedef struct {
+    uint8_t counter;
+    bool valid;
+    double v[3];
+    int32_t i[2];
+} ahs2_state_frame_t;
+
+typedef struct {
+    int32_t strategy;          /* AHS2_STRATEGY_RB / _ECMS */
+    uint32_t dbc_crc32;
+    uint32_t calibration_crc32;
+    uint64_t deadline_ns;
+    uint64_t timeout_ns;       /* (HOLD_STEPS + 0.5) cycle times */
+    uint64_t (*clock_ns)(void *ctx);
+    void *clock_ctx;
+
+    ahs2_tracker_t rx[AHS2_N_STATE_MSGS];
+    ahs2_state_frame_t latest[AHS2_N_STATE_MSGS - 1];
+    ahs2_state_frame_t fresh[AHS2_N_STATE_MSGS - 1];
+    int64_t data_step[AHS2_N_STATE_MSGS - 1];
+    int64_t last_step;
+    bool has_last_step;
+    ahs2_memory_t memory;
+    bool in_fallback;
+    uint8_t tx_counter[3];     /* CTRL_HELLO, CTRL_COMMAND, CTRL_DIAG */
+
+    uint32_t steps, overruns, stale_steps, fallback_steps, fallback_entries, old_demands;
+    uint32_t bench_rx_errors, unknown_frames, ignored_frames;
+    uint32_t last_exec_us;
+} ahs2_node_t;
+
+void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
+                    uint32_t calibration_crc32, uint64_t deadline_ns,
+                    uint64_t (*clock_ns)(void *ctx), void *clock_ctx);
+/* clock_ns NULL: no execution timing (ExecTime 0), for reproducible tests. */
+
+/* The CTRL_HELLO announcement (sent once at start and in answer to a start). */
+void ahs2_node_hello(ahs2_node_t *node, ahs2_frame_t *out);
+
+/* Handle one received frame; writes up to AHS2_NODE_MAX_OUT answers into out and their
+ * count into *n_out. */
+ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
+                                     uint64_t now_ns, ahs2_frame_t *out, uint32_t *n_out);
+
+/* sizeof(ahs2_node_t), for a foreign caller that allocates the node (ctypes). */
+uint32_t ahs2_node_size(void);
+
+/* Name of monitored message i (for reports). */
+const char *ahs2_node_message_name(uint32_t i);
+
+#endif /* AHS2_NODE_H */

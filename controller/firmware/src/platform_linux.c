@@ -1,0 +1,250 @@
+/* Linux platform layer of the reference ECU: SocketCAN raw socket, CLOCK_MONOTONIC, signals.
+ *
+ *   ahs2_ecu --bus vcan0 --strategy ecms [--deadline-ms 10] [--idle-exit-s 0]
+ *
+ * Everything the bench protocol needs is in the portable node (ahs2_node.c); this file only
+ * moves frames between the socket and the node, gives it the time, and reports the
+ * counters on exit in the same one-line JSON form as `python -m controller`.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#include <net/if.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "ahs2_build_info.h"
+#include "ahs2_core.h"
+#include "ahs2_node.h"
+
+static volatile sig_atomic_t g_stop = 0;
+
+static void on_signal(int signum)
+{
+    (void)signum;
+    g_stop = 1;
+}
+
+static uint64_t monotonic_ns(void *ctx)
+{
+    struct timespec ts;
+    (void)ctx;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec;
+}
+
+static int usage(const char *prog)
+{
+    fprintf(stderr,
+            "usage: %s --strategy rb|ecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
+            "          [--idle-exit-s S]\n"
+            "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
+            "with CTRL_COMMAND and CTRL_DIAG, exits on BENCH_CONTROL shutdown or SIGTERM.\n"
+            "Built for DBC crc32 %08x, calibration crc32 %08x.\n",
+            prog, AHS2_DBC_CRC32, ahs2_core_calibration_crc32());
+    return 2;
+}
+
+static int open_can(const char *iface)
+{
+    struct sockaddr_can addr;
+    struct ifreq ifr;
+    int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
+    if (s < 0) {
+        fprintf(stderr, "ahs2_ecu: cannot open a CAN socket: %s\n", strerror(errno));
+        return -1;
+    }
+    memset(&ifr, 0, sizeof ifr);
+    if (strlen(iface) >= sizeof ifr.ifr_name) {
+        fprintf(stderr, "ahs2_ecu: interface name %s too long\n", iface);
+        close(s);
+        return -1;
+    }
+    strcpy(ifr.ifr_name, iface);
+    if (ioctl(s, SIOCGIFINDEX, &ifr) < 0) {
+        fprintf(stderr, "ahs2_ecu: no CAN interface %s: %s\n", iface, strerror(errno));
+        close(s);
+        return -1;
+    }
+    memset(&addr, 0, sizeof addr);
+    addr.can_family = AF_CAN;
+    addr.can_ifindex = ifr.ifr_ifindex;
+    if (bind(s, (struct sockaddr *)&addr, sizeof addr) < 0) {
+        fprintf(stderr, "ahs2_ecu: cannot bind to %s: %s\n", iface, strerror(errno));
+        close(s);
+        return -1;
+    }
+    return s;
+}
+
+static int send_frame(int s, const ahs2_frame_t *f)
+{
+    struct can_frame cf;
+    memset(&cf, 0, sizeof cf);
+    cf.can_id = f->id & CAN_SFF_MASK;
+    cf.can_dlc = f->dlc;
+    memcpy(cf.data, f->data, sizeof cf.data);
+    return (write(s, &cf, sizeof cf) == (ssize_t)sizeof cf) ? 0 : -1;
+}
+
+static void print_counters(const ahs2_node_t *n, const char *strategy)
+{
+    fprintf(stderr,
+            "controller: counters {\"bench_rx_errors\": {%s}, \"fallback_entries\": %u, "
+            "\"fallback_steps\": %u, \"old_demands\": %u, \"overruns\": %u, \"rx\": {",
+            n->bench_rx_errors ? "\"DecodeError\": 1" : "", n->fallback_entries,
+            n->fallback_steps, n->old_demands, n->overruns);
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
+        const ahs2_rx_counters_t *c = &n->rx[i].n;
+        fprintf(stderr,
+                "\"%s\": {\"crc_errors\": %u, \"format_errors\": %u, \"initial\": %u, "
+                "\"lost\": %u, \"ok\": %u, \"range_errors\": %u, \"received\": %u, "
+                "\"repeated\": %u, \"some_lost\": %u, \"timeouts\": %u, "
+                "\"wrong_sequence\": %u}, ",
+                ahs2_node_message_name(i), c->crc_errors, c->format_errors, c->initial, c->lost,
+                c->ok, c->range_errors, c->received, c->repeated, c->some_lost, c->timeouts,
+                c->wrong_sequence);
+    }
+    fprintf(stderr, "\"_bus\": {\"ignored\": %u, \"unknown\": %u}}, \"stale_steps\": %u, "
+            "\"steps\": %u}\n", n->ignored_frames, n->unknown_frames, n->stale_steps, n->steps);
+    fprintf(stderr, "controller: %s (C firmware) stopped after %u steps, %u overruns, "
+            "%u safe-fallback steps\n", strategy, n->steps, n->overruns, n->fallback_steps);
+}
+
+int main(int argc, char **argv)
+{
+    const char *bus = "vcan0";
+    const char *strategy = NULL;
+    double deadline_ms = 10.0, idle_exit_s = 0.0;
+    int32_t sid;
+    int s, code = 0;
+    ahs2_node_t node;
+    ahs2_frame_t out[AHS2_NODE_MAX_OUT];
+    struct sigaction sa;
+    uint64_t last_rx;
+
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
+        if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
+            usage(argv[0]);
+            return 0;
+        }
+        if (v == NULL) {
+            fprintf(stderr, "ahs2_ecu: %s needs a value\n", a);
+            return usage(argv[0]);
+        }
+        if (strcmp(a, "--bus") == 0) {
+            bus = v;
+        } else if (strcmp(a, "--strategy") == 0) {
+            strategy = v;
+        } else if (strcmp(a, "--deadline-ms") == 0) {
+            deadline_ms = atof(v);
+        } else if (strcmp(a, "--idle-exit-s") == 0) {
+            idle_exit_s = atof(v);
+        } else {
+            fprintf(stderr, "ahs2_ecu: unknown option %s\n", a);
+            return usage(argv[0]);
+        }
+        i++;
+    }
+    if (strategy == NULL || (strcmp(strategy, "rb") != 0 && strcmp(strategy, "ecms") != 0)) {
+        fprintf(stderr, "ahs2_ecu: --strategy rb|ecms is required\n");
+        return usage(argv[0]);
+    }
+    if (!(deadline_ms > 0.0) || idle_exit_s < 0.0) {
+        fprintf(stderr, "ahs2_ecu: --deadline-ms must be > 0 and --idle-exit-s >= 0\n");
+        return 2;
+    }
+    if (strncmp(bus, "socketcan:", 10) == 0) {
+        bus += 10;
+    } else if (strchr(bus, ':') != NULL) {
+        fprintf(stderr, "ahs2_ecu: --bus %s: only SocketCAN (vcan0, socketcan:IFACE)\n", bus);
+        return 2;
+    }
+    sid = (strategy[0] == 'r') ? AHS2_STRATEGY_RB : AHS2_STRATEGY_ECMS;
+    ahs2_node_init(&node, sid, AHS2_DBC_CRC32, ahs2_core_calibration_crc32(),
+                   (uint64_t)(deadline_ms * 1e6), monotonic_ns, NULL);
+    s = open_can(bus);
+    if (s < 0) {
+        return 2;
+    }
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+
+    ahs2_node_hello(&node, &out[0]);
+    if (send_frame(s, &out[0]) != 0) {
+        fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
+        close(s);
+        return 2;
+    }
+    last_rx = monotonic_ns(NULL);
+    while (!g_stop) {
+        struct pollfd pfd = {s, POLLIN, 0};
+        struct can_frame cf;
+        ahs2_frame_t in;
+        uint32_t n_out;
+        uint64_t now;
+        ahs2_node_event_t ev;
+        int r = poll(&pfd, 1, 200);
+        if (r < 0) {
+            if (errno == EINTR) {
+                continue;
+            }
+            fprintf(stderr, "ahs2_ecu: poll on %s: %s\n", bus, strerror(errno));
+            code = 2;
+            break;
+        }
+        now = monotonic_ns(NULL);
+        if (r == 0) {
+            if (idle_exit_s > 0.0 && (double)(now - last_rx) > idle_exit_s * 1e9) {
+                fprintf(stderr, "controller: no frame for %.1f s on socketcan:%s, exiting\n",
+                        idle_exit_s, bus);
+                code = 3;
+                break;
+            }
+            continue;
+        }
+        if (read(s, &cf, sizeof cf) != (ssize_t)sizeof cf) {
+            continue;
+        }
+        last_rx = now;
+        memset(&in, 0, sizeof in);
+        in.id = cf.can_id & CAN_EFF_MASK;
+        in.flags = (uint8_t)(((cf.can_id & CAN_EFF_FLAG) ? AHS2_FRAME_EXTENDED : 0u)
+                             | ((cf.can_id & CAN_RTR_FLAG) ? AHS2_FRAME_REMOTE : 0u)
+                             | ((cf.can_id & CAN_ERR_FLAG) ? AHS2_FRAME_ERROR : 0u));
+        in.dlc = cf.can_dlc;
+        memcpy(in.data, cf.data, sizeof in.data);
+        ev = ahs2_node_on_frame(&node, &in, now, out, &n_out);
+        for (uint32_t k = 0u; k < n_out; k++) {
+            if (send_frame(s, &out[k]) != 0) {
+                fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
+                code = 2;
+                g_stop = 1;
+            }
+        }
+        if (ev == AHS2_NODE_SHUTDOWN) {
+            break;
+        }
+        if (ev == AHS2_NODE_DBC_MISMATCH) {
+            fprintf(stderr, "controller: bench DBC hash != controller DBC hash %08x: both sides "
+                    "must load the same DBC file\n", AHS2_DBC_CRC32);
+            code = 2;
+            break;
+        }
+    }
+    close(s);
+    print_counters(&node, strategy);
+    return code;
+}

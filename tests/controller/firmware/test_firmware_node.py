@@ -1,0 +1,112 @@
+"""The firmware's node (ahs2_node.c, generated codec) sends the Python node's frames, byte for byte.
+
+Both nodes get the same frames at the same (simulated) times; neither measures time, so
+CTRL_DIAG's ExecTime is 0 on both sides and every answer frame must be identical: command,
+diagnostics, E2E counter and CRC. The plant loop covers a whole cycle; the fault sequence
+covers dropped, corrupted, repeated and late frames (hold, then safe strategy, recovery).
+"""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+from firmware_build import CNode, built_core
+
+from controller import ccore
+from controller.calibration import Calibration
+from controller.node import ControllerNode
+from dbc import dbc_hash
+from dbc.codec import Codec
+from plant.config import PlantConfig
+from plant.cycles import load_cycle
+from plant.model import Plant
+from plant.node import PlantNode
+
+
+@pytest.fixture(scope="module")
+def c_core() -> ccore.CCore:
+    return built_core()
+
+
+def py_node(strategy: str) -> ControllerNode:
+    return ControllerNode(Calibration.load_default(), strategy, Codec(), dbc_hash=dbc_hash(),
+                          clock_ns=lambda: 0)
+
+
+def frames_of(msgs: list[can.Message]) -> list[tuple[int, bytes]]:
+    return [(m.arbitration_id, bytes(m.data)) for m in msgs]
+
+
+def test_hello_equals(c_core: ccore.CCore) -> None:
+    c = CNode(c_core, "ecms", dbc_hash())
+    assert c.hello() == frames_of([py_node("ecms").hello()])[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("cycle", "strategy", "duration_s"),
+                         [("ftp75", "rb", None), ("hwfet", "ecms", 400.0)])
+def test_node_frames_equal_over_a_cycle(c_core: ccore.CCore, cycle: str, strategy: str,
+                                        duration_s: float | None) -> None:
+    cal = Calibration.load_default()
+    cyc = load_cycle(cycle, dt_s=cal.control_period_s)
+    plant = Plant(PlantConfig.default(), cyc.truncated(duration_s) if duration_s else cyc)
+    codec = Codec()
+    pnode = PlantNode(codec)
+    py, c = py_node(strategy), CNode(c_core, strategy, dbc_hash())
+    k = 0
+    while not plant.done:
+        py_out: list[tuple[int, bytes]] = []
+        c_out: list[tuple[int, bytes]] = []
+        for f in pnode.state_frames(plant.demand(), plant.measured()):
+            py_out += frames_of(py.on_message(f, k * 0.1))
+            c_out += c.on_frame(f.arbitration_id, bytes(f.data), k * 0.1)
+        assert c_out == py_out, f"step {k}"
+        cmd = can.Message(arbitration_id=py_out[0][0], data=py_out[0][1], is_extended_id=False)
+        plant.step(PlantNode.command_from(codec.decode(cmd)).command)
+        k += 1
+    assert k > 3000
+
+
+def test_node_frames_equal_under_faults(c_core: ccore.CCore) -> None:
+    codec = Codec()
+    py, c = py_node("rb"), CNode(c_core, "rb", dbc_hash())
+    rng = np.random.default_rng(7)
+    t = 0.0
+    answers = 0
+    for k in range(600):
+        t += 0.1 if rng.random() > 0.03 else 0.5  # now and then a silence past the timeout
+        cnt = k % 16
+        msgs = [
+            codec.encode("PLANT_BATTERY", {"Soc": float(rng.uniform(0.38, 0.62)),
+                                           "BattVoltage": 300.0, "BattCurrent": 1.0}, counter=cnt),
+            codec.encode("PLANT_POWERTRAIN", {
+                "EngineOn": int(rng.random() < 0.5), "ModeActual": int(rng.integers(1, 3)),
+                "TraceMiss": 0, "EngSpeed": float(rng.uniform(0, 3000)),
+                "VehSpeed": float(rng.uniform(0, 30)), "EngTorque": 50.0}, counter=cnt),
+            codec.encode("PLANT_MG", {"Mg1Speed": 0.0, "Mg2Speed": 0.0,
+                                      "FrictionBrakeTorque": 0.0}, counter=cnt),
+            codec.encode("PLANT_DEMAND", {"Step": k, "OutTorqueReq": float(rng.uniform(-100, 400)),
+                                          "OutSpeed": float(rng.uniform(0, 300))}, counter=cnt),
+        ]
+        sent = []
+        for m in msgs:
+            r = rng.random()
+            if r < 0.05:
+                continue                                   # dropped
+            data = bytearray(m.data)
+            if r < 0.09:
+                data[3] ^= 0x10                            # corrupted: CRC fails
+            sent.append((m.arbitration_id, bytes(data)))
+            if r > 0.97:
+                sent.append((m.arbitration_id, bytes(data)))  # repeated
+        if rng.random() < 0.02:
+            sent.append((0x100, bytes(7)))                 # wrong DLC
+        for fid, data in sent:
+            msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                              dlc=len(data))
+            want = frames_of(py.on_message(msg, t))
+            got = c.on_frame(fid, data, t, dlc=len(data))
+            assert got == want, f"step {k}, frame {fid:#x}"
+            answers += len(want)
+    assert py.stats.fallback_steps > 0 and py.stats.stale_steps > 0 and answers > 600
