@@ -129,7 +129,7 @@ typedef struct {
 } mg_speed_t;
 
 typedef struct {
-    double t, abs_t;
+    double t;
     int32_t y_raw;
 } mg_torque_t;
 
@@ -153,7 +153,6 @@ static mg_torque_t mg_torque_terms(double t)
 {
     mg_torque_t tq;
     tq.t = t;
-    tq.abs_t = fabs(t);
     tq.y_raw = to_raw(t, AHS2_MG_ELEC_POWER_Y_SCALE);
     return tq;
 }
@@ -165,7 +164,7 @@ static mg_t mg_point(const mg_speed_t *sp, const mg_torque_t *tq, double inv_t_r
     double v = sp->v_speed;
     m.p_w = (double)ahs2_mg_elec_power_lookup(sp->x_raw, tq->y_raw) * AHS2_MG_ELEC_POWER_SCALE
             + AHS2_MG_ELEC_POWER_OFFSET;
-    v += dmax(tq->abs_t - sp->t_max, 0.0) * inv_t_ref;
+    v += dmax(fabs(tq->t) - sp->t_max, 0.0) * inv_t_ref;
     v += dmax(fabs(tq->t * sp->w) - AHS2_LIMITS_MG_POWER_MAX_W, 0.0)
          * (1.0 / AHS2_LIMITS_MG_POWER_MAX_W);
     m.viol = v;
