@@ -5,8 +5,8 @@
 1. Builds the core (``make -C controller/firmware lib bench``).
 2. Runs the offline plant loop (plant + ControllerNode through the DBC codec, as ``hil-run
    run --bus offline`` without faults) on the cycle with the Python core and with the C core,
-   RB and ECMS, and records every step's decoded inputs and memory. Wall time per run ->
-   speed-up (best of ``--repeats``).
+   RB and ECMS, alternating, and records every step's decoded inputs and memory. Wall time
+   per run -> speed-up (best of ``--repeats`` each).
 3. Times ``ahs2_decide()`` in C on those recorded steps (``build/bench_decide``,
    CLOCK_MONOTONIC around the call only), all steps and engine-on steps (where the ECMS
    search runs); the first pass as measured, and per step the best of ``--c-repeats`` passes
@@ -55,7 +55,9 @@ def machine() -> str:
         pass
     import os
 
-    return f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Linux {platform.release()}"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return (f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Linux {platform.release()}, "
+            f"load average {load} (shared machine)")
 
 
 def records(steps: list[tuple[Inputs, Memory]]) -> bytes:
@@ -144,9 +146,10 @@ def main() -> None:
           f"python benchmarks/bench_firmware.py --cycle {a.cycle} --repeats {a.repeats}")
     print(f"calibration {cal.hash:08x}; ECMS candidates per step {cal.ecms.candidate_count}")
     for strategy in ("rb", "ecms"):
-        py_runs = [run_loop(cal, strategy, a.cycle, decide, record_inputs=(i == 0))
-                   for i in range(a.repeats)]
-        c_runs = [run_loop(cal, strategy, a.cycle, core.decide) for _ in range(a.repeats)]
+        py_runs, c_runs = [], []
+        for i in range(a.repeats):  # alternate, so that both cores see the same machine load
+            py_runs.append(run_loop(cal, strategy, a.cycle, decide, record_inputs=(i == 0)))
+            c_runs.append(run_loop(cal, strategy, a.cycle, core.decide))
         steps = py_runs[0].inputs
         py_s, c_s = min(r.wall_s for r in py_runs), min(r.wall_s for r in c_runs)
         mpg_py, mpg_c = py_runs[0].figures["mpg"], c_runs[0].figures["mpg"]
@@ -160,7 +163,7 @@ def main() -> None:
         print(f"  C decide(), all steps        {pct(t_c)}")
         if on.any():
             print(f"  C decide(), engine-on steps  {pct(t_c[on])}")
-            print(f"  same, per-step best of {a.c_repeats}   {pct(t_min[on])}")
+            print(f"  same, per-step best of {a.c_repeats:<3d} {pct(t_min[on])}")
         print(f"  via ctypes, all steps        {pct(t_ct)}")
     print("\nsize (text includes the const tables):")
     for line in sizes():
