@@ -14,7 +14,7 @@ CALIBRATION ?=
 DBC ?=
 CC ?= gcc
 
-BUILD := build
+BUILD ?= build
 GEN := $(BUILD)/gen
 OBJ := $(BUILD)/obj
 

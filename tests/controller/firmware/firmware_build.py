@@ -20,22 +20,30 @@ from controller import ccore
 FIRMWARE = Path(__file__).resolve().parents[3] / "controller" / "firmware"
 
 
-@functools.cache
-def _make(target: str) -> str | None:
-    """Run ``make -C controller/firmware <target>``; the failure text, or None when built."""
-    res = subprocess.run(["make", "-C", str(FIRMWARE), target, f"PYTHON={sys.executable}"],
-                         capture_output=True, text=True)
+def make(target: str, *variables: str) -> str | None:
+    """Run ``make -C controller/firmware <target> VAR=...``; the failure text, or None."""
+    res = subprocess.run(["make", "-C", str(FIRMWARE), target, f"PYTHON={sys.executable}",
+                          *variables], capture_output=True, text=True)
     if res.returncode != 0:
         return f"make -C {FIRMWARE} {target} failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
     return None
 
 
-def build_firmware(target: str) -> None:
-    """Build ``target``; skip without a toolchain, fail on a build error."""
+def need_toolchain() -> None:
     missing = [t for t in ("gcc", "make") if shutil.which(t) is None]
     if missing:
         pytest.skip(f"{' and '.join(missing)} not found: the C firmware cannot be built here")
-    error = _make(target)
+
+
+@functools.cache
+def _make_once(target: str) -> str | None:
+    return make(target)
+
+
+def build_firmware(target: str) -> None:
+    """Build ``target`` (once per session); skip without a toolchain, fail on a build error."""
+    need_toolchain()
+    error = _make_once(target)
     if error is not None:
         pytest.fail(error)
 
