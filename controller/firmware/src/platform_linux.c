@@ -41,9 +41,9 @@ static uint64_t monotonic_ns(void *ctx)
     return (uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec;
 }
 
-static int usage(const char *prog)
+static int usage(FILE *to, const char *prog)
 {
-    fprintf(stderr,
+    fprintf(to,
             "usage: %s --strategy rb|ecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
             "          [--idle-exit-s S]\n"
             "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
@@ -59,7 +59,9 @@ static int open_can(const char *iface)
     struct ifreq ifr;
     int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     if (s < 0) {
-        fprintf(stderr, "ahs2_ecu: cannot open a CAN socket: %s\n", strerror(errno));
+        fprintf(stderr, "ahs2_ecu: cannot open CAN bus socketcan:%s: %s%s\n", iface,
+                strerror(errno), (errno == EAFNOSUPPORT) ? " (no SocketCAN in this kernel: "
+                "see docs/vcan.md)" : "");
         return -1;
     }
     memset(&ifr, 0, sizeof ifr);
@@ -135,12 +137,12 @@ int main(int argc, char **argv)
         const char *a = argv[i];
         const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
-            usage(argv[0]);
+            usage(stdout, argv[0]);
             return 0;
         }
         if (v == NULL) {
             fprintf(stderr, "ahs2_ecu: %s needs a value\n", a);
-            return usage(argv[0]);
+            return usage(stderr, argv[0]);
         }
         if (strcmp(a, "--bus") == 0) {
             bus = v;
@@ -152,13 +154,13 @@ int main(int argc, char **argv)
             idle_exit_s = atof(v);
         } else {
             fprintf(stderr, "ahs2_ecu: unknown option %s\n", a);
-            return usage(argv[0]);
+            return usage(stderr, argv[0]);
         }
         i++;
     }
     if (strategy == NULL || (strcmp(strategy, "rb") != 0 && strcmp(strategy, "ecms") != 0)) {
         fprintf(stderr, "ahs2_ecu: --strategy rb|ecms is required\n");
-        return usage(argv[0]);
+        return usage(stderr, argv[0]);
     }
     if (!(deadline_ms > 0.0) || idle_exit_s < 0.0) {
         fprintf(stderr, "ahs2_ecu: --deadline-ms must be > 0 and --idle-exit-s >= 0\n");
