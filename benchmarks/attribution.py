@@ -1,7 +1,7 @@
 """Where the RB-vs-official gap comes from: an energy attribution of the charge-balanced runs.
 
 For RB and ECMS on FTP-75 and HWFET, each at its charge-balanced start SOC (offline SOC
-iteration, hil_runner.balance), prints where the fuel energy goes (plant energy audit) and
+iteration, hil_runner.optimum.balance), prints where the fuel energy goes (plant energy audit) and
 the fuel burnt at the rule-based table's low-load points; then what-if variants that remove
 one loss at a time (idealisations, not plausible parameters) with the balanced MPG they give.
 Usage::
@@ -21,10 +21,10 @@ from typing import Any
 
 import pandas as pd
 
-from hil_runner.balance import find_balance
 from hil_runner.calibrate import build_calibration
-from hil_runner.metrics import composite_mpg
-from hil_runner.session import RunSpec, run_cycle
+from hil_runner.loop.session import RunSpec, run_cycle
+from hil_runner.optimum.balance import find_balance
+from hil_runner.results.metrics import composite_mpg
 from plant.config import PlantConfig
 
 RUNS = (("ftp75", "rb"), ("hwfet", "rb"), ("ftp75", "ecms"), ("hwfet", "ecms"))

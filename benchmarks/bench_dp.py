@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil_runner.dp import DpGrid, run_dp  # noqa: E402
+from hil_runner.optimum.dp import DpGrid, run_dp  # noqa: E402
 from plant.config import PlantConfig  # noqa: E402
 
 

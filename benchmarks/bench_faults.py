@@ -16,9 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil_runner.buses import bus_endpoint
 from hil_runner.calibrate import build_calibration
-from hil_runner.session import RunResult, RunSpec, run_cycle
+from hil_runner.loop.buses import bus_endpoint
+from hil_runner.loop.session import RunResult, RunSpec, run_cycle
 from plant.config import PlantConfig
 
 

@@ -2,7 +2,7 @@
 
 For each variant (one parameter moved over its plausible range, everything else at the
 shipped defaults) the four runs RB/ECMS x FTP-75/HWFET are charge-balanced by SOC
-iteration (hil_runner.balance, offline) and the MPG at NEC = 0 is tabulated. RB and ECMS
+iteration (hil_runner.optimum.balance, offline) and the MPG at NEC = 0 is tabulated. RB and ECMS
 always share the variant's plant; the calibration is rebuilt from it. Usage::
 
     python benchmarks/sensitivity.py [--only NAME ...] > sensitivity.md
@@ -19,10 +19,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from hil_runner.balance import find_balance
 from hil_runner.calibrate import build_calibration
-from hil_runner.metrics import composite_mpg
-from hil_runner.session import RunSpec
+from hil_runner.loop.session import RunSpec
+from hil_runner.optimum.balance import find_balance
+from hil_runner.results.metrics import composite_mpg
 from plant.config import PlantConfig
 
 Mods = dict[str, dict[str, Any]]

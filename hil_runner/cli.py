@@ -19,7 +19,6 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 from controller.calibration import CalibrationError
 from dbc.errors import DbcError
@@ -169,9 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
 
-    from .dp import add_dp_parser
-    from .sweep import add_sweep_parser
-    from .tune import add_tune_parser
+    from .commands.dp import add_dp_parser
+    from .commands.sweep import add_sweep_parser
+    from .commands.tune import add_tune_parser
 
     add_dp_parser(sub)
     add_tune_parser(sub)
@@ -184,7 +183,7 @@ def _default_out(command: str) -> Path:
 
 
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    from .session import RunInterrupted
+    from .loop.session import RunInterrupted
 
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: let the cleanup finish
     raise RunInterrupted(signal.Signals(signum).name)
@@ -194,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command in ("paper", "cycle"):
-            from .jobs import run_job
+            from .commands.run import run_job
 
             previous = None
             with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
@@ -205,17 +204,21 @@ def main(argv: list[str] | None = None) -> int:
                 if previous is not None:
                     signal.signal(signal.SIGTERM, previous)
         if args.command == "replay":
-            from .replay import replay_main
+            from .commands.replay import replay_main
 
             return replay_main(args)
         if args.command == "calibrate":
-            return _calibrate(args)
+            from .commands.calibrate import calibrate_main
+
+            return calibrate_main(args)
         if args.command == "report":
             from .report import report_main
 
             return report_main(args.run_dir)
         if args.command == "busload":
-            return _busload()
+            from .commands.busload import busload_main
+
+            return busload_main()
         if hasattr(args, "func"):
             return int(args.func(args))
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
@@ -225,31 +228,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil-run: interrupted ({exc or 'Ctrl-C'})", file=sys.stderr)
         return 130
     return 2
-
-
-def _calibrate(args: Any) -> int:
-    from plant.config import PlantConfig
-
-    from .calibrate import build_calibration
-
-    cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
-    cal = build_calibration(cfg)
-    cal.save(args.out)
-    print(f"wrote {args.out} (hash {cal.hash:08x})")
-    if args.header:
-        from controller.export_c import export_c_header
-
-        args.header.write_text(export_c_header(cal), encoding="utf-8")
-        print(f"wrote {args.header}")
-    return 0
-
-
-def _busload() -> int:
-    from dbc import load_database
-    from dbc.busload import bus_load
-
-    print(bus_load(load_database()).summary())
-    return 0
 
 
 if __name__ == "__main__":

@@ -22,8 +22,8 @@ import pytest
 
 from controller.calibration import Calibration
 from hil_runner.calibrate import build_calibration
-from hil_runner.metrics import run_figures, timing_figures
-from hil_runner.paper import comparison
+from hil_runner.results.metrics import run_figures, timing_figures
+from hil_runner.results.paper import comparison
 from plant.components import EngineMap, load_engine
 from plant.config import PlantConfig
 

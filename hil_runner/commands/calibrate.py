@@ -1,0 +1,21 @@
+"""``hil-run calibrate --out FILE``: the controller calibration from the plant's component data."""
+
+from __future__ import annotations
+
+import argparse
+
+from controller.export_c import export_c_header
+from plant.config import PlantConfig
+
+from ..calibrate import build_calibration
+
+
+def calibrate_main(args: argparse.Namespace) -> int:
+    cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
+    cal = build_calibration(cfg)
+    cal.save(args.out)
+    print(f"wrote {args.out} (hash {cal.hash:08x})")
+    if args.header:
+        args.header.write_text(export_c_header(cal), encoding="utf-8")
+        print(f"wrote {args.header}")
+    return 0

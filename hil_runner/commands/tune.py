@@ -1,0 +1,72 @@
+"""``hil-run tune CYCLE``: the ECMS equivalence factor of a charge-balanced run."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from controller.calibration import Calibration
+from plant.config import PlantConfig
+
+from ..calibrate import build_calibration
+from ..optimum.tune import TUNE_TOLERANCE, TuneError, format_curve, tune, write_curve
+
+
+def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``tune`` to ``hil-run``'s subparsers (its ``func`` is :func:`tune_main`)."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "tune", help="ECMS equivalence factor for a charge-balanced run (brentq over offline runs)"
+    )
+    p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a cycle CSV")
+    p.add_argument(
+        "--out", type=Path, default=None, help="write the curve CSV here (file or folder)"
+    )
+    p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
+    p.add_argument("--soc-init", type=float, default=None)
+    p.add_argument("--plant-config", type=Path, default=None)
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="calibration TOML (default: built from the plant config)",
+    )
+    p.add_argument("--bracket", type=float, nargs=2, default=(0.7, 1.4), metavar=("LO", "HI"))
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=TUNE_TOLERANCE,
+        help="|nec_share| target (default 0.001 = 0.1 %%)",
+    )
+    p.add_argument(
+        "--curve-points",
+        type=int,
+        default=0,
+        help="also run N evenly spaced factors over the bracket for the curve",
+    )
+    p.set_defaults(func=tune_main)
+    return p
+
+
+def tune_main(args: argparse.Namespace) -> int:
+    cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
+    if args.soc_init is not None:
+        cfg = cfg.with_soc_init(args.soc_init)
+    cal = Calibration.load(args.calibration) if args.calibration else build_calibration(cfg)
+    try:
+        res = tune(args.cycle, cfg, cal, duration_s=args.duration_s,
+                   bracket=(args.bracket[0], args.bracket[1]), tolerance=args.tolerance,
+                   curve_points=args.curve_points)  # fmt: skip
+    except TuneError as exc:
+        print(f"hil-run tune: {exc}")
+        return 2
+    print(format_curve(res.curve))
+    state = "charge-balanced" if res.converged else "NOT within tolerance"
+    print(f"factor {res.factor:.4f}: s_dis {res.s_dis:.4f}, s_chg {res.s_chg:.4f}, "
+          f"NEC {res.nec_share * 100:+.3f} % ({state}), {res.mpg:.2f} mpg, "
+          f"{res.evaluations} runs in the search")  # fmt: skip
+    if args.out is not None:
+        out = args.out / "tune_curve.csv" if args.out.suffix != ".csv" else args.out
+        write_curve(out, res.curve)
+        print(f"wrote {out}")
+    return 0 if res.converged else 1

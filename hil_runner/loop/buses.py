@@ -1,0 +1,112 @@
+"""Bus selection for runs: ``offline``, ``loopback`` (embedded hub), ``vcan0``, any python-can bus.
+
+``loopback`` starts a python-can-remote hub bound to 127.0.0.1 on an ephemeral
+port; every client (plant node, controller process) gets its own virtual bus on
+one private channel inside the hub, so frames never leave the machine and no
+root or kernel CAN is needed. ``auto`` picks ``vcan0`` when it is up, else
+``loopback``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from controller.busspec import BusSpec, BusSpecError, parse_bus_spec
+
+from ..errors import BusOpenError
+
+log = logging.getLogger(__name__)
+
+LOOPBACK_HOST = "127.0.0.1"
+
+
+def vcan0_is_up(sys_net: Path = Path("/sys/class/net")) -> bool:
+    """True when a ``vcan0`` link exists and is administratively up."""
+    flags = sys_net / "vcan0" / "flags"
+    try:
+        return bool(int(flags.read_text().strip(), 16) & 0x1)
+    except (OSError, ValueError):
+        return False
+
+
+def resolve_bus_name(name: str) -> str:
+    """Resolve ``auto`` to ``vcan0`` or ``loopback``; other names pass through."""
+    if name == "auto":
+        return "vcan0" if vcan0_is_up() else "loopback"
+    return name
+
+
+@dataclass(frozen=True)
+class BusEndpoint:
+    """Where a run's nodes connect: the spec for each client and the label for reports."""
+
+    spec: BusSpec
+    label: str
+
+    def open(self) -> can.BusABC:
+        return open_bus(self.spec)
+
+
+def open_bus(spec: BusSpec) -> can.BusABC:
+    """Open a python-can bus, turning any failure into one clear line."""
+    try:
+        return can.Bus(**spec.bus_kwargs())
+    except Exception as exc:  # python-can raises many types (OSError, CanError, ImportError...)
+        raise BusOpenError(f"cannot open CAN bus {spec.label}: {exc}") from exc
+
+
+class LoopbackHub:
+    """A python-can-remote server on 127.0.0.1, hosting one private virtual channel."""
+
+    def __init__(self) -> None:
+        from can_remote.server import RemoteServer
+
+        self._channel = f"ahs2-bench-{uuid.uuid4().hex[:12]}"
+        self._server = RemoteServer(
+            host=LOOPBACK_HOST, port=0, interface="virtual", channel=self._channel
+        )
+        self.port: int = self._server.server_port
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, name="loopback-hub", daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def spec(self) -> BusSpec:
+        return BusSpec("remote", f"ws://{LOOPBACK_HOST}:{self.port}/")
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        self._thread.join(timeout=2.0)
+
+
+@contextlib.contextmanager
+def bus_endpoint(name: str) -> Iterator[BusEndpoint | None]:
+    """Yield the endpoint for ``name`` (None for ``offline``), starting/stopping a hub if needed."""
+    resolved = resolve_bus_name(name)
+    if resolved == "offline":
+        yield None
+        return
+    if resolved == "loopback":
+        hub = LoopbackHub()
+        try:
+            yield BusEndpoint(hub.spec, f"loopback (python-can-remote hub {hub.spec.channel})")
+        finally:
+            hub.close()
+        return
+    try:
+        spec = parse_bus_spec(resolved)
+    except BusSpecError as exc:
+        raise BusOpenError(str(exc)) from exc
+    if spec.leaves_machine:
+        log.warning("bus %s sends frames off this machine (you asked for it by name)", spec.label)
+    yield BusEndpoint(spec, spec.label)

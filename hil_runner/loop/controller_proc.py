@@ -1,0 +1,237 @@
+"""Start, greet, watch and always reap the controller process."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+
+from controller.busspec import BusSpec
+from dbc.codec import Codec, DecodeError
+
+from ..errors import ControllerStartError
+
+BENCH_START = 1
+BENCH_SHUTDOWN = 2
+PROTOCOL_VERSION = 1
+
+
+class ControllerProcess:
+    """``python -m controller`` as a child process on ``spec``; a context manager that reaps it."""
+
+    def __init__(
+        self,
+        *,
+        strategy: str,
+        calibration: Path,
+        spec: BusSpec,
+        log_path: Path,
+        deadline_ms: float,
+        dbc: Path | None = None,
+        python: str = sys.executable,
+    ) -> None:
+        self.log_path = log_path
+        self.last_peak_rss_mb: float | None = None
+        self.frozen = False
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in close()
+        cmd = [
+            python,
+            "-m",
+            "controller",
+            "--strategy",
+            strategy,
+            "--calibration",
+            str(calibration),
+            "--bus",
+            f"{spec.interface}:{spec.channel}",
+            "--deadline-ms",
+            str(deadline_ms),
+            "--idle-exit-s",
+            "30",
+        ]
+        if dbc is not None:
+            cmd += ["--dbc", str(dbc)]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env
+        )
+
+    def exit_reason(self) -> str | None:
+        """None while running; otherwise a one-line account of how it ended."""
+        code = self.proc.poll()
+        if code is None:
+            return "controller process is stopped (SIGSTOP)" if self.is_stopped() else None
+        tail = self._tail()
+        how = f"(killed by {signal.Signals(-code).name})" if code < 0 else f"with code {code}"
+        return f"controller process exited {how}" + (f": {tail}" if tail else "")
+
+    def is_stopped(self) -> bool:
+        """True while the process is stopped (state T in /proc, e.g. after SIGSTOP)."""
+        try:
+            stat = Path(f"/proc/{self.proc.pid}/stat").read_text()
+        except OSError:
+            return False
+        return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t")
+
+    def _lines(self) -> list[str]:
+        try:
+            if not self._log.closed:
+                self._log.flush()
+            return [
+                ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()
+            ]
+        except OSError:
+            return []
+
+    def _tail(self) -> str:
+        lines = self._lines()
+        return lines[-1].strip() if lines else ""
+
+    def counters(self) -> dict[str, Any] | None:
+        """The node's counters from its exit log line (None if it never wrote one)."""
+        from controller.__main__ import RX_COUNTERS_PREFIX
+
+        for ln in reversed(self._lines()):
+            if ln.startswith(RX_COUNTERS_PREFIX):
+                try:
+                    out = json.loads(ln[len(RX_COUNTERS_PREFIX):])
+                except ValueError:
+                    return None
+                return out if isinstance(out, dict) else None
+        return None
+
+    def handshake(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        dbc_hash: int,
+        calibration_hash: int,
+        timeout_s: float = 30.0,
+    ) -> None:
+        """Send START until the controller says hello with the same DBC and calibration."""
+        deadline = time.monotonic() + timeout_s
+        next_start = 0.0
+        while time.monotonic() < deadline:
+            why = self.exit_reason()
+            if why:
+                raise ControllerStartError(f"{why} (log: {self.log_path})")
+            now = time.monotonic()
+            if now >= next_start:
+                bus.send(
+                    codec.encode(
+                        "BENCH_CONTROL",
+                        {
+                            "BenchCommand": BENCH_START,
+                            "BenchDbcHash": dbc_hash,
+                            "BenchProtocolVersion": PROTOCOL_VERSION,
+                        },
+                    )
+                )
+                next_start = now + 0.25
+            msg = bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            try:
+                dec = codec.decode(msg)
+            except DecodeError:
+                continue
+            if dec.name != "CTRL_HELLO":
+                continue
+            if int(dec.signals["HelloDbcHash"]) != dbc_hash:
+                raise ControllerStartError(
+                    f"controller runs DBC {int(dec.signals['HelloDbcHash']):08x}, "
+                    f"bench {dbc_hash:08x}: "
+                    "refusing to run with mismatched DBCs"
+                )
+            if int(dec.signals["HelloCalibrationHash"]) != calibration_hash & 0xFFFF:
+                raise ControllerStartError(
+                    "controller loaded a different calibration than the runner built "
+                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != "
+                    f"{calibration_hash & 0xFFFF:04x})"
+                )
+            # Let the START repeats that crossed the hello drain away before stepping.
+            while bus.recv(timeout=0.05) is not None:
+                pass
+            return
+        raise ControllerStartError(
+            f"controller did not say hello within {timeout_s:.0f} s (log: {self.log_path})"
+        )
+
+    def kill(self) -> None:
+        """Fault injection: end the controller abruptly, as a crashed ECU would."""
+        self.proc.kill()
+        self.proc.wait()
+
+    def freeze(self) -> None:
+        """Fault injection: SIGSTOP, as a hung ECU (alive, silent)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGSTOP)
+            self.frozen = True
+
+    def resume(self) -> None:
+        if self.frozen and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+        self.frozen = False
+
+    def peak_rss_mb(self) -> float | None:
+        """The controller's peak resident memory so far (Linux VmHWM), None if unknown."""
+        try:
+            status = Path(f"/proc/{self.proc.pid}/status").read_text()
+        except OSError:
+            return None
+        for line in status.splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+        return None
+
+    def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
+        self.last_peak_rss_mb = self.peak_rss_mb()
+        self.resume()  # a stopped process cannot hear the shutdown (nor SIGTERM)
+        if bus is not None and self.proc.poll() is None:
+            with contextlib.suppress(can.CanError):
+                bus.send(
+                    codec.encode(
+                        "BENCH_CONTROL",
+                        {
+                            "BenchCommand": BENCH_SHUTDOWN,
+                            "BenchDbcHash": dbc_hash,
+                            "BenchProtocolVersion": PROTOCOL_VERSION,
+                        },
+                    )
+                )
+        self.close()
+
+    def close(self, grace_s: float = 5.0) -> None:
+        self.resume()
+        if self.proc.poll() is None:
+            try:
+                self.proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
+        self._log.close()
+
+    def __enter__(self) -> ControllerProcess:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.resume()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        self.close(grace_s=3.0)

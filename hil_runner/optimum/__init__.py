@@ -1,0 +1,7 @@
+"""Optimum: searches over many offline runs.
+
+``balance.py`` each run's charge-balanced start SOC (SOC iteration, MPG at NEC = 0),
+``dp.py`` the dynamic-programming optimum, ``tune.py`` the ECMS equivalence factor,
+``sweep.py`` strategies x cycles x parameters on Dask (docs/optimum.md).
+Imports ``loop``, ``results`` and ``calibrate``; the command lines live in ``commands``.
+"""

@@ -1,0 +1,174 @@
+"""Charge-sustaining comparison: find each strategy's own charge-balanced start SOC.
+
+SAE J1711 compares hybrids charge-sustaining: the battery's net energy change (NEC)
+must be within 1 % of the fuel energy, or the result is corrected. We do what a
+test engineer does on a dynamometer, offline and in seconds:
+
+1. *SOC iteration* (zero-delta-SOC): run the cycle, start the next run at the SOC
+   the previous one ended with, until ``|NEC| <= tol`` (the strategy's own
+   equilibrium; RB ends near the engine switch's hysteresis band whatever it
+   starts from).
+2. *NEC interpolation*: fuel is linear in NEC near zero, so the MPG at NEC = 0 is
+   read off the line through two runs, preferably bracketing zero (J1711's
+   regression method with two points). ``extrapolated`` says when they do not
+   bracket it.
+
+The runs are offline (in-process, through the DBC codec), which gives the same
+numbers as a bus run (tests show it), so the bus run itself can then start at the
+balanced SOC.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from controller.calibration import Calibration
+from plant.config import PlantConfig
+
+from ..loop.session import RunSpec, run_cycle
+from ..results.metrics import mpg_from
+
+SOC_MIN, SOC_MAX = 0.40, 0.60
+#: a start SOC may sit a little above the window: RB's engine switch keeps SOC near 0.57-0.6
+SOC_START_MAX = 0.70
+NEC_TOLERANCE = 0.005  # iterate to within half of J1711's 1 % so the bus run is clearly balanced
+MAX_ITERATIONS = 6
+#: extrapolate fuel to NEC = 0 only from runs this close to it (fuel is linear in NEC only near 0)
+MAX_EXTRAPOLATION = 0.05
+
+
+@dataclass(frozen=True)
+class BalancePoint:
+    soc_start: float
+    soc_end: float
+    fuel_kg: float
+    distance_km: float
+    nec_j: float
+    nec_share: float
+    mpg: float
+
+
+@dataclass(frozen=True)
+class Balance:
+    cycle: str
+    strategy: str
+    soc_start: float  # the charge-balanced start SOC the real run should use
+    points: tuple[BalancePoint, ...]
+    mpg_at_zero_nec: float | None
+    extrapolated: bool
+    converged: bool
+    method: str = "SOC iteration + linear interpolation of fuel to NEC = 0 (SAE J1711 style)"
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["points"] = [asdict(p) for p in self.points]
+        return d
+
+
+def _point(summary: dict[str, Any]) -> BalancePoint:
+    return BalancePoint(
+        soc_start=summary["soc_start"],
+        soc_end=summary["soc_end"],
+        fuel_kg=summary["fuel_kg"],
+        distance_km=summary["distance_km"],
+        nec_j=summary["nec_j"],
+        nec_share=summary["nec_share"],
+        mpg=summary["mpg"],
+    )
+
+
+def mpg_at_zero_nec(points: tuple[BalancePoint, ...]) -> tuple[float | None, bool]:
+    """MPG at NEC = 0, and whether it was extrapolated.
+
+    Two runs bracketing NEC = 0: linear interpolation of fuel. Otherwise the run
+    closest to zero if it is within J1711's 1 % (no correction needed); otherwise a
+    linear extrapolation through the two runs closest to zero when their NECs differ
+    enough to define a line and the closer is within 5 % (flagged); otherwise None.
+    """
+    pts = [p for p in points if math.isfinite(p.nec_j)]
+    if not pts:
+        return None, False
+    pos = [p for p in pts if p.nec_j >= 0]
+    neg = [p for p in pts if p.nec_j < 0]
+    if pos and neg:
+        a = min(pos, key=lambda p: p.nec_j)
+        b = max(neg, key=lambda p: p.nec_j)
+        return _fuel_line_mpg(a, b), False
+    best = min(pts, key=lambda p: abs(p.nec_share))
+    if abs(best.nec_share) <= 0.01:
+        return best.mpg, False
+    a, b = sorted(pts, key=lambda p: abs(p.nec_share))[:2] if len(pts) > 1 else (best, best)
+    if abs(a.nec_share - b.nec_share) < 0.002 or abs(best.nec_share) > MAX_EXTRAPOLATION:
+        return None, True
+    return _fuel_line_mpg(a, b), True
+
+
+def _fuel_line_mpg(a: BalancePoint, b: BalancePoint) -> float:
+    slope = (a.fuel_kg - b.fuel_kg) / (a.nec_j - b.nec_j)
+    fuel0 = a.fuel_kg - slope * a.nec_j
+    return mpg_from(fuel0, a.distance_km * 1000.0)
+
+
+def find_balance(
+    spec: RunSpec,
+    plant_config: PlantConfig,
+    calibration: Calibration,
+    calibration_path: Path,
+    *,
+    tolerance: float = NEC_TOLERANCE,
+    max_iterations: int = MAX_ITERATIONS,
+) -> Balance:
+    soc = plant_config.soc_init if spec.soc_init is None else spec.soc_init
+    points: list[BalancePoint] = []
+    converged = False
+    for _ in range(max_iterations):
+        res = run_cycle(
+            replace(spec, soc_init=soc, realtime=False),
+            None,
+            plant_config=plant_config,
+            calibration=calibration,
+            calibration_path=calibration_path,
+            out_dir=None,
+        )
+        if not res.complete:
+            break
+        p = _point(res.summary)
+        points.append(p)
+        if abs(p.nec_share) <= tolerance:
+            converged = True
+            break
+        nxt = min(max(p.soc_end, SOC_MIN), SOC_START_MAX)
+        if abs(nxt - soc) < 1e-4:  # a fixed point that is still not balanced: stop, report it
+            break
+        soc = nxt
+    best = min(points, key=lambda q: abs(q.nec_share)) if points else None
+    mpg0, extrapolated = mpg_at_zero_nec(tuple(points))
+    return Balance(
+        cycle=spec.cycle,
+        strategy=spec.strategy,
+        soc_start=best.soc_start if best else soc,
+        points=tuple(points),
+        mpg_at_zero_nec=mpg0,
+        extrapolated=extrapolated,
+        converged=converged,
+    )
+
+
+def _find_balance_job(args: tuple[RunSpec, PlantConfig, Path]) -> Balance:
+    spec, cfg, cal_path = args
+    return find_balance(spec, cfg, Calibration.load(cal_path), cal_path)
+
+
+def find_balances(
+    specs: list[RunSpec], plant_config: PlantConfig, calibration_path: Path, workers: int = 2
+) -> list[Balance]:
+    """:func:`find_balance` for several runs, in parallel worker processes."""
+    jobs = [(s, plant_config, calibration_path) for s in specs]
+    if workers <= 1 or len(jobs) == 1:
+        return [_find_balance_job(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_find_balance_job, jobs))

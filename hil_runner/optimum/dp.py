@@ -1,0 +1,543 @@
+"""Deterministic dynamic programming (DP): the fuel-optimal, charge-sustaining benchmark.
+
+``hil-run dp CYCLE --out DIR`` computes the global optimum of the energy management
+problem over the *same* plant model the runs use, then re-simulates it through the real
+:class:`plant.model.Plant` so the reported fuel economy is the plant's own.
+
+Problem (docs/optimum.md has the derivation and the measured figures):
+
+- state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``;
+- stage: ``stage_s`` seconds (default 0.5 s = 5 control steps); the decision is held
+  over the stage and evaluated on every control step in it;
+- decision: engine off (mode 1 or 2), or engine on in mode 1 or 2 at a grid point of
+  engine speed (``speed_points`` from ``min_running_speed_rpm`` to ``speed_max_rpm``)
+  x torque (``torque_points`` fractions of the wide-open-throttle torque at that speed);
+- limits: a decision is feasible in a stage only if on every step the demanded output
+  torque is met with both machines within their torque and speed limits and the
+  battery power within its charge/discharge limits (the discharge limit taken at its
+  least value over the SOC window); braking with the engine off regenerates as much as
+  the machines and the battery take (the plant's rule), the rest is friction. SOC must
+  stay in the window;
+- cost: fuel (g) + terminal cost ``terminal_weight_g * |SOC_N - SOC_target|`` (10x the
+  fuel value of the charge, so ending off target never pays) inside a hard window
+  ``|SOC_N - SOC_target| <= soc_end_window``; ``SOC_target`` = start SOC (charge-sustaining).
+
+Per stage the fuel and the SOC change of every decision are computed once, vectorised
+(numpy) over steps x decisions with the plant's component models and transmission
+functions (the SOC change at ``soc_nodes`` SOC points, linear in SOC between them);
+then the backward value iteration runs over the SOC grid with linear interpolation.
+
+The forward re-simulation is closed loop: at each stage start the plant's *actual*
+SOC picks the decision minimising stage fuel + cost-to-go, so the small differences
+between the DP's quasi-static step model and the plant (engine speed rate limit and
+cranking, shaft inertia at stage boundaries) cannot accumulate into a SOC drift.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from plant.components import Components, load_components
+from plant.config import RPM_TO_RADPS, PlantConfig
+from plant.cycles import Cycle, load_cycle
+from plant.model import Command, Plant
+from plant.transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from plant.vehicle import cycle_demand
+
+from ..results.atomic import json_safe, write_csv_atomic, write_json_atomic
+from ..results.metrics import run_figures
+
+BIG = 1e9  # "infeasible" cost (finite, so interpolation never makes NaN)
+RADPS_TO_RPM = 30.0 / math.pi
+_TORQUE_EPS_NM = 1e-6
+_CHUNK_ELEMENTS = 1_000_000  # steps x decisions per vectorised block
+
+
+@dataclass(frozen=True)
+class DpGrid:
+    """Grid sizes of one DP solve (the defaults are the benchmark grid)."""
+
+    soc_points: int = 201
+    speed_points: int = 15
+    torque_points: int = 12
+    speed_max_rpm: float = 4500.0
+    stage_s: float = 0.5
+    soc_nodes: int = 5
+    #: terminal cost terminal_weight_g * |SOC_N - target| (10x the fuel a unit of charge
+    #: costs to put back, 13.3 MJ / (42.6 MJ/kg x 0.3) ~ 1 kg, so missing the target never
+    #: pays; small enough that interpolating its kink smears only ~weight*h/2 = 5 g), and
+    #: a hard window |SOC_N - target| <= soc_end_window
+    soc_end_window: float = 0.01
+    terminal_weight_g: float = 10000.0
+
+    def __post_init__(self) -> None:
+        for k in ("soc_points", "speed_points", "torque_points", "soc_nodes"):
+            if int(getattr(self, k)) < 2:
+                raise ValueError(f"dp grid {k} = {getattr(self, k)!r}: must be >= 2")
+        if not self.stage_s > 0:
+            raise ValueError(f"dp grid stage_s = {self.stage_s!r}: must be > 0")
+
+    def refined(self, factor: int = 2) -> DpGrid:
+        """Each grid ``factor`` times finer (intervals divided by ``factor``)."""
+        return DpGrid(
+            soc_points=(self.soc_points - 1) * factor + 1,
+            speed_points=(self.speed_points - 1) * factor + 1,
+            torque_points=self.torque_points * factor,
+            speed_max_rpm=self.speed_max_rpm,
+            stage_s=self.stage_s,
+            soc_nodes=self.soc_nodes,
+            soc_end_window=self.soc_end_window,
+            terminal_weight_g=self.terminal_weight_g,
+        )
+
+    def coarsened(self, factor: int = 2) -> DpGrid:
+        return DpGrid(
+            soc_points=(self.soc_points - 1) // factor + 1,
+            speed_points=(self.speed_points - 1) // factor + 1,
+            torque_points=max(2, self.torque_points // factor),
+            speed_max_rpm=self.speed_max_rpm,
+            stage_s=self.stage_s,
+            soc_nodes=self.soc_nodes,
+            soc_end_window=self.soc_end_window,
+            terminal_weight_g=self.terminal_weight_g,
+        )
+
+    @property
+    def decisions(self) -> int:
+        return 2 + 2 * self.speed_points * self.torque_points
+
+
+@dataclass
+class DpTables:
+    """Per-stage fuel, SOC change and feasibility of every decision."""
+
+    fuel_g: np.ndarray  # (stages, decisions) float64, BIG where infeasible
+    dsoc: np.ndarray  # (stages, decisions, soc_nodes) float32
+    feasible: np.ndarray  # (stages, decisions) bool
+    dec_on: np.ndarray  # (decisions,) bool
+    dec_mode: np.ndarray  # (decisions,) int
+    dec_speed_rpm: np.ndarray  # (decisions,)
+    dec_torque_nm: np.ndarray  # (decisions,)
+    soc_nodes: np.ndarray  # (soc_nodes,)
+    stage_steps: np.ndarray  # (stages,) control steps in each stage
+
+
+@dataclass
+class DpSolution:
+    grid: DpGrid
+    tables: DpTables
+    soc_axis: np.ndarray
+    value: np.ndarray  # (stages + 1, soc_points) cost-to-go in g
+    soc_start: float
+    soc_target: float
+    fuel_predicted_g: float
+    solve_s: float
+
+
+def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.ndarray, ...]:
+    eng = cfg.engine
+    w_hi = min(grid.speed_max_rpm, eng.max_speed_rpm)
+    speeds = np.linspace(eng.min_running_speed_rpm, w_hi, grid.speed_points)
+    frac = np.arange(1, grid.torque_points + 1) / grid.torque_points
+    tmax = comps.engine.max_torque_nm(speeds)
+    torques = tmax[:, None] * frac[None, :]  # (speeds, torques)
+    on = [False, False]
+    mode = [1, 2]
+    spd = [0.0, 0.0]
+    trq = [0.0, 0.0]
+    for m in (1, 2):
+        on += [True] * speeds.size * frac.size
+        mode += [m] * speeds.size * frac.size
+        spd += list(np.repeat(speeds, frac.size))
+        trq += list(torques.ravel())
+    return (np.array(on), np.array(mode, dtype=np.int64), np.array(spd), np.array(trq))
+
+
+def build_tables(
+    cycle: Cycle, cfg: PlantConfig, grid: DpGrid, comps: Components | None = None
+) -> DpTables:
+    """Fuel and SOC change of every decision in every stage (vectorised over both)."""
+    comps = comps if comps is not None else load_components(cfg)
+    motor, batt, engine = comps.motor, comps.battery, comps.engine
+    tp = cfg.transmission
+    dt = cycle.dt_s
+    dem = cycle_demand(cycle, cfg)
+    n = dem.out_torque_nm.size
+    sub = max(1, int(round(grid.stage_s / dt)))
+    n_stage = int(math.ceil(n / sub))
+    pad = n_stage * sub - n
+
+    def padded(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(a, dtype=float), np.zeros(pad)]).reshape(n_stage, sub)
+
+    t_req = padded(dem.out_torque_nm)
+    w_out = padded(dem.out_speed_radps)
+    opv = tp.final_drive / cfg.vehicle.tire_radius_m
+    dw_out = padded(np.diff(cycle.speed_mps) * opv / dt)
+    valid = padded(np.ones(n)) > 0.5
+    stage_steps = valid.sum(axis=1)
+
+    on, mode, spd, trq = _decisions(comps, cfg, grid)
+    n_dec = on.size
+    p_lo = -float(batt.max_charge_power_w)
+    soc_grid_fine = np.linspace(batt.soc_min, batt.soc_max, 201)
+    p_hi = float(np.min(batt.discharge_power_limit_w(soc_grid_fine)))
+    nodes = np.linspace(batt.soc_min, batt.soc_max, grid.soc_nodes)
+    voc_n = batt.open_circuit_voltage_v(nodes)
+    rdis_n = batt.r_dis_lookup(nodes)
+    rchg_n = batt.r_chg_lookup(nodes)
+    w_max = motor.max_speed_radps
+
+    fuel = np.zeros((n_stage, n_dec))
+    dsoc = np.zeros((n_stage, n_dec, grid.soc_nodes), dtype=np.float32)
+    feas = np.ones((n_stage, n_dec), dtype=bool)
+    fuel_rate = np.where(on, engine.fuel_rate_gps(spd, trq), 0.0)
+
+    # chunks of stages keep the (stages, steps, decisions) temporaries small
+    chunk = max(1, int(_CHUNK_ELEMENTS // max(1, sub * n_dec)))
+    for c0 in range(0, n_stage, chunk):
+        sl = slice(c0, min(n_stage, c0 + chunk))
+        for m in (1, 2):
+            (a1, b1), (a2, b2) = speed_coefficients(m, tp.i1, tp.i2)
+            (c1, d1), (c2, d2) = torque_coefficients(m, tp.i1, tp.i2)
+            inert = lumped_inertias(tp, m)
+            idx = np.flatnonzero(mode == m)
+            we = spd[idx] * RPM_TO_RADPS
+            te = trq[idx]
+            is_on = on[idx]
+            # (stages, sub, decisions)
+            W = w_out[sl, :, None]
+            w1 = a1 * we[None, None, :] + b1 * W
+            w2 = a2 * we[None, None, :] + b2 * W
+            k1 = (inert.mg1 * b1 * dw_out[sl])[:, :, None]
+            k2 = (inert.mg2 * b2 * dw_out[sl])[:, :, None]
+            m1 = motor.max_torque_nm(w1 * RADPS_TO_RPM)
+            m2 = motor.max_torque_nm(w2 * RADPS_TO_RPM)
+            base1 = c1 * te[None, None, :] + k1
+            base2 = c2 * te[None, None, :] + k2
+            T = t_req[sl, :, None]
+
+            def pb(
+                t_out: np.ndarray,
+                w1: np.ndarray = w1,
+                w2: np.ndarray = w2,
+                base1: np.ndarray = base1,
+                base2: np.ndarray = base2,
+                d1: float = d1,
+                d2: float = d2,
+            ) -> np.ndarray:
+                t1 = base1 + d1 * t_out
+                t2 = base2 + d2 * t_out
+                return motor.elec_power_w(w1 * RADPS_TO_RPM, t1) + motor.elec_power_w(
+                    w2 * RADPS_TO_RPM, t2
+                )
+
+            def ok_torque(
+                t_out: np.ndarray,
+                m1: np.ndarray = m1,
+                m2: np.ndarray = m2,
+                base1: np.ndarray = base1,
+                base2: np.ndarray = base2,
+                d1: float = d1,
+                d2: float = d2,
+            ) -> np.ndarray:
+                return (np.abs(base1 + d1 * t_out) <= m1 + _TORQUE_EPS_NM) & (
+                    np.abs(base2 + d2 * t_out) <= m2 + _TORQUE_EPS_NM
+                )
+
+            t_out = np.broadcast_to(T, w1.shape).copy()
+            speed_ok = (np.abs(w1) <= w_max) & (np.abs(w2) <= w_max)
+            ok = speed_ok & ok_torque(t_out)
+            p = pb(t_out)
+            ok &= (p >= p_lo - 1e-6) & (p <= p_hi + 1e-6)
+            # engine off while braking: regenerate as much as the machines and battery take
+            fix = (~ok) & (T < 0.0) & (~is_on)[None, None, :] & speed_ok
+            if np.any(fix):
+                sel = np.nonzero(fix)
+                s_lo = np.zeros(sel[0].size)
+                s_hi = np.ones(sel[0].size)
+                tq = T[sel[0], sel[1], 0]
+                sub_w1, sub_w2 = w1[sel], w2[sel]
+                sub_b1, sub_b2 = base1[sel], base2[sel]
+                sub_m1, sub_m2 = m1[sel], m2[sel]
+                for _ in range(20):
+                    mid = 0.5 * (s_lo + s_hi)
+                    tt = mid * tq
+                    good = ok_torque(tt, sub_m1, sub_m2, sub_b1, sub_b2)
+                    pp = pb(tt, sub_w1, sub_w2, sub_b1, sub_b2)
+                    good &= (pp >= p_lo) & (pp <= p_hi)
+                    s_lo = np.where(good, mid, s_lo)
+                    s_hi = np.where(good, s_hi, mid)
+                tt = s_lo * tq
+                good = ok_torque(tt, sub_m1, sub_m2, sub_b1, sub_b2)
+                pp = pb(tt, sub_w1, sub_w2, sub_b1, sub_b2)
+                good &= (pp >= p_lo - 1e-6) & (pp <= p_hi + 1e-6)
+                p[sel] = pp
+                ok[sel] = good
+            ok |= ~valid[sl, :, None]
+            p = np.where(valid[sl, :, None], p, 0.0)
+            feas[sl, idx] = ok.all(axis=1)
+            fuel[sl, idx] = fuel_rate[idx][None, :] * dt * stage_steps[sl, None]
+            for j in range(nodes.size):
+                r = np.where(p >= 0.0, rdis_n[j], rchg_n[j])
+                pc = np.minimum(p, voc_n[j] ** 2 / (4.0 * r))
+                disc = np.maximum(voc_n[j] ** 2 - 4.0 * r * p, 0.0)
+                cur = 2.0 * pc / (voc_n[j] + np.sqrt(disc))
+                cur = np.where(cur >= 0.0, cur, cur * batt.coulombic_efficiency)
+                dsoc[sl, idx, j] = (-(cur.sum(axis=1)) * dt / batt.capacity_c).astype(np.float32)
+    fuel = np.where(feas, fuel, BIG)
+    return DpTables(
+        fuel_g=fuel,
+        dsoc=dsoc,
+        feasible=feas,
+        dec_on=on,
+        dec_mode=mode,
+        dec_speed_rpm=spd,
+        dec_torque_nm=trq,
+        soc_nodes=nodes,
+        stage_steps=stage_steps,
+    )
+
+
+def _node_weights(soc: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """(len(soc), len(nodes)) linear-interpolation weights (clamped)."""
+    s = np.clip(soc, nodes[0], nodes[-1])
+    h = nodes[1] - nodes[0]
+    i = np.clip(((s - nodes[0]) / h).astype(int), 0, nodes.size - 2)
+    f = (s - nodes[i]) / h
+    w = np.zeros((soc.size, nodes.size))
+    w[np.arange(soc.size), i] = 1.0 - f
+    w[np.arange(soc.size), i + 1] = f
+    return w
+
+
+def _interp_value(v: np.ndarray, s: np.ndarray, s0: float, h: float) -> np.ndarray:
+    """Linear interpolation of ``v`` (uniform grid from ``s0``, step ``h``); BIG outside."""
+    pos = (s - s0) / h
+    n = v.size
+    out_of = (pos < -1e-9) | (pos > n - 1 + 1e-9)
+    pos = np.clip(pos, 0.0, n - 1)
+    i = np.minimum(pos.astype(np.int64), n - 2)
+    f = pos - i
+    val = v[i] * (1.0 - f) + v[i + 1] * f
+    return np.where(out_of, BIG, val)
+
+
+def solve(
+    cycle: Cycle,
+    cfg: PlantConfig,
+    grid: DpGrid | None = None,
+    comps: Components | None = None,
+    soc_target: float | None = None,
+) -> DpSolution:
+    """Build the tables and run the backward value iteration."""
+    grid = grid or DpGrid()
+    t0 = time.perf_counter()
+    comps = comps if comps is not None else load_components(cfg)
+    tab = build_tables(cycle, cfg, grid, comps)
+    batt = comps.battery
+    soc = np.linspace(batt.soc_min, batt.soc_max, grid.soc_points)
+    h = float(soc[1] - soc[0])
+    target = float(cfg.soc_init if soc_target is None else soc_target)
+    n_stage = tab.fuel_g.shape[0]
+    value = np.empty((n_stage + 1, soc.size))
+    dev = np.abs(soc - target)
+    value[-1] = np.where(dev <= grid.soc_end_window, grid.terminal_weight_g * dev, BIG)
+    wts = _node_weights(soc, tab.soc_nodes)  # (soc, nodes)
+    for st in range(n_stage - 1, -1, -1):
+        d = np.flatnonzero(tab.feasible[st])
+        if d.size == 0:
+            value[st] = BIG
+            continue
+        ds = wts @ tab.dsoc[st, d, :].astype(float).T  # (soc, d)
+        nxt = _interp_value(value[st + 1], soc[:, None] + ds, float(soc[0]), h)
+        value[st] = np.minimum((tab.fuel_g[st, d][None, :] + nxt).min(axis=1), BIG)
+    s_start = float(cfg.soc_init)
+    pred = float(_interp_value(value[0], np.array([s_start]), float(soc[0]), h)[0])
+    return DpSolution(
+        grid=grid,
+        tables=tab,
+        soc_axis=soc,
+        value=value,
+        soc_start=s_start,
+        soc_target=target,
+        fuel_predicted_g=pred,
+        solve_s=time.perf_counter() - t0,
+    )
+
+
+def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
+    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
+    tab = sol.tables
+    mask = tab.feasible[stage] & ~tab.dec_on if engine_off_only else tab.feasible[stage]
+    d = np.flatnonzero(mask)
+    if d.size == 0:
+        return 0
+    w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
+    ds = tab.dsoc[stage, d, :].astype(float) @ w
+    s0 = float(sol.soc_axis[0])
+    h = float(sol.soc_axis[1] - sol.soc_axis[0])
+    cost = tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+    return int(d[int(np.argmin(cost))])
+
+
+def _command(tab: DpTables, d: int) -> Command:
+    return Command(
+        engine_on=bool(tab.dec_on[d]),
+        mode=int(tab.dec_mode[d]),
+        engine_speed_rpm=float(tab.dec_speed_rpm[d]),
+        engine_torque_nm=float(tab.dec_torque_nm[d]),
+    )
+
+
+def _trial_misses(plant: Plant, cmd: Command, n: int) -> bool:
+    """Would ``n`` steps of ``cmd`` miss the trace? (run on a copy of the plant's state)"""
+    memo: dict[int, Any] = {id(plant.components): plant.components, id(plant.cycle): plant.cycle}
+    records = getattr(plant, "_records", None)
+    if isinstance(records, list):
+        memo[id(records)] = []
+    trial = copy.deepcopy(plant, memo)
+    for _ in range(n):
+        if trial.done:
+            break
+        if trial.step(cmd).trace_miss:
+            return True
+    return False
+
+
+def simulate(
+    sol: DpSolution, cycle: Cycle, cfg: PlantConfig, comps: Components | None = None
+) -> tuple[Plant, pd.DataFrame, list[int]]:
+    """Closed-loop forward re-simulation of the DP policy through the real plant."""
+    plant = Plant(cfg, cycle, comps)
+    tab = sol.tables
+    chosen: list[int] = []
+    st = 0
+    while not plant.done:
+        n_sub = int(tab.stage_steps[st])
+        d = best_decision(sol, st, plant.soc)
+        # engine start: the plant cranks first (no torque); if the electric path cannot
+        # carry the stage meanwhile, start one stage later (best engine-off decision)
+        starting = bool(tab.dec_on[d]) and not plant.measured().engine_on
+        if starting and _trial_misses(plant, _command(tab, d), n_sub):
+            d_off = best_decision(sol, st, plant.soc, engine_off_only=True)
+            if not _trial_misses(plant, _command(tab, d_off), n_sub):
+                d = d_off
+        chosen.append(d)
+        cmd = _command(tab, d)
+        for _ in range(n_sub):
+            if plant.done:
+                break
+            plant.step(cmd)
+        st += 1
+    ts = plant.results()
+    n = len(ts)
+    ts["exec_us"] = np.full(n, np.nan)
+    ts["rtt_ms"] = np.full(n, np.nan)
+    ts["strategy_id"] = np.full(n, 3, dtype=np.int8)
+    ts["command_held"] = np.zeros(n, dtype=bool)
+    ts["deadline_miss"] = np.zeros(n, dtype=bool)
+    return plant, ts, chosen
+
+
+LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
+
+
+def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
+    """Counts of limit problems in a time series (all zero for a clean run)."""
+    ev = ts["events"].fillna("").astype(str)
+    out = {e: int(ev.str.contains(e, regex=False).sum()) for e in LIMIT_EVENTS}
+    out["trace_miss"] = int(ts["trace_miss"].astype(bool).sum())
+    b = cfg.battery
+    soc = ts["soc"].to_numpy()
+    out["soc_outside_window"] = int(((soc < b.soc_min - 1e-9) | (soc > b.soc_max + 1e-9)).sum())
+    p = ts["batt_power_w"].to_numpy()
+    out["batt_power_outside"] = int(
+        ((p > b.max_discharge_power_w + 1.0) | (p < -b.max_charge_power_w - 1.0)).sum()
+    )
+    return out
+
+
+def run_dp(
+    cycle_name: str,
+    cfg: PlantConfig,
+    grid: DpGrid | None = None,
+    *,
+    duration_s: float | None = None,
+    out_dir: Path | None = None,
+    cycle: Cycle | None = None,
+    soc_target: float | None = None,
+) -> dict[str, Any]:
+    """Solve, re-simulate, and (with ``out_dir``) write ``<out_dir>/<cycle>_dp/``.
+
+    ``soc_target`` is the final SOC the DP must reach (default: the start SOC, i.e.
+    charge-sustaining); set it to another run's final SOC to compare under equal SOC
+    start and end conditions.
+    """
+    grid = grid or DpGrid()
+    t0 = time.perf_counter()
+    if cycle is None:
+        cycle = load_cycle(cycle_name, dt_s=cfg.control_period_s)
+        if duration_s is not None:
+            cycle = cycle.truncated(duration_s)
+    comps = load_components(cfg)
+    sol = solve(cycle, cfg, grid, comps, soc_target=soc_target)
+    t_solve = time.perf_counter() - t0
+    plant, ts, _ = simulate(sol, cycle, cfg, comps)
+    wall = time.perf_counter() - t0
+    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
+    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
+    summary: dict[str, Any] = {
+        "strategy": "dp",
+        "cycle": cycle_name,
+        "bus": "offline",
+        "complete": True,
+        "error": None,
+        **figs,
+        "steps_run": int(len(ts)),
+        "steps_total": int(plant.n_steps),
+        "wall_s": round(wall, 3),
+        "timing": {
+            "control_period_ms": cycle.dt_s * 1000.0,
+            "mode": "dp (no controller)",
+            "steps": int(len(ts)),
+            "commands_held": 0,
+            "bus": "offline",
+        },
+        "audit": plant.audit().as_dict(),
+        "component_files": cfg.component_files(),
+        "dp": {
+            "grid": asdict(grid),
+            "decisions": grid.decisions,
+            "stages": int(sol.tables.fuel_g.shape[0]),
+            "soc_target": sol.soc_target,
+            "fuel_predicted_g": sol.fuel_predicted_g,
+            "fuel_plant_g": float(ts["fuel_g"].sum()),
+            "solve_s": round(t_solve, 3),
+            "limit_violations": limit_violations(ts, cfg),
+            "duration_s": duration_s,
+        },
+    }
+    summary = json_safe(summary)
+    if out_dir is not None:
+        run_dir = out_dir / f"{_cycle_stem(cycle_name)}_dp"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_csv_atomic(run_dir / "timeseries.csv", ts)
+        write_json_atomic(run_dir / "run.json", summary)
+        summary["out_dir"] = str(run_dir)
+    return summary
+
+
+def _cycle_stem(cycle: str) -> str:
+    return Path(cycle).stem if cycle.endswith(".csv") else cycle
+
+
+# ----------------------------------------------------------------------------- CLI

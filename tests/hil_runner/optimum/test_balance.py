@@ -1,0 +1,59 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil_runner.calibrate import build_calibration
+from hil_runner.loop.session import RunSpec
+from hil_runner.optimum.balance import NEC_TOLERANCE, BalancePoint, find_balance, mpg_at_zero_nec
+from hil_runner.results.metrics import mpg_from
+from plant.config import PlantConfig
+
+FUEL_J = 0.8 * 42.6e6
+
+
+def pt(nec_share: float, fuel_kg: float) -> BalancePoint:
+    return BalancePoint(
+        soc_start=0.5,
+        soc_end=0.5,
+        fuel_kg=fuel_kg,
+        distance_km=17.77,
+        nec_j=nec_share * FUEL_J,
+        nec_share=nec_share,
+        mpg=mpg_from(fuel_kg, 17770.0),
+    )
+
+
+def test_bracketing_runs_are_interpolated_to_zero_nec() -> None:
+    mpg, extrapolated = mpg_at_zero_nec((pt(0.03, 0.90), pt(-0.01, 0.70)))
+    assert not extrapolated
+    assert mpg == pytest.approx(mpg_from(0.75, 17770.0))
+
+
+def test_a_run_within_one_percent_needs_no_correction() -> None:
+    mpg, extrapolated = mpg_at_zero_nec((pt(0.04, 0.9), pt(0.008, 0.8)))
+    assert (mpg, extrapolated) == (mpg_from(0.8, 17770.0), False)
+
+
+def test_extrapolation_is_flagged_and_degenerate_lines_give_none() -> None:
+    mpg, extrapolated = mpg_at_zero_nec((pt(0.04, 0.9), pt(0.02, 0.8)))
+    assert extrapolated and mpg == pytest.approx(mpg_from(0.7, 17770.0))
+    assert mpg_at_zero_nec((pt(0.03, 0.9), pt(0.0305, 0.9))) == (None, True)
+
+
+@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+def test_soc_iteration_finds_a_charge_balanced_start(strategy: str, tmp_path: Path) -> None:
+    cfg = PlantConfig.default()
+    cal = build_calibration(cfg)
+    cal.save(tmp_path / "cal.toml")
+    b = find_balance(RunSpec("ftp75", strategy, duration_s=300.0), cfg, cal, tmp_path / "cal.toml")
+    assert b.converged, b
+    assert abs(b.points[-1].nec_share) <= NEC_TOLERANCE
+    assert b.points[0].soc_start == cfg.soc_init
+    assert b.soc_start == b.points[-1].soc_start
+    assert b.mpg_at_zero_nec is not None
+
+
+def test_no_extrapolation_from_far_away_runs() -> None:
+    assert mpg_at_zero_nec((pt(0.40, 0.9), pt(0.30, 0.8))) == (None, True)
