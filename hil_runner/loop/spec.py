@@ -1,0 +1,65 @@
+"""One run asked for (``RunSpec``) and what it gave (``RunResult``); its folder name, its faults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from dbc.codec import Codec
+
+from .faults import FaultPlan, FaultSpecError
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    cycle: str
+    strategy: str
+    control_period_s: float = 0.1
+    deadline_ms: float = 10.0
+    #: lock-step and realtime: how long the plant waits for each step's command
+    #: (default: the deadline; a miss = the last valid command is held)
+    response_timeout_ms: float | None = None
+    realtime: bool = False
+    duration_s: float | None = None
+    soc_init: float | None = None
+    #: fault injection: SIGKILL the controller process when this step is reached
+    #: (kept for callers; the same as ``faults=("kill@N",)``)
+    kill_controller_at_step: int | None = None
+    #: ``--fault`` specs (hil_runner/loop/faults.py grammar) and the seed of their RNG
+    faults: tuple[str, ...] = ()
+    seed: int = 0
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    bus: str
+    summary: dict[str, Any]
+    timeseries: pd.DataFrame
+    out_dir: Path | None
+    complete: bool = True
+    error: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def run_name(spec: RunSpec) -> str:
+    cyc = Path(spec.cycle).stem if spec.cycle.endswith(".csv") else spec.cycle
+    return f"{cyc}_{spec.strategy}"
+
+
+def fault_plan(spec: RunSpec, *, bus_run: bool | None = None) -> FaultPlan:
+    """The spec's faults, parsed and checked (``FaultSpecError``: one line)."""
+    specs = list(spec.faults)
+    if spec.kill_controller_at_step is not None:
+        specs.append(f"kill@{spec.kill_controller_at_step}")
+    plan = FaultPlan.parse(specs, spec.seed, message_names=Codec().message_names)
+    if bus_run is False and plan.process_faults:
+        kinds = sorted({p.kind for p in plan.process_faults})
+        raise FaultSpecError(
+            f"--fault {'/'.join(kinds)} needs a controller process: use a bus run "
+            "(--bus loopback or vcan0), not --bus offline"
+        )
+    return plan
