@@ -36,6 +36,7 @@ cranking, shaft inertia at stage boundaries) cannot accumulate into a SOC drift.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from plant.components import Components, load_components
+from plant.components import BatteryPack, Components, MotorMap, load_components
 from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.model import Command, Plant
@@ -161,13 +162,24 @@ def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.nd
     return (np.array(on), np.array(mode, dtype=np.int64), np.array(spd), np.array(trq))
 
 
-def build_tables(
-    cycle: Cycle, cfg: PlantConfig, grid: DpGrid, comps: Components | None = None
-) -> DpTables:
-    """Fuel and SOC change of every decision in every stage (vectorised over both)."""
-    comps = comps if comps is not None else load_components(cfg)
-    motor, batt, engine = comps.motor, comps.battery, comps.engine
-    tp = cfg.transmission
+@dataclass(frozen=True)
+class _Stages:
+    """The cycle's demand cut into stages of ``sub`` steps, zero-padded at the end."""
+
+    t_req: np.ndarray  #: (stages, sub) output torque demand
+    w_out: np.ndarray  #: (stages, sub) output shaft speed
+    dw_out: np.ndarray  #: (stages, sub) output shaft acceleration
+    valid: np.ndarray  #: (stages, sub) False on the padding
+    stage_steps: np.ndarray  #: (stages,) real steps per stage
+    sub: int
+    dt: float
+
+    @property
+    def n_stage(self) -> int:
+        return int(self.t_req.shape[0])
+
+
+def _stages(cycle: Cycle, cfg: PlantConfig, grid: DpGrid) -> _Stages:
     dt = cycle.dt_s
     dem = cycle_demand(cycle, cfg)
     n = dem.out_torque_nm.size
@@ -178,23 +190,173 @@ def build_tables(
     def padded(a: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(a, dtype=float), np.zeros(pad)]).reshape(n_stage, sub)
 
-    t_req = padded(dem.out_torque_nm)
-    w_out = padded(dem.out_speed_radps)
-    opv = tp.final_drive / cfg.vehicle.tire_radius_m
-    dw_out = padded(np.diff(cycle.speed_mps) * opv / dt)
+    opv = cfg.transmission.final_drive / cfg.vehicle.tire_radius_m
     valid = padded(np.ones(n)) > 0.5
-    stage_steps = valid.sum(axis=1)
+    return _Stages(
+        t_req=padded(dem.out_torque_nm),
+        w_out=padded(dem.out_speed_radps),
+        dw_out=padded(np.diff(cycle.speed_mps) * opv / dt),
+        valid=valid,
+        stage_steps=valid.sum(axis=1),
+        sub=sub,
+        dt=dt,
+    )
 
+
+@dataclass(frozen=True)
+class _BatteryNodes:
+    """The battery's power window and its open-circuit voltage and resistances at the SOC nodes."""
+
+    p_lo: float
+    p_hi: float
+    nodes: np.ndarray
+    voc: np.ndarray
+    r_dis: np.ndarray
+    r_chg: np.ndarray
+
+
+def _battery_nodes(batt: BatteryPack, grid: DpGrid) -> _BatteryNodes:
+    soc_grid_fine = np.linspace(batt.soc_min, batt.soc_max, 201)
+    nodes = np.linspace(batt.soc_min, batt.soc_max, grid.soc_nodes)
+    return _BatteryNodes(
+        p_lo=-float(batt.max_charge_power_w),
+        p_hi=float(np.min(batt.discharge_power_limit_w(soc_grid_fine))),
+        nodes=nodes,
+        voc=batt.open_circuit_voltage_v(nodes),
+        r_dis=batt.r_dis_lookup(nodes),
+        r_chg=batt.r_chg_lookup(nodes),
+    )
+
+
+@dataclass(frozen=True)
+class _Machines:
+    """MG1/MG2 of one mode's decisions over a block of stages: speeds, torque = base + d * T_out."""
+
+    motor: MotorMap
+    w1: np.ndarray
+    w2: np.ndarray
+    base1: np.ndarray
+    base2: np.ndarray
+    m1: np.ndarray  #: MG1 torque limit at w1
+    m2: np.ndarray
+    d1: float
+    d2: float
+
+    def power_w(self, t_out: np.ndarray) -> np.ndarray:
+        """Electrical power of both machines (DC side) delivering ``t_out`` at the output."""
+        t1 = self.base1 + self.d1 * t_out
+        t2 = self.base2 + self.d2 * t_out
+        return self.motor.elec_power_w(self.w1 * RADPS_TO_RPM, t1) + self.motor.elec_power_w(
+            self.w2 * RADPS_TO_RPM, t2
+        )
+
+    def torque_ok(self, t_out: np.ndarray) -> np.ndarray:
+        return (np.abs(self.base1 + self.d1 * t_out) <= self.m1 + _TORQUE_EPS_NM) & (
+            np.abs(self.base2 + self.d2 * t_out) <= self.m2 + _TORQUE_EPS_NM
+        )
+
+    def at(self, sel: tuple[np.ndarray, ...]) -> _Machines:
+        """The same machines at the selected (stage, step, decision) points only."""
+        return dataclasses.replace(
+            self, w1=self.w1[sel], w2=self.w2[sel], base1=self.base1[sel],
+            base2=self.base2[sel], m1=self.m1[sel], m2=self.m2[sel],
+        )
+
+
+def _machines(
+    cfg: PlantConfig, motor: MotorMap, m: int, st: _Stages, sl: slice, we: np.ndarray,
+    te: np.ndarray,
+) -> _Machines:
+    tp = cfg.transmission
+    (a1, b1), (a2, b2) = speed_coefficients(m, tp.i1, tp.i2)
+    (c1, d1), (c2, d2) = torque_coefficients(m, tp.i1, tp.i2)
+    inert = lumped_inertias(tp, m)
+    # (stages, sub, decisions)
+    W = st.w_out[sl, :, None]
+    w1 = a1 * we[None, None, :] + b1 * W
+    w2 = a2 * we[None, None, :] + b2 * W
+    k1 = (inert.mg1 * b1 * st.dw_out[sl])[:, :, None]
+    k2 = (inert.mg2 * b2 * st.dw_out[sl])[:, :, None]
+    return _Machines(
+        motor=motor,
+        w1=w1,
+        w2=w2,
+        base1=c1 * te[None, None, :] + k1,
+        base2=c2 * te[None, None, :] + k2,
+        m1=motor.max_torque_nm(w1 * RADPS_TO_RPM),
+        m2=motor.max_torque_nm(w2 * RADPS_TO_RPM),
+        d1=d1,
+        d2=d2,
+    )
+
+
+def _battery_power(
+    mach: _Machines, T: np.ndarray, is_on: np.ndarray, w_max: float, bn: _BatteryNodes
+) -> tuple[np.ndarray, np.ndarray]:
+    """Battery power of each (stage, step, decision) and whether the machines can deliver it."""
+    t_out = np.broadcast_to(T, mach.w1.shape).copy()
+    speed_ok = (np.abs(mach.w1) <= w_max) & (np.abs(mach.w2) <= w_max)
+    ok = speed_ok & mach.torque_ok(t_out)
+    p = mach.power_w(t_out)
+    ok &= (p >= bn.p_lo - 1e-6) & (p <= bn.p_hi + 1e-6)
+    # engine off while braking: regenerate as much as the machines and battery take
+    fix = (~ok) & (T < 0.0) & (~is_on)[None, None, :] & speed_ok
+    if np.any(fix):
+        _regenerate(mach, T, fix, p, ok, bn)
+    return p, ok
+
+
+def _regenerate(
+    mach: _Machines, T: np.ndarray, fix: np.ndarray, p: np.ndarray, ok: np.ndarray,
+    bn: _BatteryNodes,
+) -> None:
+    """Bisect the largest braking share the machines and battery take; update ``p``/``ok``."""
+    sel = np.nonzero(fix)
+    s_lo = np.zeros(sel[0].size)
+    s_hi = np.ones(sel[0].size)
+    tq = T[sel[0], sel[1], 0]
+    part = mach.at(sel)
+    for _ in range(20):
+        mid = 0.5 * (s_lo + s_hi)
+        tt = mid * tq
+        good = part.torque_ok(tt)
+        pp = part.power_w(tt)
+        good &= (pp >= bn.p_lo) & (pp <= bn.p_hi)
+        s_lo = np.where(good, mid, s_lo)
+        s_hi = np.where(good, s_hi, mid)
+    tt = s_lo * tq
+    good = part.torque_ok(tt)
+    pp = part.power_w(tt)
+    good &= (pp >= bn.p_lo - 1e-6) & (pp <= bn.p_hi + 1e-6)
+    p[sel] = pp
+    ok[sel] = good
+
+
+def _store_dsoc(
+    dsoc: np.ndarray, sl: slice, idx: np.ndarray, p: np.ndarray, bn: _BatteryNodes,
+    batt: BatteryPack, dt: float,
+) -> None:
+    """SOC change of each stage and decision from each SOC node (internal-resistance model)."""
+    for j in range(bn.nodes.size):
+        r = np.where(p >= 0.0, bn.r_dis[j], bn.r_chg[j])
+        pc = np.minimum(p, bn.voc[j] ** 2 / (4.0 * r))
+        disc = np.maximum(bn.voc[j] ** 2 - 4.0 * r * p, 0.0)
+        cur = 2.0 * pc / (bn.voc[j] + np.sqrt(disc))
+        cur = np.where(cur >= 0.0, cur, cur * batt.coulombic_efficiency)
+        dsoc[sl, idx, j] = (-(cur.sum(axis=1)) * dt / batt.capacity_c).astype(np.float32)
+
+
+def build_tables(
+    cycle: Cycle, cfg: PlantConfig, grid: DpGrid, comps: Components | None = None
+) -> DpTables:
+    """Fuel and SOC change of every decision in every stage (vectorised over both)."""
+    comps = comps if comps is not None else load_components(cfg)
+    motor, batt, engine = comps.motor, comps.battery, comps.engine
+    st = _stages(cycle, cfg, grid)
+    n_stage = st.n_stage
     on, mode, spd, trq = _decisions(comps, cfg, grid)
     n_dec = on.size
-    p_lo = -float(batt.max_charge_power_w)
-    soc_grid_fine = np.linspace(batt.soc_min, batt.soc_max, 201)
-    p_hi = float(np.min(batt.discharge_power_limit_w(soc_grid_fine)))
-    nodes = np.linspace(batt.soc_min, batt.soc_max, grid.soc_nodes)
-    voc_n = batt.open_circuit_voltage_v(nodes)
-    rdis_n = batt.r_dis_lookup(nodes)
-    rchg_n = batt.r_chg_lookup(nodes)
-    w_max = motor.max_speed_radps
+    bn = _battery_nodes(batt, grid)
 
     fuel = np.zeros((n_stage, n_dec))
     dsoc = np.zeros((n_stage, n_dec, grid.soc_nodes), dtype=np.float32)
@@ -202,97 +364,19 @@ def build_tables(
     fuel_rate = np.where(on, engine.fuel_rate_gps(spd, trq), 0.0)
 
     # chunks of stages keep the (stages, steps, decisions) temporaries small
-    chunk = max(1, int(_CHUNK_ELEMENTS // max(1, sub * n_dec)))
+    chunk = max(1, int(_CHUNK_ELEMENTS // max(1, st.sub * n_dec)))
     for c0 in range(0, n_stage, chunk):
         sl = slice(c0, min(n_stage, c0 + chunk))
+        valid = st.valid[sl, :, None]
         for m in (1, 2):
-            (a1, b1), (a2, b2) = speed_coefficients(m, tp.i1, tp.i2)
-            (c1, d1), (c2, d2) = torque_coefficients(m, tp.i1, tp.i2)
-            inert = lumped_inertias(tp, m)
             idx = np.flatnonzero(mode == m)
-            we = spd[idx] * RPM_TO_RADPS
-            te = trq[idx]
-            is_on = on[idx]
-            # (stages, sub, decisions)
-            W = w_out[sl, :, None]
-            w1 = a1 * we[None, None, :] + b1 * W
-            w2 = a2 * we[None, None, :] + b2 * W
-            k1 = (inert.mg1 * b1 * dw_out[sl])[:, :, None]
-            k2 = (inert.mg2 * b2 * dw_out[sl])[:, :, None]
-            m1 = motor.max_torque_nm(w1 * RADPS_TO_RPM)
-            m2 = motor.max_torque_nm(w2 * RADPS_TO_RPM)
-            base1 = c1 * te[None, None, :] + k1
-            base2 = c2 * te[None, None, :] + k2
-            T = t_req[sl, :, None]
-
-            def pb(
-                t_out: np.ndarray,
-                w1: np.ndarray = w1,
-                w2: np.ndarray = w2,
-                base1: np.ndarray = base1,
-                base2: np.ndarray = base2,
-                d1: float = d1,
-                d2: float = d2,
-            ) -> np.ndarray:
-                t1 = base1 + d1 * t_out
-                t2 = base2 + d2 * t_out
-                return motor.elec_power_w(w1 * RADPS_TO_RPM, t1) + motor.elec_power_w(
-                    w2 * RADPS_TO_RPM, t2
-                )
-
-            def ok_torque(
-                t_out: np.ndarray,
-                m1: np.ndarray = m1,
-                m2: np.ndarray = m2,
-                base1: np.ndarray = base1,
-                base2: np.ndarray = base2,
-                d1: float = d1,
-                d2: float = d2,
-            ) -> np.ndarray:
-                return (np.abs(base1 + d1 * t_out) <= m1 + _TORQUE_EPS_NM) & (
-                    np.abs(base2 + d2 * t_out) <= m2 + _TORQUE_EPS_NM
-                )
-
-            t_out = np.broadcast_to(T, w1.shape).copy()
-            speed_ok = (np.abs(w1) <= w_max) & (np.abs(w2) <= w_max)
-            ok = speed_ok & ok_torque(t_out)
-            p = pb(t_out)
-            ok &= (p >= p_lo - 1e-6) & (p <= p_hi + 1e-6)
-            # engine off while braking: regenerate as much as the machines and battery take
-            fix = (~ok) & (T < 0.0) & (~is_on)[None, None, :] & speed_ok
-            if np.any(fix):
-                sel = np.nonzero(fix)
-                s_lo = np.zeros(sel[0].size)
-                s_hi = np.ones(sel[0].size)
-                tq = T[sel[0], sel[1], 0]
-                sub_w1, sub_w2 = w1[sel], w2[sel]
-                sub_b1, sub_b2 = base1[sel], base2[sel]
-                sub_m1, sub_m2 = m1[sel], m2[sel]
-                for _ in range(20):
-                    mid = 0.5 * (s_lo + s_hi)
-                    tt = mid * tq
-                    good = ok_torque(tt, sub_m1, sub_m2, sub_b1, sub_b2)
-                    pp = pb(tt, sub_w1, sub_w2, sub_b1, sub_b2)
-                    good &= (pp >= p_lo) & (pp <= p_hi)
-                    s_lo = np.where(good, mid, s_lo)
-                    s_hi = np.where(good, s_hi, mid)
-                tt = s_lo * tq
-                good = ok_torque(tt, sub_m1, sub_m2, sub_b1, sub_b2)
-                pp = pb(tt, sub_w1, sub_w2, sub_b1, sub_b2)
-                good &= (pp >= p_lo - 1e-6) & (pp <= p_hi + 1e-6)
-                p[sel] = pp
-                ok[sel] = good
-            ok |= ~valid[sl, :, None]
-            p = np.where(valid[sl, :, None], p, 0.0)
+            mach = _machines(cfg, motor, m, st, sl, spd[idx] * RPM_TO_RADPS, trq[idx])
+            p, ok = _battery_power(mach, st.t_req[sl, :, None], on[idx], motor.max_speed_radps, bn)
+            ok |= ~valid
+            p = np.where(valid, p, 0.0)
             feas[sl, idx] = ok.all(axis=1)
-            fuel[sl, idx] = fuel_rate[idx][None, :] * dt * stage_steps[sl, None]
-            for j in range(nodes.size):
-                r = np.where(p >= 0.0, rdis_n[j], rchg_n[j])
-                pc = np.minimum(p, voc_n[j] ** 2 / (4.0 * r))
-                disc = np.maximum(voc_n[j] ** 2 - 4.0 * r * p, 0.0)
-                cur = 2.0 * pc / (voc_n[j] + np.sqrt(disc))
-                cur = np.where(cur >= 0.0, cur, cur * batt.coulombic_efficiency)
-                dsoc[sl, idx, j] = (-(cur.sum(axis=1)) * dt / batt.capacity_c).astype(np.float32)
+            fuel[sl, idx] = fuel_rate[idx][None, :] * st.dt * st.stage_steps[sl, None]
+            _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
     fuel = np.where(feas, fuel, BIG)
     return DpTables(
         fuel_g=fuel,
@@ -302,8 +386,8 @@ def build_tables(
         dec_mode=mode,
         dec_speed_rpm=spd,
         dec_torque_nm=trq,
-        soc_nodes=nodes,
-        stage_steps=stage_steps,
+        soc_nodes=bn.nodes,
+        stage_steps=st.stage_steps,
     )
 
 
