@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
-import csv
-from pathlib import Path
-
 import pytest
 
 from hil_runner.calibrate import build_calibration
-from hil_runner.commands.tune import add_tune_parser
 from hil_runner.optimum.tune import TUNE_TOLERANCE, scaled, tune
 from plant.config import PlantConfig
 
@@ -31,14 +26,3 @@ def test_tune_converges_on_a_short_cycle() -> None:
     assert factors == sorted(factors)
     # nec_share rises with the factor (the search relies on it)
     assert res.curve[0]["nec_share"] < 0 < res.curve[-1]["nec_share"]
-
-
-def test_tune_cli_writes_curve(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    parser = argparse.ArgumentParser()
-    sub = parser.add_subparsers(dest="command")
-    add_tune_parser(sub)
-    args = parser.parse_args(["tune", "ftp75", "--duration-s", "60", "--out", str(tmp_path)])
-    assert args.func(args) == 0
-    rows = list(csv.DictReader((tmp_path / "tune_curve.csv").open()))
-    assert len(rows) >= 3 and {"factor", "mpg", "nec_share"} <= set(rows[0])
-    assert "charge-balanced" in capsys.readouterr().out

@@ -1,0 +1,22 @@
+"""hil-run tune: the command runs the search and writes the curve CSV."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import pytest
+
+from hil_runner.commands.tune import add_tune_parser
+
+
+def test_tune_cli_writes_curve(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    add_tune_parser(sub)
+    args = parser.parse_args(["tune", "ftp75", "--duration-s", "60", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    rows = list(csv.DictReader((tmp_path / "tune_curve.csv").open()))
+    assert len(rows) >= 3 and {"factor", "mpg", "nec_share"} <= set(rows[0])
+    assert "charge-balanced" in capsys.readouterr().out
