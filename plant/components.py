@@ -257,9 +257,20 @@ class MotorMap:
     """One motor/generator with its inverter (MG1 and MG2 share the spec, section 2.7).
 
     ``efficiency_grid`` is the file's motoring-quadrant efficiency (speed >= 0,
-    torque >= 0) on the scaled axes, as published. The plant does not interpolate
-    it directly: as ADVISOR does (its ``MC_*.m`` files), it is converted into a
-    **loss-power grid** ``loss_grid_w`` and that is interpolated:
+    torque >= 0) on the scaled axes, as published. Two power conventions
+    (``params.power_model``):
+
+    **"eq18"** (default): the paper's eq (18) as it means it, ``P_ac = T w eta^-K``
+    with K = +1 motoring and K = -1 generating, i.e. ``T w / eta`` when ``T w > 0``
+    and ``T w eta`` when ``T w < 0`` (the printed ``eta^K`` has the sign of the
+    exponent the wrong way round: with it a motor would draw *less* than its shaft
+    power). Zero torque (or zero speed) draws zero. ``eta`` is interpolated from
+    ``eta_grid``: the published grid with its placeholder rows/column (0.3 at zero
+    speed, zero torque and PM58's 4000 rpm row) replaced by the nearest data row /
+    column, so the placeholders never leak into interpolation.
+
+    **"advisor_loss_grid"**: as ADVISOR does (its ``MC_*.m`` files), the efficiency
+    is converted into a **loss-power grid** ``loss_grid_w`` and that is interpolated:
 
     - where speed > 0 and torque > 0: ``L = T w (1/eta - 1)``;
     - the zero-torque column takes the losses of the lowest positive torque, and the
@@ -271,12 +282,15 @@ class MotorMap:
 
     Losses are symmetric in torque and speed: generating uses the *same loss power*
     as motoring at -T (SPEC 3, ADVISOR). The machine's AC power is
-    ``P_ac = T w + L(|w|, |T|)`` in every quadrant (eq 18 with K = +1 exactly when
-    motoring; generating gives ``-|T w| + L``, eq 18's ``-|T w| eta`` to first
-    order). The one node at zero speed *and* zero torque is 0 (a machine at rest and
-    unloaded draws nothing), so losses fade continuously towards rest. The
-    inverter (eq 20's eta_con) gives the DC power ``P_dc = P_ac / eta_con`` when
-    ``P_ac > 0`` and ``P_ac * eta_con`` otherwise.
+    ``P_ac = T w + L(|w|, |T|)`` in every quadrant (motoring equals eq 18 only where
+    the loss grid is the file's; generating gives ``-|T w|(2 - 1/eta)``, below eq
+    18's ``-|T w| eta``; a spinning machine pays the no-load loss). The one node at
+    zero speed *and* zero torque is 0 (a machine at rest and unloaded draws
+    nothing), so losses fade continuously towards rest.
+
+    In both, ``machine_loss_w`` is ``P_ac - T w`` (>= 0). The inverter (eq 20's
+    eta_con) gives the DC power ``P_dc = P_ac / eta_con`` when ``P_ac > 0`` and
+    ``P_ac * eta_con`` otherwise.
     """
 
     def __init__(
@@ -303,20 +317,18 @@ class MotorMap:
         self.max_speed_rpm = float(params.max_speed_rpm)
         self.max_speed_radps = self.max_speed_rpm * RPM_TO_RADPS
         self.inverter_efficiency = float(params.inverter_efficiency)
-        self.loss_grid_w = _ro(
-            loss_grid_from_efficiency(
-                self.speed_axis_rpm,
-                self.torque_axis_nm,
-                self.efficiency_grid,
-                np.interp(self.speed_axis_rpm, self.max_torque_speed_rpm, self.max_torque_curve_nm),
-            )
-        )
-        self.loss_lookup = Grid2D(
-            self.speed_axis_rpm * RPM_TO_RADPS,
+        grid_args = (
+            self.speed_axis_rpm,
             self.torque_axis_nm,
-            self.loss_grid_w,
-            "motor loss map",
+            self.efficiency_grid,
+            np.interp(self.speed_axis_rpm, self.max_torque_speed_rpm, self.max_torque_curve_nm),
         )
+        w_axis = self.speed_axis_rpm * RPM_TO_RADPS
+        self.loss_grid_w = _ro(loss_grid_from_efficiency(*grid_args))
+        self.loss_lookup = Grid2D(w_axis, self.torque_axis_nm, self.loss_grid_w, "motor loss map")
+        self.eta_grid = _ro(efficiency_placeholders_filled(*grid_args))
+        self.eta_lookup = Grid2D(w_axis, self.torque_axis_nm, self.eta_grid, "motor eta map")
+        self.eq18 = params.power_model == "eq18"
         self.max_torque_lookup = Table1D(
             self.max_torque_speed_rpm * RPM_TO_RADPS, self.max_torque_curve_nm, "motor max torque"
         )
@@ -336,15 +348,23 @@ class MotorMap:
         return np.where(s > self.max_speed_rpm, 0.0, t)
 
     def machine_loss_w(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
-        """Machine loss power at (|speed|, |torque|) from the loss grid (edges clamp)."""
-        s = np.abs(np.asarray(speed_rpm, dtype=float))
-        t = np.abs(np.asarray(torque_nm, dtype=float))
-        return self.loss_lookup(s * RPM_TO_RADPS, t)
+        """Machine loss power ``P_ac - T w`` (>= 0) at (speed, torque); edges clamp."""
+        w = np.asarray(speed_rpm, dtype=float) * RPM_TO_RADPS
+        t = np.asarray(torque_nm, dtype=float)
+        if not self.eq18:
+            return self.loss_lookup(np.abs(w), np.abs(t))
+        pm = t * w
+        eta = self.eta_lookup(np.abs(w), np.abs(t))
+        return np.where(pm > 0, pm * (1.0 / eta - 1.0), -pm * (1.0 - eta))
 
     def efficiency(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> FloatArray:
-        """Map efficiency implied by the loss grid, ``|T w| / (|T w| + L)``; NaN without power."""
+        """Efficiency at the point, ``|T w| / (|T w| + L)`` ("eq18": eta in both
+        quadrants); NaN without mechanical power."""
         w = np.asarray(speed_rpm, dtype=float) * RPM_TO_RADPS
-        pm = np.abs(w * np.asarray(torque_nm, dtype=float))
+        t = np.asarray(torque_nm, dtype=float)
+        pm = np.abs(w * t)
+        if self.eq18:
+            return np.where(pm > 0, self.eta_lookup(np.abs(w), np.abs(t)), np.nan)
         loss = self.machine_loss_w(speed_rpm, torque_nm)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(pm > 0, pm / (pm + loss), np.nan)
@@ -360,8 +380,14 @@ class MotorMap:
         """Scalar path: (DC power, machine loss, inverter loss) in W at (rad/s, N m)."""
         if torque_nm == 0.0 and speed_radps == 0.0:
             return 0.0, 0.0, 0.0
-        loss = self.loss_lookup.at(abs(speed_radps), abs(torque_nm))
-        p_ac = torque_nm * speed_radps + loss
+        pm = torque_nm * speed_radps
+        if self.eq18:
+            eta = self.eta_lookup.at(abs(speed_radps), abs(torque_nm))
+            p_ac = pm / eta if pm > 0.0 else pm * eta
+            loss = p_ac - pm
+        else:
+            loss = self.loss_lookup.at(abs(speed_radps), abs(torque_nm))
+            p_ac = pm + loss
         p_dc = p_ac / self.inverter_efficiency if p_ac > 0.0 else p_ac * self.inverter_efficiency
         return p_dc, loss, p_dc - p_ac
 
@@ -371,6 +397,32 @@ class MotorMap:
         if s > self.max_speed_radps:
             return 0.0
         return self.max_torque_lookup.at(s)
+
+
+def _fill_placeholder_cells(
+    grid: np.ndarray,
+    speed_axis_rpm: np.ndarray,
+    torque_axis_nm: np.ndarray,
+    max_torque_at_speeds_nm: np.ndarray,
+) -> tuple[np.ndarray, int, int]:
+    """Copy the nearest data column / row into ADVISOR's placeholder cells (in place).
+
+    The zero-torque column takes the lowest positive torque's, the zero-speed row the
+    lowest positive speed's, and a row at a speed where the torque limit is 0 (PM58's
+    4000 rpm row, all 0.3: nothing can run there) the row below, so the placeholder does
+    not leak into the band below it. Returns the grid and the first data column / row.
+    """
+    pos_t = np.flatnonzero(torque_axis_nm > 0)
+    pos_w = np.flatnonzero(speed_axis_rpm > 0)
+    if pos_t.size == 0 or pos_w.size == 0:
+        raise ValueError("efficiency map needs positive speeds and torques")
+    jt, iw = int(pos_t[0]), int(pos_w[0])
+    grid[:, :jt] = grid[:, [jt]]
+    grid[:iw, :] = grid[[iw], :]
+    for i in range(1, grid.shape[0]):
+        if max_torque_at_speeds_nm[i] <= 0.0 and i > iw:
+            grid[i, :] = grid[i - 1, :]
+    return grid, jt, iw
 
 
 def loss_grid_from_efficiency(
@@ -383,18 +435,27 @@ def loss_grid_from_efficiency(
     w = speed_axis_rpm * RPM_TO_RADPS
     t = torque_axis_nm
     loss = np.abs(t[None, :] * w[:, None]) * (1.0 / efficiency - 1.0)
-    pos_t = np.flatnonzero(t > 0)
-    pos_w = np.flatnonzero(w > 0)
-    if pos_t.size == 0 or pos_w.size == 0:
-        raise ValueError("efficiency map needs positive speeds and torques")
-    jt, iw = pos_t[0], pos_w[0]
-    loss[:, :jt] = loss[:, [jt]]
-    loss[:iw, :] = loss[[iw], :]
-    for i in range(1, loss.shape[0]):
-        if max_torque_at_speeds_nm[i] <= 0.0 and i > iw:
-            loss[i, :] = loss[i - 1, :]
+    loss, jt, iw = _fill_placeholder_cells(loss, speed_axis_rpm, t, max_torque_at_speeds_nm)
     loss[:iw, :jt] = 0.0  # at rest and unloaded: nothing drawn (inverter off)
     return _ro(loss)
+
+
+def efficiency_placeholders_filled(
+    speed_axis_rpm: np.ndarray,
+    torque_axis_nm: np.ndarray,
+    efficiency: np.ndarray,
+    max_torque_at_speeds_nm: np.ndarray,
+) -> FloatArray:
+    """The published efficiency grid with its placeholder cells replaced, for eq (18).
+
+    There eq (18)'s power is 0 (zero torque or speed) or unreachable, but a bilinear
+    lookup next to them would mix the 0.3 placeholder in (see :func:`_fill_placeholder_cells`).
+    """
+    eta = np.array(efficiency, dtype=float)
+    eta, _, _ = _fill_placeholder_cells(
+        eta, speed_axis_rpm, torque_axis_nm, max_torque_at_speeds_nm
+    )
+    return _ro(eta)
 
 
 def _curve_peak_power(

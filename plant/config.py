@@ -188,6 +188,10 @@ class EngineParams:
         )
 
 
+#: motor electrical-power conventions the plant implements (MotorParams.power_model)
+MOTOR_POWER_MODELS = ("eq18", "advisor_loss_grid")
+
+
 @dataclass(frozen=True)
 class MotorParams:
     """MG1 and MG2 (same machine, section 2.7): ADVISOR MC_PM58 maps scaled to 60 kW / 10000 rpm."""
@@ -201,10 +205,20 @@ class MotorParams:
     #: eta_con of eq (20), applied on top of the map. 1.0: the PM58 map is motor + controller
     #: already, so the SPEC's 0.95 would count the inverter twice (docs/model.md)
     inverter_efficiency: float = 1.0
+    #: "eq18": P = T w / eta motoring, T w eta generating, 0 at zero torque (paper eq 18 with
+    #: the printed exponent sign corrected). "advisor_loss_grid": ADVISOR's loss-power grid,
+    #: generating at the motoring loss, no-load loss while spinning (docs/model.md section 6)
+    power_model: str = "eq18"
 
     def __post_init__(self) -> None:
         _paths(self)
-        _finite("motor.", self)
+        _finite("motor.", self, skip=("power_model",))
+        _check(
+            self.power_model in MOTOR_POWER_MODELS,
+            "motor.power_model",
+            self.power_model,
+            "one of " + ", ".join(repr(m) for m in MOTOR_POWER_MODELS),
+        )
         _check(self.speed_scale > 0, "motor.speed_scale", self.speed_scale, "> 0")
         _check(self.peak_power_w > 0, "motor.peak_power_w", self.peak_power_w, "> 0")
         _check(self.max_speed_rpm > 0, "motor.max_speed_rpm", self.max_speed_rpm, "> 0")
@@ -410,6 +424,10 @@ def _section(section: str, cls: type, data: dict[str, Any], base_dir: Path | Non
             if not p.is_absolute() and base_dir is not None:
                 p = base_dir / p
             kwargs[key] = p
+        elif (section, key) == ("motor", "power_model"):
+            if not isinstance(value, str):
+                raise ConfigError(f"{qual} = {value!r}: must be a string")
+            kwargs[key] = value
         elif key in ("modules_in_series", "strings_in_parallel"):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{qual} = {value!r}: must be an integer")

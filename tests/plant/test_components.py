@@ -90,6 +90,7 @@ def test_motor_scaled_to_60_kw_and_10000_rpm(components: Components) -> None:
 
 def test_motoring_power_is_eq18_with_inverter(components: Components) -> None:
     m = components.motor
+    assert m.params.power_model == "eq18"  # the default
     # an interior grid node: 2500 rpm (1000 file rpm), torque row 100 (file N m)
     s, t = 1000 * 2.5, 100 * m.torque_scale
     eta = 0.871
@@ -104,10 +105,58 @@ def test_motoring_power_is_eq18_with_inverter(components: Components) -> None:
     assert inv == pytest.approx(p_dc - p_mech - loss)
 
 
+def test_eq18_generating_multiplies_by_eta(components: Components) -> None:
+    m = components.motor
+    s, t = 1000 * 2.5, 100 * m.torque_scale
+    eta = 0.871
+    p_mech = s * RPM * t
+    assert m.elec_power_w(s, -t) == pytest.approx(-p_mech * eta)
+    assert m.elec_power_w(-s, t) == pytest.approx(-p_mech * eta)
+    assert m.efficiency(s, -t) == pytest.approx(eta)
+    p_dc, loss, _ = m.power_at(s * RPM, -t)
+    assert p_dc == pytest.approx(-p_mech * eta)
+    assert loss == pytest.approx(p_mech * (1 - eta))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-10500, 10500), st.floats(-200, 200))
+def test_eq18_zero_torque_draws_nothing_and_losses_are_positive(
+    speed: float, torque: float
+) -> None:
+    m = _MOTOR
+    assert m.elec_power_w(speed, 0.0) == 0.0 and m.power_at(speed * RPM, 0.0) == (0.0, 0.0, 0.0)
+    assert m.elec_power_w(0.0, torque) == 0.0
+    p_mech = speed * RPM * torque
+    p_dc = float(m.elec_power_w(speed, torque))
+    assert p_dc >= p_mech - 1e-9  # never more out than in
+    assert m.power_at(speed * RPM, torque)[0] == pytest.approx(p_dc, abs=1e-9)
+    assert float(m.machine_loss_w(speed, torque)) == pytest.approx(p_dc - p_mech, abs=1e-9)
+    if p_mech != 0.0:  # the efficiency is the map's, the same magnitude in each quadrant
+        eta = float(m.efficiency(abs(speed), abs(torque)))
+        assert abs(p_dc) == pytest.approx(abs(p_mech) * (1 / eta if p_mech > 0 else eta))
+
+
+def test_eq18_placeholders_never_enter_the_lookup(components: Components) -> None:
+    m = components.motor
+    eta = m.eta_grid
+    assert eta.min() > 0.5  # the file's 0.3 placeholders are all replaced
+    np.testing.assert_allclose(eta[:, 0], eta[:, 1])
+    np.testing.assert_allclose(eta[0, :], eta[1, :])
+    np.testing.assert_allclose(eta[-1, :], eta[-2, :])
+    np.testing.assert_allclose(eta[1:-1, 1:], m.efficiency_grid[1:-1, 1:])  # data kept
+
+
+def test_unknown_motor_power_model_is_rejected() -> None:
+    from plant.config import ConfigError
+
+    with pytest.raises(ConfigError, match="motor.power_model = 'eq17'.*'eq18'"):
+        MotorParams(power_model="eq17")
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.floats(0, 10500), st.floats(0, 200))
-def test_generating_has_same_loss_as_motoring(speed: float, torque: float) -> None:
-    m = _MOTOR
+def test_advisor_generating_has_same_loss_as_motoring(speed: float, torque: float) -> None:
+    m = _ADVISOR
     lm = m.machine_loss_w(speed, torque)
     for s, t in ((speed, -torque), (-speed, torque), (-speed, -torque)):
         assert m.machine_loss_w(s, t) == pytest.approx(lm)
@@ -119,8 +168,8 @@ def test_generating_has_same_loss_as_motoring(speed: float, torque: float) -> No
     assert m.power_at(speed * RPM, -torque)[0] == pytest.approx(expect, abs=1e-9)
 
 
-def test_motor_loss_grid_follows_advisor(components: Components) -> None:
-    m = components.motor
+def test_advisor_motor_loss_grid_follows_advisor() -> None:
+    m = _ADVISOR
     loss = m.loss_grid_w
     np.testing.assert_allclose(loss[1:, 0], loss[1:, 1])  # zero torque = lowest positive torque
     np.testing.assert_allclose(loss[0, 1:], loss[1, 1:])  # zero speed = lowest positive speed
@@ -130,14 +179,20 @@ def test_motor_loss_grid_follows_advisor(components: Components) -> None:
     assert m.machine_loss_w(1e-6, 1e-6) < 1e-3  # ... and losses fade continuously towards rest
     assert m.machine_loss_w(0.0, 50.0) > 0.0  # stalled with torque: copper loss
     assert m.machine_loss_w(5000.0, 0.0) > 0.0  # spinning unloaded: no-load loss
+    # generating recovers |T w| (2 - 1/eta), less than eq 18's |T w| eta
+    s, t = 1000 * 2.5, 100 * m.torque_scale
+    p_mech, eta = s * RPM * t, 0.871
+    assert m.elec_power_w(s, -t) == pytest.approx(-p_mech * (2 - 1 / eta))
 
 
-def test_motor_lookups_clamp_beyond_edges(components: Components) -> None:
-    m = components.motor
-    top_t = m.torque_axis_nm[-1]
-    assert m.machine_loss_w(10000.0, top_t) == pytest.approx(m.loss_grid_w[-1, -1])
-    assert m.machine_loss_w(20000.0, 5 * top_t) == pytest.approx(m.loss_grid_w[-1, -1])
-    assert m.max_torque_nm(-3000.0) == pytest.approx(m.max_torque_nm(3000.0))
+def test_motor_lookups_clamp_beyond_edges() -> None:
+    m, a = _MOTOR, _ADVISOR
+    top_t, top_s = m.torque_axis_nm[-1], m.speed_axis_rpm[-1]
+    assert m.efficiency(20000.0, 5 * top_t) == pytest.approx(m.eta_grid[-1, -1])  # eq 18: eta
+    assert a.machine_loss_w(top_s, top_t) == pytest.approx(a.loss_grid_w[-1, -1])  # ADVISOR: loss
+    assert a.machine_loss_w(20000.0, 5 * top_t) == pytest.approx(a.loss_grid_w[-1, -1])
+    for x in (m, a):
+        assert x.max_torque_nm(-3000.0) == pytest.approx(x.max_torque_nm(3000.0))
 
 
 # ------------------------------------------------------------------ battery
@@ -261,3 +316,4 @@ def test_bad_component_files(tmp_path: Path, data_path: Callable[[str], Path]) -
 
 
 _MOTOR, _BATT = load_motor(MotorParams()), load_battery(BatteryParams())
+_ADVISOR = load_motor(MotorParams(power_model="advisor_loss_grid"))

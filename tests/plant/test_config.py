@@ -111,6 +111,8 @@ def test_unknown_toml_key_rejected_naming_key_and_file(tmp_path: Path, text: str
         ("[transmission]\ni1 = 0.9\ni2 = 0.5\n", "1 - i1 - i1*i2 > 0"),
         ("soc_init = 1.5\n", "soc_init"),
         ("[motor]\ninverter_efficiency = 1.1\n", "motor.inverter_efficiency"),
+        ("[motor]\npower_model = 'eq 18'\n", "motor.power_model = 'eq 18': must be one of"),
+        ("[motor]\npower_model = 18\n", "motor.power_model = 18: must be a string"),
         ("vehicle = 3\n", "must be a table"),
         ("[engine]\nfuel_map_file = 3\n", "must be a file path string"),
         ("soc_init = \n", "invalid TOML"),

@@ -291,6 +291,24 @@ def test_coulombic_efficiency_is_booked_and_closes() -> None:
     assert abs(a2.closure_error) < 1e-5
 
 
+@pytest.mark.parametrize("model", ["eq18", "advisor_loss_grid"])
+def test_both_motor_power_models_close_the_audit(
+    model: str, make_controller: Callable[[PlantConfig], Any]
+) -> None:
+    cfg = replace(PlantConfig.default(), motor=MotorParams(power_model=model))
+    p = _plant(cfg)
+    ctl = make_controller(cfg)
+    while not p.done:
+        p.step(ctl(p.demand(), p.measured()))
+    a = p.audit()
+    assert a.mg1_loss_j > 0.0 and a.mg2_loss_j > 0.0
+    _closes(p)
+    if model == "eq18":  # eq 18: an unloaded machine draws nothing, so no loss at zero torque
+        df = p.results()
+        idle = df[(df["mg1_torque_nm"] == 0.0)]
+        assert (idle["mg1_elec_w"] == 0.0).all()
+
+
 def test_grade_climb_and_descent_close(tmp_path: Path) -> None:
     f = tmp_path / "hill.csv"
     f.write_text(
