@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.calibration import Calibration
-from controller.strategy import Inputs, Memory, decide
+from controller.strategy import STRATEGIES, Inputs, Memory, decide
 
 
 def random_cases(cal: Calibration, n: int, seed: int) -> list[tuple[Inputs, Memory]]:
@@ -66,13 +66,13 @@ def main() -> None:
     cases = random_cases(cal, a.n, a.seed)
     print(f"decide() over {a.n} random inputs, calibration {cal.hash:08x}, "
           f"ECMS worst-case candidates {cal.ecms.candidate_count}")
-    for strategy in ("rb", "ecms"):
+    for strategy in STRATEGIES:
         if a.no_gc:
             gc.disable()
         t = bench(cal, strategy, cases)
         gc.enable()
         p50, p99 = np.percentile(t, [50, 99])
-        print(f"  {strategy:4s}  p50 {p50:7.1f} us   p99 {p99:7.1f} us   max {t.max():8.1f} us")
+        print(f"  {strategy:5s}  p50 {p50:7.1f} us   p99 {p99:7.1f} us   max {t.max():8.1f} us")
 
 
 if __name__ == "__main__":

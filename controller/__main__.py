@@ -23,6 +23,7 @@ from pathlib import Path
 from types import FrameType
 
 from .busspec import BusSpecError, parse_bus_spec
+from .interface import STRATEGIES
 
 #: Prefix of the exit log line carrying the node's counters as JSON.
 RX_COUNTERS_PREFIX = "controller: counters "
@@ -39,9 +40,10 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--strategy",
-        choices=("rb", "ecms"),
+        choices=STRATEGIES,
         required=True,
-        help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation",
+        help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation; "
+        "aecms = ECMS with the equivalence factor from a PI on SOC",
     )
     p.add_argument(
         "--calibration",

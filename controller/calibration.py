@@ -43,6 +43,7 @@ from .tables import Axis, Table1D, Table2D
 __all__ = [
     "FORMAT",
     "VERSION",
+    "AecmsCal",
     "Calibration",
     "CalibrationError",
     "EcmsCal",
@@ -55,7 +56,7 @@ __all__ = [
 ]
 
 FORMAT = "ahs2-ecu-calibration"
-VERSION = 1
+VERSION = 2  # 2: [aecms] section, mode.shift_margin_gps gone (ECMS takes RB's mode rule)
 DEFAULT_RESOURCE = "data/calibration.toml"
 
 
@@ -145,7 +146,6 @@ class ModeCal:
 
     sync_hysteresis: float = 0.05      # rb: want 2 below R_sync*(1-h)*n_out, 1 above R_sync*(1+h)
     sync_tolerance_rpm: float = 80.0   # shift only while |w_MG1| <= this (plant books >100 rpm)
-    shift_margin_gps: float = 0.05     # ecms: other mode must be cheaper by this to steer to it
     ev_shift_gain_w: float = 3000.0    # EV: off-sync shift when the other mode draws this much less
     min_dwell_s: float = 1.0           # minimum time between two shifts
     min_out_speed_radps: float = 1.0   # below this the ratio is undefined: mode 1
@@ -153,7 +153,7 @@ class ModeCal:
     def __post_init__(self) -> None:
         if not 0.0 <= self.sync_hysteresis < 0.5:
             raise CalibrationError("mode: sync_hysteresis must be in [0, 0.5)")
-        for k in ("sync_tolerance_rpm", "shift_margin_gps", "ev_shift_gain_w", "min_dwell_s",
+        for k in ("sync_tolerance_rpm", "ev_shift_gain_w", "min_dwell_s",
                   "min_out_speed_radps"):
             if not getattr(self, k) >= 0.0:
                 raise CalibrationError(f"mode: {k} must be >= 0")
@@ -206,12 +206,19 @@ class RuleTable:
 
 @dataclass(frozen=True)
 class EcmsCal:
-    """ECMS, eqs (31)-(33): equivalence factors, SOC feedback and the candidate grid."""
+    """ECMS, eqs (31)-(33): equivalence factors, SOC feedback and the candidate grid.
 
-    s_dis: float = 1.2                 # equivalence factor, discharging (gamma = 1)
-    s_chg: float = 0.8                 # equivalence factor, charging (gamma = 0)
+    ``s_dis`` and ``s_chg`` multiply the battery's chemical power ``Voc * I``, which
+    already carries this step's path losses (machines, inverter, battery), so they are
+    equal: a second, direction-dependent factor would count the round-trip loss twice
+    (docs/controller.md, "Equivalence factor"). The value is the charge-sustaining one
+    found by ``hil-run tune`` (provenance in the calibration file's ``metadata.tuning``).
+    """
+
+    s_dis: float = 1.0                 # equivalence factor, discharging (gamma = 1)
+    s_chg: float = 1.0                 # equivalence factor, charging (gamma = 0)
     bsfc_ref_g_per_kwh: float = 250.0  # BSFC in eq (32): fuel value of one kWh of battery energy
-    soc_ref: float = 0.50              # SOC feedback target
+    soc_ref: float = 0.575             # SOC target: centre of the switch rules' 0.55-0.6 band
     soc_gain: float = 0.5              # p = 1 + gain * (soc_ref - soc) / ((soc_max - soc_min) / 2)
     factor_min: float = 0.2            # p clamped to [factor_min, factor_max]
     factor_max: float = 3.0
@@ -235,12 +242,40 @@ class EcmsCal:
 
     @property
     def candidate_count(self) -> int:
-        """Worst-case number of (mode, speed, torque) points evaluated per decision.
+        """Worst-case number of (speed, torque) points evaluated per decision.
 
-        Both modes x (the speed grid + 4 step-dependent speeds: measured -rate*dt, measured,
-        measured + rate*dt, next synchronous speed) x the torque grid.
+        One mode (chosen first by the RB mode rule) x (the speed grid + 4 step-dependent
+        speeds: measured -rate*dt, measured, measured + rate*dt, next synchronous speed) x
+        the torque grid.
         """
-        return 2 * (self.speed_count + 4) * self.torque_count
+        return (self.speed_count + 4) * self.torque_count
+
+
+@dataclass(frozen=True)
+class AecmsCal:
+    """Adaptive ECMS (Onori, Serrao, Rizzoni): the equivalence factor from a PI on SOC.
+
+    ``s = clamp(s0 + kp e + ki I, s_min, s_max)``, ``e = ecms.soc_ref - SOC``,
+    ``I = clamp(I + e dt, -integral_max, integral_max)`` (SOC s, kept in ``Memory``). One
+    factor for both directions (see :class:`EcmsCal`); the rest is the ECMS of
+    :mod:`controller.ecms` with the same tables, candidates and ``bsfc_ref_g_per_kwh``.
+    """
+
+    s0: float = 1.0                    # feed-forward factor: the tuned ECMS value
+    kp: float = 4.0                    # per unit SOC error: 0.05 below soc_ref -> s + 0.2
+    ki: float = 0.02                   # per SOC s: kp / ki = 200 s, slower than a city trip
+    integral_max: float = 15.0         # SOC s: ki * I within +-0.3 (anti-windup)
+    s_min: float = 0.5
+    s_max: float = 2.0
+
+    def __post_init__(self) -> None:
+        for k in ("s0", "s_max"):
+            _positive(self, k)
+        for k in ("kp", "ki", "integral_max", "s_min"):
+            if not getattr(self, k) >= 0.0:
+                raise CalibrationError(f"aecms: {k} must be >= 0")
+        if not self.s_min <= self.s0 <= self.s_max:
+            raise CalibrationError("aecms: need s_min <= s0 <= s_max")
 
 
 TABLE_NAMES = ("engine_fuel_rate", "engine_max_torque", "mg_elec_power", "mg_max_torque",
@@ -297,6 +332,7 @@ class Calibration:
     mode: ModeCal = ModeCal()
     rb: RuleTable = RuleTable()
     ecms: EcmsCal = EcmsCal()
+    aecms: AecmsCal = AecmsCal()
     control_period_s: float = 0.1
     version: int = VERSION
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -404,10 +440,11 @@ class Calibration:
             raise CalibrationError(f"calibration file {where}: {exc}") from None
 
 
-_METADATA_KEYS = ("generator", "plant_config", "sources", "quantization", "notes")
-_SECTIONS = ("powertrain", "limits", "switch", "mode", "rb", "ecms")
+_METADATA_KEYS = ("generator", "plant_config", "sources", "quantization", "notes", "tuning")
+_SECTIONS = ("powertrain", "limits", "switch", "mode", "rb", "ecms", "aecms")
 _SECTION_TYPES: dict[str, type] = {"powertrain": Powertrain, "limits": Limits, "switch": SwitchCal,
-                                   "mode": ModeCal, "rb": RuleTable, "ecms": EcmsCal}
+                                   "mode": ModeCal, "rb": RuleTable, "ecms": EcmsCal,
+                                   "aecms": AecmsCal}
 
 
 def _section_to_dict(obj: Any) -> dict[str, Any]:

@@ -8,7 +8,7 @@ from dbc.codec import Codec
 
 from .strategy import Decision
 
-STRATEGY_IDS = {"rb": 1, "ecms": 2, "safe": 3}
+STRATEGY_IDS = {"rb": 1, "ecms": 2, "safe": 3, "aecms": 4}
 STEP_MODULO = 1 << 16
 
 FAULT_PLANT_STALE = 0x01

@@ -143,7 +143,7 @@ def _table_2d(name: str, t: Table2D) -> list[str]:
 def _constants(cal: Calibration) -> list[str]:
     out = ["/* ---- constants (units in the names; see docs/controller.md) */",
            f"#define {PREFIX}_CONTROL_PERIOD_S {_c_float(cal.control_period_s)}"]
-    for sec in ("powertrain", "limits", "switch", "mode", "ecms"):
+    for sec in ("powertrain", "limits", "switch", "mode", "ecms", "aecms"):
         obj = getattr(cal, sec)
         for f in dataclasses.fields(obj):
             v = getattr(obj, f.name)

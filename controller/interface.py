@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass
 
 STEPS_SATURATED = 1_000_000   # step counters saturate here ("long ago")
+#: the strategies ``controller.strategy.decide`` runs (the runner and the CLI list these)
+STRATEGIES = ("rb", "ecms", "aecms")
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,8 @@ class Memory:
 
     ``engine_steps`` / ``mode_steps`` count the decisions since the engine state / the mode
     last changed (saturating); ``soc_latch`` is the paper's "SOC went above 0.6, keep the
-    engine off until SOC < 0.55" latch.
+    engine off until SOC < 0.55" latch; ``soc_error_integral`` (SOC s) is the A-ECMS PI
+    integrator of ``soc_ref - SOC`` (0 for the other strategies).
     """
 
     engine_on: bool = False
@@ -62,6 +65,7 @@ class Memory:
     engine_steps: int = STEPS_SATURATED
     mode_steps: int = STEPS_SATURATED
     soc_latch: bool = False
+    soc_error_integral: float = 0.0
 
     @classmethod
     def initial(cls) -> Memory:

@@ -30,7 +30,7 @@ from .carcontroller import (
     CarController,
 )
 from .carstate import STATE_MESSAGES, CarState
-from .interface import STEPS_SATURATED
+from .interface import STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Memory, decide
 
 BENCH_START = 1
@@ -74,8 +74,8 @@ class ControllerNode:
         deadline_s: float = 0.010,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
     ) -> None:
-        if strategy not in ("rb", "ecms"):
-            raise ValueError(f"unknown strategy {strategy!r}; expected 'rb' or 'ecms'")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {strategy!r}; expected one of {STRATEGIES}")
         self.strategy = strategy
         self.calibration = calibration
         self._codec = codec

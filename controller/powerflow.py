@@ -103,13 +103,70 @@ def evaluate(cal: Calibration, batt: BatteryState, mode: Any, w_e_radps: Any, t_
     p_batt = p1 + p2
     viol = v12[:k] + v12[k:]
     viol += engine_violation
+    _add_battery_violation(cal, batt, p_batt, viol)
+    return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
+
+
+def _add_battery_violation(cal: Calibration, batt: BatteryState, p_batt: FloatArray,
+                           viol: FloatArray) -> None:
+    """Eq (28) power window and eq (27) SOC window, added to ``viol`` in place."""
+    lim = cal.limits
     viol += np.maximum(p_batt - batt.p_max_w, 0.0) / max(batt.p_max_w, 1.0)
     viol += np.maximum(batt.p_min_w - p_batt, 0.0) / max(-batt.p_min_w, 1.0)
     if batt.soc <= lim.soc_min:   # no further discharge
         viol += np.where(p_batt > 0.0, 1e-6 + p_batt / max(batt.p_max_w, 1.0), 0.0)
     if batt.soc >= lim.soc_max:   # no further charge
         viol += np.where(p_batt < 0.0, 1e-6 - p_batt / max(-batt.p_min_w, 1.0), 0.0)
-    return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
+
+
+@dataclass(frozen=True)
+class GridFlow:
+    """:func:`evaluate_grid`'s result, flattened row-major over (engine speed, torque)."""
+
+    p_batt_w: FloatArray
+    p_chem_w: FloatArray
+    violation: FloatArray
+
+
+def evaluate_grid(cal: Calibration, batt: BatteryState, mode: int, w_e_radps: FloatArray,
+                  t_e_nm: FloatArray, w_out_radps: float, t_out_nm: float,
+                  engine_violation: FloatArray) -> GridFlow:
+    """:func:`evaluate` for every (engine speed, engine torque) pair of two 1-D axes in one mode.
+
+    The MG speeds depend on the engine speed only and the MG torques on the engine torque
+    only, so speed terms are computed per speed, torque terms per torque and the MG table
+    is read as an outer product (:meth:`Table2D.lookup_outer`): the same numbers as
+    :func:`evaluate` on the flattened pairs, with a fraction of the work.
+    ``engine_violation`` has shape ``(len(w_e), len(t_e))``.
+    """
+    pt, lim, tab = cal.powertrain, cal.limits, cal.tables
+    n_s, n_t = np.size(w_e_radps), np.size(t_e_nm)
+    w1, w2 = mg_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
+    t1, t2 = mg_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
+    # both machines in one pass: rows MG1 speeds then MG2 speeds, columns likewise torques;
+    # the two diagonal blocks are the machines' (the off-diagonal ones are not used)
+    w12 = np.concatenate([np.broadcast_to(w1, (n_s,)), np.broadcast_to(w2, (n_s,))])
+    t12 = np.concatenate([np.broadcast_to(t1, (n_t,)), np.broadcast_to(t2, (n_t,))])
+    n12 = w12 * RPM_PER_RADPS
+    an = np.abs(n12)
+    p = tab.mg_elec_power.lookup_outer(n12, t12)
+    p_grid = p[:n_s, :n_t] + p[n_s:, n_t:]
+    v_speed = np.maximum(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
+    excess = np.abs(t12)[None, :] - tab.mg_max_torque.lookup_finite(an)[:, None]
+    np.maximum(excess, 0.0, out=excess)
+    excess *= 1.0 / _t_ref(cal)
+    excess += v_speed[:, None]
+    over = np.abs(np.outer(w12, t12))
+    over -= lim.mg_power_max_w
+    np.maximum(over, 0.0, out=over)
+    over *= 1.0 / lim.mg_power_max_w
+    excess += over
+    v_grid = excess[:n_s, :n_t] + excess[n_s:, n_t:]
+    v_grid += engine_violation
+    p_batt = p_grid.ravel()
+    viol = v_grid.ravel()
+    _add_battery_violation(cal, batt, p_batt, viol)
+    return GridFlow(p_batt, chemical_power(batt, p_batt), viol)
 
 
 _T_REF: dict[int, tuple[Calibration, float]] = {}

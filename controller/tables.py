@@ -180,6 +180,22 @@ class Axis:
         d -= np.left_shift(i, self.shift)
         return i, d
 
+    def locate_values(self, x: FloatArray) -> tuple[IntArray, IntArray]:
+        """``locate_array(to_raw_array(x))`` for *finite* ``x`` in fewer steps (hot path).
+
+        Rounding is the same division and floor; the clamp to the axis is done before the
+        integer conversion, which gives the same segment and weight as saturating to int32
+        first (both land beyond the axis end). NaN is not screened here.
+        """
+        top = (self.n - 1) << self.shift
+        d = np.floor(x / self.scale + 0.5)
+        d -= self.x0
+        np.clip(d, 0.0, float(top), out=d)
+        di = d.astype(np.int64)
+        i = np.minimum(np.right_shift(di, self.shift), self.n - 2)
+        di -= np.left_shift(i, self.shift)
+        return i, di
+
     def to_dict(self) -> dict[str, Any]:
         return {"quantity": self.quantity, "unit": self.unit, "scale": self.scale,
                 "x0": self.x0, "shift": self.shift, "n": self.n}
@@ -278,6 +294,12 @@ class Table1D:
         raw = self.lookup_int_array(self.x.to_raw_array(x))
         return raw.astype(np.float64) * self.scale + self.offset
 
+    def lookup_finite(self, x: FloatArray) -> FloatArray:
+        """:meth:`lookup_array` for a finite float array (:meth:`Axis.locate_values`)."""
+        i, f = self.x.locate_values(x)
+        raw = lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
+        return raw.astype(np.float64) * self.scale + self.offset
+
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "1d", "unit": self.unit, "dtype": self.dtype, "scale": self.scale,
                 "offset": self.offset, "x": self.x.to_dict(), "raw": list(self.raw)}
@@ -361,6 +383,22 @@ class Table2D:
 
     def lookup(self, x: float, y: float) -> float:
         return self.lookup_int(self.x.to_raw(x), self.y.to_raw(y)) * self.scale + self.offset
+
+    def lookup_outer(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
+        """``lookup_array`` on every pair of 1-D ``x`` (rows) and ``y`` (columns), shape
+        ``(len(x), len(y))``, bit for bit the same for finite inputs: rounding and locating
+        run once per axis value instead of once per pair (the ECMS candidate set is such a
+        product)."""
+        i, fx = self.x.locate_values(np.ravel(x))
+        j, fy = self.y.locate_values(np.ravel(y))
+        flat, ny, sx = self._flat, self.y.n, self.x.shift
+        k = (i * ny)[:, None] + j[None, :]
+        fxc = fx[:, None]
+        z0 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
+        k += 1
+        z1 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
+        z = lerp_int_array(z0, z1, fy[None, :], self.y.shift)
+        return z.astype(np.float64) * self.scale + self.offset
 
     def lookup_array(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
         xr = self.x.to_raw_array(x)

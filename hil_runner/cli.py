@@ -22,6 +22,7 @@ from types import FrameType
 from typing import Any
 
 from controller.calibration import CalibrationError
+from controller.interface import STRATEGIES
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
@@ -135,14 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
     )
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument("--strategy", choices=STRATEGIES, required=True)
     _add_run_options(p)
 
     p = sub.add_parser(
         "replay", help="re-feed a log's plant frames to a controller and check its answers"
     )
     p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument("--strategy", choices=STRATEGIES, required=True)
     p.add_argument(
         "--calibration",
         type=Path,

@@ -145,7 +145,7 @@ def test_hand_edit_needs_hash_removed(cal: Calibration, tmp_path: Path) -> None:
 
 def test_candidate_count_is_bounded() -> None:
     e = EcmsCal()
-    assert e.candidate_count == 2 * (e.speed_count + 4) * e.torque_count
+    assert e.candidate_count == (e.speed_count + 4) * e.torque_count
 
 
 def test_shipped_default_loads_and_is_current() -> None:

@@ -10,6 +10,9 @@ from conftest import make_inputs
 
 from controller.calibration import Calibration
 from controller.ecms import (
+    aecms_factor,
+    aecms_integral_next,
+    ecms_factors,
     ecms_point,
     engine_terms,
     equivalent_fuel_gps,
@@ -39,10 +42,11 @@ def brute_force(cal: Calibration, inp: Inputs, mode: int) -> tuple[float, float,
         for t in grid_torques_nm(cal):
             e = engine_terms(cal, np.array([n]), np.array([t]))
             pf = evaluate(cal, batt, mode, n * RADPS_PER_RPM, t, inp.out_speed_radps,
-                          inp.out_torque_req_nm, engine_violation=e.violation)
+                          inp.out_torque_req_nm, engine_violation=e.violation.ravel())
             if pf.violation[0] > 0:
                 continue
-            c = float(e.fuel_gps[0] + equivalent_fuel_gps(cal, pf.p_chem_w, inp.soc)[0])
+            eqv = equivalent_fuel_gps(cal, pf.p_chem_w, *ecms_factors(cal, inp.soc))
+            c = float(e.fuel_gps[0, 0] + eqv[0])
             if c < best[0]:
                 best = (c, float(n), float(t))
     return best
@@ -60,12 +64,14 @@ def _cheap_battery(cal: Calibration) -> Calibration:
 def test_cheapest_fuel_point_violating_battery_limit_is_not_chosen(cal: Calibration) -> None:
     c = _with(_cheap_battery(cal), batt_power_max_w=5000.0)
     inp = make_inputs(cal=c, t_out=200.0, v_mps=15.0, soc=0.5, engine_on=True, eng_rpm=2000.0)
-    r = ecms_point(c, battery_state(c, inp.soc), inp, 1, False)
+    r = ecms_point(c, battery_state(c, inp.soc), inp, 1, False,
+                   ecms_factors(c, inp.soc))
     assert not r.fallback
     assert r.p_batt_w <= 5000.0 + 1e-9
     # without the limit the same cost function would pick a lower engine torque
     free = _cheap_battery(cal)
-    r_free = ecms_point(free, battery_state(free, inp.soc), inp, 1, False)
+    r_free = ecms_point(free, battery_state(free, inp.soc), inp, 1, False,
+                   ecms_factors(free, inp.soc))
     assert r_free.p_batt_w > 5000.0 and r_free.engine_torque_nm < r.engine_torque_nm
     cost, n, t = brute_force(c, inp, 1)
     assert (r.engine_speed_rpm, r.engine_torque_nm) == (n, t)
@@ -79,8 +85,9 @@ def test_cheapest_point_violating_mg_torque_limit_is_not_chosen(cal: Calibration
     batt = battery_state(c, inp.soc)
     lowest = evaluate(c, batt, 1, 4000.0 * RADPS_PER_RPM, 10.0, inp.out_speed_radps, 450.0)
     assert lowest.violation[0] > 0.0                    # the low-fuel corner is infeasible
-    r = ecms_point(c, batt, inp, 1, False)
-    assert not r.fallback and r.mode == 1
+    r = ecms_point(c, batt, inp, 1, False,
+                   ecms_factors(c, inp.soc))
+    assert not r.fallback
     pt = c.powertrain
     t_mg2 = -(1 - pt.i1) * r.engine_torque_nm + pt.i2 / (1 + pt.i2) * 450.0
     n_mg2 = 3.0 * inp.out_speed_radps * 30 / np.pi
@@ -92,15 +99,18 @@ def test_cheapest_point_violating_mg_torque_limit_is_not_chosen(cal: Calibration
 def test_charging_is_worth_it_only_with_a_low_soc(cal: Calibration) -> None:
     lo = make_inputs(cal=cal, t_out=40.0, v_mps=12.0, soc=0.41, engine_on=True, eng_rpm=1500.0)
     hi = dataclasses.replace(lo, soc=0.59)
-    r_lo = ecms_point(cal, battery_state(cal, lo.soc), lo, 1, False)
-    r_hi = ecms_point(cal, battery_state(cal, hi.soc), hi, 1, False)
+    r_lo = ecms_point(cal, battery_state(cal, lo.soc), lo, 1, False,
+                   ecms_factors(cal, lo.soc))
+    r_hi = ecms_point(cal, battery_state(cal, hi.soc), hi, 1, False,
+                   ecms_factors(cal, hi.soc))
     assert soc_factor(cal, 0.41) > soc_factor(cal, 0.59)
     assert r_lo.p_batt_w < r_hi.p_batt_w
 
 
 def test_infeasible_demand_falls_back_to_least_violation(cal: Calibration) -> None:
     inp = make_inputs(cal=cal, t_out=5000.0, v_mps=10.0, soc=0.5, engine_on=True, eng_rpm=2000.0)
-    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False,
+                   ecms_factors(cal, inp.soc))
     assert r.fallback and r.n_feasible == 0
     assert abs(r.engine_speed_rpm - 2000.0) <= 300.0 + 1e-6      # still a reachable speed
 
@@ -115,12 +125,14 @@ def test_never_infeasible_and_always_the_cheapest(cal: Calibration) -> None:
                           soc=float(rng.uniform(0.4, 0.6)), engine_on=True, mode=mode,
                           eng_rpm=float(rng.uniform(1000, 4500)))
         batt = battery_state(cal, inp.soc)
-        r = ecms_point(cal, batt, inp, mode, False)
+        r = ecms_point(cal, batt, inp, mode, False,
+                   ecms_factors(cal, inp.soc))
         if r.fallback:
             continue
         e = engine_terms(cal, np.array([r.engine_speed_rpm]), np.array([r.engine_torque_nm]))
-        pf = evaluate(cal, batt, r.mode, r.engine_speed_rpm * RADPS_PER_RPM, r.engine_torque_nm,
-                      inp.out_speed_radps, inp.out_torque_req_nm, engine_violation=e.violation)
+        pf = evaluate(cal, batt, mode, r.engine_speed_rpm * RADPS_PER_RPM, r.engine_torque_nm,
+                      inp.out_speed_radps, inp.out_torque_req_nm,
+                      engine_violation=e.violation.ravel())
         assert pf.violation[0] == 0.0
         assert abs(r.engine_speed_rpm - inp.eng_speed_rpm) <= 300.0 + 1e-6
         if not r.steering:
@@ -131,27 +143,79 @@ def test_never_infeasible_and_always_the_cheapest(cal: Calibration) -> None:
 
 
 def test_candidate_count_is_the_stated_worst_case(cal: Calibration) -> None:
-    inp = make_inputs(cal=cal, t_out=100.0, v_mps=15.0, engine_on=True, eng_rpm=2000.0)
-    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, True)
+    cranking = make_inputs(cal=cal, t_out=100.0, v_mps=15.0, engine_on=True, eng_rpm=400.0)
+    r = ecms_point(cal, battery_state(cal, cranking.soc), cranking, 1, True,
+                   ecms_factors(cal, cranking.soc))
     assert r.n_evaluated == cal.ecms.candidate_count
-    assert cal.ecms.candidate_count == 2 * (21 + 4) * 27
+    assert cal.ecms.candidate_count == (21 + 4) * 27  # one mode: it is chosen first
+    # running at 2000 rpm: only the reachable 1800/2000/2200 grid speeds + the 4 extras
+    inp = dataclasses.replace(cranking, eng_speed_rpm=2000.0)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, True, ecms_factors(cal, inp.soc))
+    assert r.n_evaluated == (3 + 4) * 27
 
 
 def test_cranking_engine_targets_any_speed(cal: Calibration) -> None:
     """Not yet running (measured 300 rpm): any grid speed may be the target."""
     inp = make_inputs(cal=cal, t_out=150.0, v_mps=15.0, engine_on=True, eng_rpm=300.0)
-    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False)
+    r = ecms_point(cal, battery_state(cal, inp.soc), inp, 1, False,
+                   ecms_factors(cal, inp.soc))
     assert not r.fallback and r.engine_speed_rpm >= cal.limits.eng_speed_min_rpm
 
 
 def test_equivalence_factor_feedback(cal: Calibration) -> None:
     e = cal.ecms
+    half = 0.5 * (cal.limits.soc_max - cal.limits.soc_min)
     assert soc_factor(cal, e.soc_ref) == pytest.approx(1.0)
-    assert soc_factor(cal, 0.4) == pytest.approx(1.0 + e.soc_gain)
-    assert soc_factor(cal, 0.6) == pytest.approx(1.0 - e.soc_gain)
+    assert soc_factor(cal, 0.4) == pytest.approx(1.0 + e.soc_gain * (e.soc_ref - 0.4) / half)
+    assert soc_factor(cal, 0.6) == pytest.approx(1.0 - e.soc_gain * (0.6 - e.soc_ref) / half)
     assert soc_factor(cal, -5.0) == e.factor_max and soc_factor(cal, 5.0) == e.factor_min
-    m = equivalent_fuel_gps(cal, np.array([3600.0, -3600.0, 0.0]), e.soc_ref)
+    assert ecms_factors(cal, 0.45) == (soc_factor(cal, 0.45) * e.s_dis,
+                                       soc_factor(cal, 0.45) * e.s_chg)
+    m = equivalent_fuel_gps(cal, np.array([3600.0, -3600.0, 0.0]), 1.3, 0.7)
     # 1 Wh per s at BSFC_ref: s * BSFC_ref / 1000 g/s
-    assert m[0] == pytest.approx(e.s_dis * e.bsfc_ref_g_per_kwh / 1000.0)
-    assert m[1] == pytest.approx(-e.s_chg * e.bsfc_ref_g_per_kwh / 1000.0)
+    assert m[0] == pytest.approx(1.3 * e.bsfc_ref_g_per_kwh / 1000.0)
+    assert m[1] == pytest.approx(-0.7 * e.bsfc_ref_g_per_kwh / 1000.0)
     assert m[2] == 0.0
+
+
+def test_shipped_factors_count_the_path_loss_once(cal: Calibration) -> None:
+    """Voc*I already holds this step's path losses: one factor for both directions."""
+    assert cal.ecms.s_dis == cal.ecms.s_chg
+    assert cal.limits.soc_min < 0.55 <= cal.ecms.soc_ref <= 0.6  # in the engine-off band
+
+
+def test_aecms_pi_on_soc(cal: Calibration) -> None:
+    a, ref, dt = cal.aecms, cal.ecms.soc_ref, cal.control_period_s
+    assert aecms_factor(cal, ref, 0.0) == pytest.approx(a.s0)
+    assert aecms_factor(cal, ref - 0.05, 0.0) == pytest.approx(a.s0 + a.kp * 0.05)
+    assert aecms_factor(cal, ref, 2.0) == pytest.approx(a.s0 + a.ki * 2.0)
+    assert aecms_factor(cal, 0.0, a.integral_max) == a.s_max
+    assert aecms_factor(cal, 1.0, -a.integral_max) == a.s_min
+    assert aecms_integral_next(cal, ref - 0.1, 1.0) == pytest.approx(1.0 + 0.1 * dt)
+    assert aecms_integral_next(cal, 0.0, a.integral_max) == a.integral_max  # anti-windup
+    assert aecms_integral_next(cal, 1.0, -a.integral_max) == -a.integral_max
+
+
+def test_grid_evaluation_equals_pointwise_evaluation(cal: Calibration) -> None:
+    """evaluate_grid (outer-product lookups) gives evaluate's numbers on the flattened pairs."""
+    from controller.powerflow import evaluate_grid
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        mode = int(rng.integers(1, 3))
+        inp = make_inputs(cal=cal, t_out=float(rng.uniform(-50, 450)),
+                          v_mps=float(rng.uniform(0, 33)), soc=float(rng.uniform(0.39, 0.61)))
+        batt = battery_state(cal, inp.soc)
+        speeds = np.sort(rng.uniform(500, 6500, 7))
+        torques = np.sort(rng.uniform(0, 300, 5))
+        e = engine_terms(cal, speeds, torques)
+        g = evaluate_grid(cal, batt, mode, speeds * RADPS_PER_RPM, torques, inp.out_speed_radps,
+                          inp.out_torque_req_nm, e.violation)
+        n, t = (a.ravel() for a in np.meshgrid(speeds, torques, indexing="ij"))
+        pf = evaluate(cal, batt, mode, n * RADPS_PER_RPM, t, inp.out_speed_radps,
+                      inp.out_torque_req_nm, engine_violation=e.violation.ravel())
+        np.testing.assert_array_equal(g.p_batt_w, pf.p_batt_w)
+        np.testing.assert_array_equal(g.violation > 0, pf.violation > 0)
+        np.testing.assert_allclose(g.violation, pf.violation, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(e.fuel_gps.ravel(),
+                                      cal.tables.engine_fuel_rate.lookup_array(n, t))

@@ -62,7 +62,56 @@ def test_both_strategies_share_the_engine_switch(cal: Calibration) -> None:
                      soc_latch=bool(rng.integers(0, 2)))
         a, _ = decide(inp, mem, cal, "rb")
         b, _ = decide(inp, mem, cal, "ecms")
-        assert a.engine_on == b.engine_on
+        c, _ = decide(inp, mem, cal, "aecms")
+        assert a.engine_on == b.engine_on == c.engine_on
+
+
+def test_ecms_takes_its_mode_from_the_rb_rule_first(cal: Calibration) -> None:
+    """Paper 3.4: the mode is determined first, by the rule RB uses; ECMS picks the point."""
+    rng = np.random.default_rng(5)
+    shifts = 0
+    for _ in range(300):
+        v = float(rng.uniform(0, 33))
+        mode = int(rng.integers(1, 3))
+        ratio = float(rng.uniform(0.9, 1.1)) * 1.8 if rng.random() < 0.3 else 0.0
+        rpm = ratio * v * 3.0 / 0.352 * 30 / math.pi if ratio else float(rng.uniform(1000, 4000))
+        inp = make_inputs(cal=cal, t_out=float(rng.uniform(10, 350)), v_mps=v,
+                          soc=float(rng.uniform(0.38, 0.6)), engine_on=True, mode=mode,
+                          eng_rpm=rpm)
+        mem = Memory(engine_on=True, mode=mode, engine_steps=100,
+                     mode_steps=int(rng.integers(1, 40)))
+        a, _ = decide(inp, mem, cal, "rb")
+        for strategy in ("ecms", "aecms"):
+            b, _ = decide(inp, mem, cal, strategy)
+            if a.engine_on and b.engine_on:
+                assert a.mode == b.mode
+                shifts += a.mode != mode
+    assert shifts > 0   # the sample holds synchronous shifts, not only kept modes
+
+
+def test_aecms_integrator_lives_in_memory(cal: Calibration) -> None:
+    ref, dt = cal.ecms.soc_ref, cal.control_period_s
+    inp = make_inputs(cal=cal, t_out=120.0, v_mps=12.0, soc=ref - 0.1)
+    mem = Memory.initial()
+    for k in range(1, 4):
+        _, mem = decide(inp, mem, cal, "aecms")
+        assert mem.soc_error_integral == pytest.approx(0.1 * dt * k)
+    _, rb_mem = decide(inp, mem, cal, "rb")         # the other strategies leave it alone
+    assert rb_mem.soc_error_integral == mem.soc_error_integral
+    _, back = decide(dataclasses.replace(inp, soc=ref + 0.1), mem, cal, "aecms")
+    assert back.soc_error_integral == pytest.approx(0.1 * dt * 2)
+
+
+def test_aecms_charges_more_after_a_long_deficit(cal: Calibration) -> None:
+    """Same step, same SOC: a SOC that has been low for long raises s, so ECMS charges more."""
+    inp = make_inputs(cal=cal, t_out=60.0, v_mps=14.0, soc=cal.ecms.soc_ref - 0.02,
+                      engine_on=True, eng_rpm=1600.0)
+    fresh = Memory(engine_on=True, engine_steps=100)
+    long_low = dataclasses.replace(fresh, soc_error_integral=cal.aecms.integral_max)
+    a, _ = decide(inp, fresh, cal, "aecms")
+    b, _ = decide(inp, long_low, cal, "aecms")
+    assert a.engine_on and b.engine_on
+    assert b.engine_torque_nm * b.engine_speed_rpm > a.engine_torque_nm * a.engine_speed_rpm
 
 
 def test_engine_off_means_zero_setpoints(cal: Calibration) -> None:

@@ -84,6 +84,8 @@ def test_vectorised_1d_equals_scalar_bit_exactly(vals: list[int], shift: int, x0
     edge = [x0 - 1, x0, ax.x_last_raw, ax.x_last_raw + 1, x0 + (1 << shift) // 2]
     xr = np.array(xs + edge, dtype=np.int64)
     assert list(t.lookup_int_array(xr)) == [t.lookup_int(int(x)) for x in xr]
+    xf = np.concatenate([xr.astype(np.float64) * ax.scale, [1e12, -1e12, 0.37, -0.5]])
+    np.testing.assert_array_equal(t.lookup_finite(xf), t.lookup_array(xf))
 
 
 @settings(max_examples=100, deadline=None)
@@ -103,6 +105,12 @@ def test_vectorised_2d_equals_scalar_bit_exactly(nx: int, ny: int, sx: int, sy: 
     ref = [t.lookup_int(int(a), int(b)) for a, b in zip(xr, yr, strict=True)]
     assert list(vec) == ref
     assert all(lo <= v <= hi for v in ref)
+    # the outer-product form (ECMS candidates) is the same lookup on every pair
+    xs = xr[:17].astype(np.float64) * ax.scale
+    ys = yr[:13].astype(np.float64) * ay.scale
+    outer = t.lookup_outer(xs, ys)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    np.testing.assert_array_equal(outer, t.lookup_array(gx, gy))
 
 
 def test_float_wrappers_agree_scalar_and_vector() -> None:
