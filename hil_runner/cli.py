@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
     )
     p.add_argument("--strategy", choices=STRATEGIES, required=True)
     _add_run_options(p)

@@ -4,6 +4,8 @@ Built-ins (package data, see ``plant/data/README.md``):
 
 - ``udds``: EPA Urban Dynamometer Driving Schedule, 1369 s, 11.99 km.
 - ``hwfet``: EPA Highway Fuel Economy Test, 765 s, 16.51 km.
+- ``us06``: EPA US06 Supplemental FTP (aggressive driving), 600 s, 12.89 km; a check
+  on data the ECMS was not tuned on.
 - ``ftp75``: the FTP-75 city test, 1874 s, 17.77 km, built from the UDDS file: UDDS
   0..1369 s (bags 1 and 2) followed by UDDS 1..505 s again at 1370..1874 s (bag 3, the
   hot-start repeat of the 505 s cold-transient phase). The UDDS ends and starts at
@@ -42,7 +44,7 @@ from .csvio import (
 from .errors import ConfigError, CycleFileError
 from .lookup import FloatArray
 
-BUILTIN_CYCLES = ("ftp75", "udds", "hwfet")
+BUILTIN_CYCLES = ("ftp75", "udds", "hwfet", "us06")
 _ALIASES = {
     "ftp75": "ftp75",
     "ftp-75": "ftp75",
@@ -52,6 +54,7 @@ _ALIASES = {
     "la-4": "udds",
     "hwfet": "hwfet",
     "hfet": "hwfet",
+    "us06": "us06",
 }
 FTP75_UDDS_END_S = 1369
 FTP75_BAG1_END_S = 505
@@ -176,7 +179,7 @@ def builtin_cycle_1hz(name: str) -> tuple[str, np.ndarray, np.ndarray, np.ndarra
     key = _ALIASES.get(name.lower())
     if key is None:
         raise CycleFileError(f"{name}: not a built-in cycle ({', '.join(BUILTIN_CYCLES)})")
-    if key in ("udds", "hwfet"):
+    if key in ("udds", "hwfet", "us06"):
         table = _table(None, f"cycles/{key}.csv")
         t, v, g = _columns(table)
         return table.source, t, v, g
@@ -195,7 +198,7 @@ def builtin_cycle_1hz(name: str) -> tuple[str, np.ndarray, np.ndarray, np.ndarra
 
 
 def load_cycle(name_or_path: str | Path, dt_s: float = 0.1) -> Cycle:
-    """Load a built-in cycle by name (``ftp75``, ``udds``, ``hwfet``) or a user CSV by path.
+    """Load a built-in cycle by name (``ftp75``, ``udds``, ``hwfet``, ``us06``) or a CSV by path.
 
     Raises :class:`~plant.errors.CycleFileError` (a ``ValueError``) for a missing,
     unreadable or malformed file, naming file, line and problem, and

@@ -26,6 +26,7 @@ def test_ftp75_is_udds_plus_first_505_s() -> None:
         ("ftp75", 1874.0, 17.77),
         ("hwfet", 765.0, 16.51),
         ("udds", 1369.0, 11.99),
+        ("us06", 600.0, 12.89),
     ],
 )
 def test_builtin_duration_and_distance(name: str, duration_s: float, km: float) -> None:
@@ -36,7 +37,7 @@ def test_builtin_duration_and_distance(name: str, duration_s: float, km: float) 
     assert c.grade.shape == c.speed_mps.shape and not c.grade.any()
 
 
-@pytest.mark.parametrize("name", ["ftp75", "hwfet", "udds"])
+@pytest.mark.parametrize("name", ["ftp75", "hwfet", "udds", "us06"])
 @pytest.mark.parametrize("dt_s", [0.1, 0.05, 0.3, 1.0])
 def test_resampled_distance_within_0p1_percent_of_1hz(name: str, dt_s: float) -> None:
     _, t, v, _ = builtin_cycle_1hz(name)
