@@ -215,8 +215,10 @@ class EcmsCal:
     found by ``hil-run tune`` (provenance in the calibration file's ``metadata.tuning``).
     """
 
-    s_dis: float = 1.0                 # equivalence factor, discharging (gamma = 1)
-    s_chg: float = 1.0                 # equivalence factor, charging (gamma = 0)
+    # charge-sustaining value from `hil-run tune` (FTP-75 0.935, HWFET 0.869 from SOC 0.575),
+    # weighted 0.55 / 0.45 like the composite: 0.905 (metadata.tuning in the shipped file)
+    s_dis: float = 0.905               # equivalence factor, discharging (gamma = 1)
+    s_chg: float = 0.905               # equivalence factor, charging (gamma = 0): = s_dis
     bsfc_ref_g_per_kwh: float = 250.0  # BSFC in eq (32): fuel value of one kWh of battery energy
     soc_ref: float = 0.575             # SOC target: centre of the switch rules' 0.55-0.6 band
     soc_gain: float = 0.5              # p = 1 + gain * (soc_ref - soc) / ((soc_max - soc_min) / 2)
@@ -261,7 +263,7 @@ class AecmsCal:
     :mod:`controller.ecms` with the same tables, candidates and ``bsfc_ref_g_per_kwh``.
     """
 
-    s0: float = 1.0                    # feed-forward factor: the tuned ECMS value
+    s0: float = 0.905                  # feed-forward factor: the tuned ECMS value
     kp: float = 4.0                    # per unit SOC error: 0.05 below soc_ref -> s + 0.2
     ki: float = 0.02                   # per SOC s: kp / ki = 200 s, slower than a city trip
     integral_max: float = 15.0         # SOC s: ki * I within +-0.3 (anti-windup)

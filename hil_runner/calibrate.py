@@ -307,12 +307,25 @@ def mode_from_plant(plant_config: PlantConfig) -> ModeCal:
     return ModeCal(sync_tolerance_rpm=0.8 * plant_config.transmission.sync_tolerance_rpm)
 
 
+#: where the shipped ECMS equivalence factor comes from (controller.calibration.EcmsCal)
+ECMS_TUNING = {
+    "s_dis": "= s_chg: applied to Voc*I, which already holds the path losses (docs/controller.md)",
+    "s_chg": "0.905 = 0.55 x 0.935 (FTP-75) + 0.45 x 0.869 (HWFET), composite weights",
+    "source": "hil-run tune ftp75|hwfet --soc-init 0.575 (default plant, eq 18), NEC -> 0 "
+              "by brentq, 2026-12-15; curves in docs/results.md",
+    "soc_ref": "0.575: centre of the switch rules' 0.55-0.6 engine-off band",
+    "aecms": "s0 = the tuned ECMS factor; kp, ki, integral_max, s_min, s_max: defaults "
+             "chosen, not tuned (docs/controller.md)",
+}
+
+
 def build_calibration(plant_config: PlantConfig) -> Calibration:
     """The controller calibration for this plant configuration (tables + constants)."""
     m = models_from_plant(plant_config)
     pt, lim = constants_from_plant(plant_config)
-    return build_from_models(m, powertrain=pt, limits=lim, mode=mode_from_plant(plant_config),
-                             control_period_s=plant_config.control_period_s)
+    cal = build_from_models(m, powertrain=pt, limits=lim, mode=mode_from_plant(plant_config),
+                            control_period_s=plant_config.control_period_s)
+    return cal.with_metadata(tuning=dict(ECMS_TUNING))
 
 
 def quantization_report(cal: Calibration, plant_config: PlantConfig) -> dict[str, dict[str, Any]]:
