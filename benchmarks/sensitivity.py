@@ -40,8 +40,12 @@ VARIANTS: list[tuple[str, Mods, Mods]] = [
     ("wheel inertia 0", {"vehicle": {"wheel_inertia_kgm2": 0.0}}, {}),
     ("mass 1700 kg", {"vehicle": {"mass_kg": 1700.0}}, {}),
     ("engine switch v_low 15 km/h", {}, {"switch": {"v_low_kph": 15.0}}),
-    ("ECMS s 1.0 / 1.0", {}, {"ecms": {"s_dis": 1.0, "s_chg": 1.0}}),
-    ("ECMS s 1.5 / 0.6", {}, {"ecms": {"s_dis": 1.5, "s_chg": 0.6}}),
+    ("motor ADVISOR loss grid (pre-issue-15 plant)",
+     {"motor": {"power_model": "advisor_loss_grid"}}, {}),
+    ("ECMS s 0.815 (x0.9)", {}, {"ecms": {"s_dis": 0.815, "s_chg": 0.815}}),
+    ("ECMS s 0.996 (x1.1)", {}, {"ecms": {"s_dis": 0.996, "s_chg": 0.996}}),
+    ("ECMS s 1.2 / 0.8, soc_ref 0.50 (pre-issue-15)", {},
+     {"ecms": {"s_dis": 1.2, "s_chg": 0.8, "soc_ref": 0.50}}),
 ]
 RUNS = (("ftp75", "rb"), ("hwfet", "rb"), ("ftp75", "ecms"), ("hwfet", "ecms"))
 
