@@ -5,7 +5,7 @@ error naming the key and the file)::
 
     [sweep]
     cycles = ["ftp75", "hwfet"]
-    strategies = ["rb", "ecms"]        # rb | ecms | dp
+    strategies = ["rb", "ecms"]        # rb | ecms | aecms | dp
     duration_s = 300                   # only the first N seconds of each cycle
     soc_init = 0.5
 
@@ -35,7 +35,7 @@ from typing import Any
 
 SWEEP_KEYS = {"cycles", "strategies", "duration_s", "soc_init"}
 PARAM_KEYS = {"s_factor", "mass_kg", "battery_strings"}
-STRATEGIES = ("rb", "ecms", "dp")
+STRATEGIES = ("rb", "ecms", "aecms", "dp")
 RESULT_COLUMNS = ("cycle", "strategy", "s_factor", "mass_kg", "battery_strings", "mpg",
                   "mpg_balanced", "fuel_kg", "soc_start", "soc_end", "nec_share",
                   "trace_misses", "wall_s", "error")  # fmt: skip

@@ -28,7 +28,7 @@ def _run(
         )
 
 
-@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms"])
 def test_loopback_and_offline_give_identical_runs(
     strategy: str, tmp_path: Path, plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
 ) -> None:
@@ -40,6 +40,13 @@ def test_loopback_and_offline_give_identical_runs(
     assert off.timeseries[COMMAND_COLS].equals(bus.timeseries[COMMAND_COLS])
     assert off.timeseries[RESULT_COLS].equals(bus.timeseries[RESULT_COLS])
     assert off.summary["fuel_kg"] == bus.summary["fuel_kg"]
+    # CTRL_DIAG names the strategy (DBC StrategyId); A-ECMS's integrator lives in the
+    # controller process's memory and still gives the offline run bit for bit
+    sid = {"rb": 1, "ecms": 2, "aecms": 4}[strategy]
+    assert (off.timeseries["strategy_id"] == sid).all()
+    # on the bus a step decided on late plant data reports the safe strategy (3) instead,
+    # which a loaded machine produces now and then: the strategy's own id must dominate
+    assert int(bus.timeseries["strategy_id"].mode()[0]) == sid
     assert bus.summary["bus"].startswith("loopback")
     assert bus.summary["timing"]["rtt_p50_ms"] is not None
     assert off.summary["timing"]["rtt_p50_ms"] is None
