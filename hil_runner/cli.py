@@ -21,6 +21,7 @@ from pathlib import Path
 from types import FrameType
 
 from controller.calibration import CalibrationError
+from controller.interface import STRATEGIES
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
@@ -132,16 +133,16 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
     )
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument("--strategy", choices=STRATEGIES, required=True)
     _add_run_options(p)
 
     p = sub.add_parser(
         "replay", help="re-feed a log's plant frames to a controller and check its answers"
     )
     p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument("--strategy", choices=STRATEGIES, required=True)
     p.add_argument(
         "--calibration",
         type=Path,
