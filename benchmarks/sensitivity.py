@@ -2,7 +2,7 @@
 
 For each variant (one parameter moved over its plausible range, everything else at the
 shipped defaults) the four runs RB/ECMS x FTP-75/HWFET are charge-balanced by SOC
-iteration (hil_runner.balance, offline) and the MPG at NEC = 0 is tabulated. RB and ECMS
+iteration (hil_runner.optimum.balance, offline) and the MPG at NEC = 0 is tabulated. RB and ECMS
 always share the variant's plant; the calibration is rebuilt from it. Usage::
 
     python benchmarks/sensitivity.py [--only NAME ...] > sensitivity.md
@@ -19,10 +19,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from hil_runner.balance import find_balance
 from hil_runner.calibrate import build_calibration
-from hil_runner.metrics import composite_mpg
-from hil_runner.session import RunSpec
+from hil_runner.loop.session import RunSpec
+from hil_runner.optimum.balance import find_balance
+from hil_runner.results.metrics import composite_mpg
 from plant.config import PlantConfig
 
 Mods = dict[str, dict[str, Any]]
@@ -40,8 +40,12 @@ VARIANTS: list[tuple[str, Mods, Mods]] = [
     ("wheel inertia 0", {"vehicle": {"wheel_inertia_kgm2": 0.0}}, {}),
     ("mass 1700 kg", {"vehicle": {"mass_kg": 1700.0}}, {}),
     ("engine switch v_low 15 km/h", {}, {"switch": {"v_low_kph": 15.0}}),
-    ("ECMS s 1.0 / 1.0", {}, {"ecms": {"s_dis": 1.0, "s_chg": 1.0}}),
-    ("ECMS s 1.5 / 0.6", {}, {"ecms": {"s_dis": 1.5, "s_chg": 0.6}}),
+    ("motor ADVISOR loss grid (pre-issue-15 plant)",
+     {"motor": {"power_model": "advisor_loss_grid"}}, {}),
+    ("ECMS s 0.815 (x0.9)", {}, {"ecms": {"s_dis": 0.815, "s_chg": 0.815}}),
+    ("ECMS s 0.996 (x1.1)", {}, {"ecms": {"s_dis": 0.996, "s_chg": 0.996}}),
+    ("ECMS s 1.2 / 0.8, soc_ref 0.50 (pre-issue-15)", {},
+     {"ecms": {"s_dis": 1.2, "s_chg": 0.8, "soc_ref": 0.50}}),
 ]
 RUNS = (("ftp75", "rb"), ("hwfet", "rb"), ("ftp75", "ecms"), ("hwfet", "ecms"))
 

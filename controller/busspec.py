@@ -1,7 +1,7 @@
 """Parse ``--bus`` specifications into python-can ``Bus`` keyword arguments.
 
 The controller process only *connects* to a bus; starting the loopback hub is the
-runner's job (``hil_runner.buses``). Both sides share this parser so a spec means
+runner's job (``hil_runner.loop.buses``). Both sides share this parser so a spec means
 the same thing everywhere.
 
 Accepted forms::

@@ -6,7 +6,7 @@ injection); the node's ``decide_fn`` drives the plant. With ``shadow`` the other
 on the very same inputs and memory at every step and every difference is listed, so the
 comparison is per step and not blurred by diverging trajectories.
 
-hil_runner is used for one thing only, the run's figures: ``hil_runner.metrics.run_figures``
+hil_runner is used for one thing only, the run's figures: ``hil_runner.results.metrics.run_figures``
 (MPG, SOC, NEC as every run reports them).
 """
 
@@ -21,7 +21,7 @@ from controller.node import ControllerNode, DecideFn
 from controller.strategy import Decision, Inputs, Memory
 from dbc import dbc_hash
 from dbc.codec import Codec
-from hil_runner.metrics import run_figures
+from hil_runner.results.metrics import run_figures
 from plant.config import PlantConfig
 from plant.cycles import load_cycle
 from plant.model import Plant
