@@ -5,7 +5,7 @@
 1. Builds the core (``make -C controller/firmware lib bench``).
 2. Runs the offline plant loop (plant + ControllerNode through the DBC codec, as ``hil-run
    run --bus offline`` without faults) on the cycle with the Python core and with the C core,
-   RB and ECMS, alternating, and records every step's decoded inputs and memory. Wall time
+   RB, ECMS and A-ECMS, alternating, and records every step's decoded inputs and memory. Wall time
    per run -> speed-up (best of ``--repeats`` each).
 3. Times ``ahs2_decide()`` in C on those recorded steps (``build/bench_decide``,
    CLOCK_MONOTONIC around the call only), all steps and engine-on steps (where the ECMS
@@ -145,7 +145,7 @@ def main() -> None:
     print(f"date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; command: "
           f"python benchmarks/bench_firmware.py --cycle {a.cycle} --repeats {a.repeats}")
     print(f"calibration {cal.hash:08x}; ECMS candidates per step {cal.ecms.candidate_count}")
-    for strategy in ("rb", "ecms"):
+    for strategy in ("rb", "ecms", "aecms"):
         py_runs, c_runs = [], []
         for i in range(a.repeats):  # alternate, so that both cores see the same machine load
             py_runs.append(run_loop(cal, strategy, a.cycle, decide, record_inputs=(i == 0)))

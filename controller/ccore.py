@@ -22,7 +22,7 @@ __all__ = ["CCore", "CCoreError", "decide", "library_path", "load"]
 
 LIB_ENV = "AHS2_CCORE_LIB"
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
-STRATEGY_IDS = {"rb": 1, "ecms": 2}
+STRATEGY_IDS = {"rb": 1, "ecms": 2, "aecms": 4}  # = carcontroller.STRATEGY_IDS
 C_STEPS_SATURATED = 1_000_000
 REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode1_high_speed",
            "zero_demand", "ev_infeasible", "bad_inputs")
@@ -43,6 +43,7 @@ class CInputs(ctypes.Structure):
 
 class CMemory(ctypes.Structure):
     _fields_ = [("engine_speed_rpm", ctypes.c_double), ("engine_torque_nm", ctypes.c_double),
+                ("soc_error_integral", ctypes.c_double),
                 ("mode", ctypes.c_int32), ("engine_steps", ctypes.c_int32),
                 ("mode_steps", ctypes.c_int32), ("engine_on", ctypes.c_uint8),
                 ("soc_latch", ctypes.c_uint8), ("pad_", ctypes.c_uint8 * 2)]
@@ -78,14 +79,16 @@ def reason_text(code: int, flags: int) -> str:
 def to_c_memory(m: Memory) -> CMemory:
     return CMemory(engine_speed_rpm=m.engine_speed_rpm, engine_torque_nm=m.engine_torque_nm,
                    mode=m.mode, engine_steps=m.engine_steps, mode_steps=m.mode_steps,
-                   engine_on=int(m.engine_on), soc_latch=int(m.soc_latch))
+                   engine_on=int(m.engine_on), soc_latch=int(m.soc_latch),
+                   soc_error_integral=m.soc_error_integral)
 
 
 def from_c_memory(c: CMemory) -> Memory:
     return Memory(engine_on=bool(c.engine_on), mode=int(c.mode),
                   engine_speed_rpm=float(c.engine_speed_rpm),
                   engine_torque_nm=float(c.engine_torque_nm), engine_steps=int(c.engine_steps),
-                  mode_steps=int(c.mode_steps), soc_latch=bool(c.soc_latch))
+                  mode_steps=int(c.mode_steps), soc_latch=bool(c.soc_latch),
+                  soc_error_integral=float(c.soc_error_integral))
 
 
 class CCore:

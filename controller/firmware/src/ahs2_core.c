@@ -24,7 +24,7 @@ static const double RADPS_PER_RPM = PI / 30.0;
 #define N_SPEEDS (AHS2_ECMS_SPEED_COUNT + N_EXTRA_SPEEDS)
 #define N_TORQUES (AHS2_ECMS_TORQUE_COUNT)
 #define N_PER_MODE (N_SPEEDS * N_TORQUES)
-#if 2 * N_PER_MODE != AHS2_ECMS_CANDIDATE_COUNT
+#if N_PER_MODE != AHS2_ECMS_CANDIDATE_COUNT
 #error "candidate set of ahs2_core.c differs from the calibration's candidate_count"
 #endif
 
@@ -393,32 +393,6 @@ static void rb_setpoint(double out_torque_nm, double soc, double *n_out, double 
     *t_out = dmax(0.0, dmin(dmin(t, t_max), t_pow));
 }
 
-/* strategy._rb_decision */
-static void rb_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, bool may_shift,
-                        ahs2_decision_t *d)
-{
-    double n, t;
-    int32_t mode = mem->mode;
-    int32_t want;
-    rb_setpoint(in->out_torque_req_nm, in->soc, &n, &t);
-    want = natural_mode(n, in->out_speed_radps, mode);
-    if (want != mode && may_shift) {
-        if (is_synchronous(in, mode)) {
-            mode = want;
-        } else {
-            double n_sync = sync_speed_next_rpm(in);
-            if (AHS2_LIMITS_ENG_SPEED_MIN_RPM <= n_sync && n_sync <= AHS2_LIMITS_ENG_SPEED_MAX_RPM) {
-                n = n_sync;
-                d->reason_flags |= AHS2_REASON_FLAG_STEER;
-            }
-        }
-    }
-    d->engine_on = 1u;
-    d->mode = mode;
-    d->engine_speed_rpm = n;
-    d->engine_torque_nm = t;
-}
-
 /* ------------------------------------------------------------------ ecms.py */
 
 /* Candidate generation: the speeds of one step (grid, then measured -/0/+ rate step and
@@ -463,11 +437,46 @@ static double soc_factor(double soc)
     return dmin(dmax(p, AHS2_ECMS_FACTOR_MIN), AHS2_ECMS_FACTOR_MAX);
 }
 
-/* Cost evaluation, eqs (31)-(33): J = m_fc + m_eqv for one candidate. */
-static double ecms_cost(double fuel, double p_chem_w, double factor)
+/* Equivalence factors of this step, (S_dis, S_chg) of eq (32). */
+typedef struct {
+    double s_dis, s_chg;
+} factors_t;
+
+/* ecms.ecms_factors: the calibrated factors times the SOC feedback. */
+static factors_t ecms_factors(double soc)
 {
-    double s = (p_chem_w > 0.0) ? AHS2_ECMS_S_DIS : AHS2_ECMS_S_CHG;
-    return fuel + factor * s * AHS2_ECMS_BSFC_REF_G_PER_KWH * p_chem_w / 3.6e6;
+    const double p = soc_factor(soc);
+    factors_t f;
+    f.s_dis = p * AHS2_ECMS_S_DIS;
+    f.s_chg = p * AHS2_ECMS_S_CHG;
+    return f;
+}
+
+/* ecms.aecms_integral_next: I + (soc_ref - SOC) dt, clamped (anti-windup). */
+static double aecms_integral_next(double soc, double integral)
+{
+    double i = integral + (AHS2_ECMS_SOC_REF - soc) * AHS2_CONTROL_PERIOD_S;
+    return dmin(dmax(i, -AHS2_AECMS_INTEGRAL_MAX), AHS2_AECMS_INTEGRAL_MAX);
+}
+
+/* ecms.aecms_factor: one PI factor for both directions. */
+static factors_t aecms_factors(double soc, double integral)
+{
+    double s = AHS2_AECMS_S0 + AHS2_AECMS_KP * (AHS2_ECMS_SOC_REF - soc)
+               + AHS2_AECMS_KI * integral;
+    factors_t f;
+    s = dmin(dmax(s, AHS2_AECMS_S_MIN), AHS2_AECMS_S_MAX);
+    f.s_dis = s;
+    f.s_chg = s;
+    return f;
+}
+
+/* ecms.equivalent_fuel_gps, eqs (31)-(33): J = m_fc + (S k) P_chem, k = BSFC_ref / 3.6e6. */
+static double ecms_cost(double fuel, double p_chem_w, const factors_t *f)
+{
+    const double k = AHS2_ECMS_BSFC_REF_G_PER_KWH / 3.6e6;
+    double s = (p_chem_w > 0.0) ? f->s_dis : f->s_chg;
+    return fuel + s * k * p_chem_w;
 }
 
 /* Running argmin with numpy's tie rule (first index). */
@@ -496,6 +505,12 @@ typedef struct {
     pick_t pick;
 } least_t;
 
+static void least_init(least_t *l)
+{
+    l->viol = 0.0;
+    pick_init(&l->pick);
+}
+
 static void least_offer(least_t *l, double viol, double cost, int32_t idx)
 {
     if (l->pick.idx < 0 || viol < l->viol) {
@@ -507,51 +522,52 @@ static void least_offer(least_t *l, double viol, double cost, int32_t idx)
     }
 }
 
-/* Mode selection and choice over the evaluated set (ecms.ecms_point after the costs). */
+/* Could a point with this violation still be read by a fallback pool? */
+static bool least_may_take(const least_t *l, double viol)
+{
+    return l->pick.idx < 0 || viol <= l->viol;
+}
+
+/* The choice over the evaluated set (ecms.ecms_point after the costs), one mode. */
 typedef struct {
     pick_t best;                /* commandable & feasible */
-    pick_t cur, oth;            /* feasible, engaged / other mode, any speed */
-    pick_t steer[N_SPEEDS];     /* commandable & feasible & engaged mode, per speed */
-    least_t pool_cmd, pool_cur; /* fallback pools: commandable & engaged, engaged */
+    pick_t steer[N_SPEEDS];     /* commandable & feasible, per speed */
+    least_t pool_cmd, pool_all; /* fallback pools: commandable, every evaluated point */
 } choice_t;
 
 static void choice_init(choice_t *c)
 {
     pick_init(&c->best);
-    pick_init(&c->cur);
-    pick_init(&c->oth);
     for (int32_t s = 0; s < N_SPEEDS; s++) {
         pick_init(&c->steer[s]);
     }
-    pick_init(&c->pool_cmd.pick);
-    pick_init(&c->pool_cur.pick);
-    c->pool_cmd.viol = 0.0;
-    c->pool_cur.viol = 0.0;
+    least_init(&c->pool_cmd);
+    least_init(&c->pool_all);
 }
 
-static void choice_offer(choice_t *c, int32_t idx, int32_t s, bool is_cur, bool commandable,
-                         double cost, double viol)
+/* Does a point's cost matter? When it is feasible, or could be the least-violating point
+ * of a fallback pool; otherwise no choice reads it (and its sqrt is spared). */
+static bool cost_needed(const choice_t *c, bool commandable, double viol)
 {
-    bool feasible = viol <= 0.0;
-    if (commandable && feasible) {
-        pick_offer(&c->best, cost, idx);
-    }
-    if (feasible) {
-        pick_offer(is_cur ? &c->cur : &c->oth, cost, idx);
-    }
-    if (is_cur) {
-        if (commandable && feasible) {
-            pick_offer(&c->steer[s], cost, idx);
-        }
-        if (commandable) {
-            least_offer(&c->pool_cmd, viol, cost, idx);
-        }
-        least_offer(&c->pool_cur, viol, cost, idx);
-    }
+    return viol <= 0.0 || least_may_take(&c->pool_all, viol)
+           || (commandable && least_may_take(&c->pool_cmd, viol));
 }
 
-/* Steering target: among the engaged mode's commandable feasible speeds, those nearest the
- * next synchronous speed (within 1e-6 rpm), the cheapest point there. */
+static void choice_offer(choice_t *c, int32_t idx, int32_t s, bool commandable, double cost,
+                         double viol)
+{
+    if (commandable && viol <= 0.0) {
+        pick_offer(&c->best, cost, idx);
+        pick_offer(&c->steer[s], cost, idx);
+    }
+    if (commandable) {
+        least_offer(&c->pool_cmd, viol, cost, idx);
+    }
+    least_offer(&c->pool_all, viol, cost, idx);
+}
+
+/* Steering target: among the commandable feasible speeds, those nearest the next
+ * synchronous speed (within 1e-6 rpm), the cheapest point there. */
 static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], double n_sync)
 {
     double dist_min = 0.0;
@@ -575,99 +591,74 @@ static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], doub
     return near.idx;
 }
 
-/* Does a point's cost matter? Only when it is feasible or could be the least-violating
- * point of a fallback pool; otherwise every choice ignores it. */
-static bool cost_needed(const choice_t *c, bool is_cur, bool commandable, double viol)
-{
-    if (viol <= 0.0) {
-        return true;
-    }
-    if (!is_cur) {
-        return false;
-    }
-    if (c->pool_cur.pick.idx < 0 || viol <= c->pool_cur.viol) {
-        return true;
-    }
-    return commandable && (c->pool_cmd.pick.idx < 0 || viol <= c->pool_cmd.viol);
-}
-
-static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t current_mode,
-                          bool may_shift, ahs2_decision_t *d)
+/* ecms.ecms_point: the cheapest feasible commandable (speed, torque) in the given mode.
+ * With the engine running only the grid speeds it reaches this step are evaluated (plus
+ * the four step-dependent ones); while it cranks, every grid speed. */
+static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, bool steer,
+                          const factors_t *factors, ahs2_decision_t *d)
 {
     const double n0 = in->eng_speed_rpm;
     const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
     const double n_sync = sync_speed_next_rpm(in);
-    const double factor = soc_factor(b->soc);
     const double inv_t_ref = 1.0 / mg_torque_ref();
-    const int32_t modes[2] = {current_mode, 3 - current_mode};
     const bool running = in->engine_on != 0u && n0 >= AHS2_LIMITS_ENG_SPEED_MIN_RPM;
-    const bool shift_now = may_shift && is_synchronous(in, current_mode);
     double speeds[N_SPEEDS];
-    mg_torque_t tq[2][2][N_TORQUES]; /* [mode block][machine][torque] */
-    mg_t mg2_mode1[N_TORQUES];
-    int32_t t_raw[N_TORQUES]; /* candidate torques in fuel-table counts */
+    mg_torque_t tq[2][N_TORQUES]; /* [machine][torque] */
+    mg_t mg2_mode1[N_TORQUES];    /* mode 1: MG2 runs at (1+i2)/i2 w_out whatever n_e */
+    int32_t t_raw[N_TORQUES];     /* candidate torques in fuel-table counts */
     choice_t c;
-    int32_t best, rem, s_best;
+    int32_t best;
     bool steering = false;
 
     ecms_speeds(in, step, n_sync, speeds);
     for (int32_t j = 0; j < N_TORQUES; j++) {
+        double t1, t2;
         t_raw[j] = to_raw(ecms_torque(j), AHS2_ENGINE_FUEL_RATE_Y_SCALE);
-        for (int32_t blk = 0; blk < 2; blk++) {
-            double t1, t2;
-            mg_torques(modes[blk], ecms_torque(j), in->out_torque_req_nm, &t1, &t2);
-            tq[blk][0][j] = mg_torque_terms(t1);
-            tq[blk][1][j] = mg_torque_terms(t2);
+        mg_torques(mode, ecms_torque(j), in->out_torque_req_nm, &t1, &t2);
+        tq[0][j] = mg_torque_terms(t1);
+        tq[1][j] = mg_torque_terms(t2);
+    }
+    if (mode == 1) {
+        double w1, w2;
+        mg_speed_t sp2;
+        mg_speeds(1, 0.0, in->out_speed_radps, &w1, &w2);
+        sp2 = mg_speed_terms(w2);
+        for (int32_t j = 0; j < N_TORQUES; j++) {
+            mg2_mode1[j] = mg_point(&sp2, &tq[1][j], inv_t_ref);
         }
     }
     choice_init(&c);
     for (int32_t s = 0; s < N_SPEEDS; s++) {
         const double n = speeds[s];
-        const double w_e = n * RADPS_PER_RPM;
         const bool reach = !running || fabs(n - n0) <= step + 1e-6;
-        const double eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
-        const int32_t n_raw = to_raw(n, AHS2_ENGINE_FUEL_RATE_X_SCALE);
-        mg_speed_t sp[2][2];
-        for (int32_t blk = 0; blk < 2; blk++) {
-            double w1, w2;
-            mg_speeds(modes[blk], w_e, in->out_speed_radps, &w1, &w2);
-            sp[blk][0] = mg_speed_terms(w1);
-            sp[blk][1] = mg_speed_terms(w2);
+        double w1, w2, eng_t_max;
+        int32_t n_raw;
+        mg_speed_t sp1, sp2;
+        if (!reach && s < AHS2_ECMS_SPEED_COUNT) {
+            continue; /* a grid speed the running engine cannot reach: not a candidate */
         }
+        eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
+        n_raw = to_raw(n, AHS2_ENGINE_FUEL_RATE_X_SCALE);
+        mg_speeds(mode, n * RADPS_PER_RPM, in->out_speed_radps, &w1, &w2);
+        sp1 = mg_speed_terms(w1);
+        sp2 = mg_speed_terms(w2);
         for (int32_t j = 0; j < N_TORQUES; j++) {
-            double fuel, eviol;
+            double fuel, eviol, cost;
+            mg_t m1 = mg_point(&sp1, &tq[0][j], inv_t_ref);
+            mg_t m2 = (mode == 1) ? mg2_mode1[j] : mg_point(&sp2, &tq[1][j], inv_t_ref);
+            flow_t f;
             engine_terms(n, ecms_torque(j), eng_t_max, n_raw, t_raw[j], &fuel, &eviol);
-            for (int32_t blk = 0; blk < 2; blk++) {
-                const bool is_cur = blk == 0;
-                mg_t m1 = mg_point(&sp[blk][0], &tq[blk][0][j], inv_t_ref);
-                mg_t m2;
-                flow_t f;
-                double cost;
-                bool commandable;
-                if (modes[blk] == 1) {
-                    /* mode 1: MG2 runs at (1+i2)/i2 w_out whatever n_e: one lookup per torque */
-                    if (s == 0) {
-                        mg2_mode1[j] = mg_point(&sp[blk][1], &tq[blk][1][j], inv_t_ref);
-                    }
-                    m2 = mg2_mode1[j];
-                } else {
-                    m2 = mg_point(&sp[blk][1], &tq[blk][1][j], inv_t_ref);
-                }
-                f = battery_side(b, m1, m2, eviol);
-                commandable = reach && (is_cur || shift_now);
-                /* 0.0 stands in for a cost no choice reads (see cost_needed) */
-                cost = cost_needed(&c, is_cur, commandable, f.violation)
-                           ? ecms_cost(fuel, chemical_power(b, f.p_batt_w), factor)
-                           : 0.0;
-                choice_offer(&c, blk * N_PER_MODE + s * N_TORQUES + j, s, is_cur, commandable,
-                             cost, f.violation);
-            }
+            f = battery_side(b, m1, m2, eviol);
+            /* 0.0 stands in for a cost no choice reads (see cost_needed) */
+            cost = cost_needed(&c, reach, f.violation)
+                       ? ecms_cost(fuel, chemical_power(b, f.p_batt_w), factors)
+                       : 0.0;
+            choice_offer(&c, s * N_TORQUES + j, s, reach, cost, f.violation);
         }
     }
 
     best = c.best.idx;
-    if (best >= 0 && running && may_shift && !shift_now && c.oth.idx >= 0
-        && (c.cur.idx < 0 || c.oth.cost < c.cur.cost - AHS2_MODE_SHIFT_MARGIN_GPS)) {
+    if (best >= 0 && running && steer) {
         int32_t pick = steer_pick(&c, speeds, n_sync);
         if (pick >= 0) {
             best = pick;
@@ -677,14 +668,12 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t c
     d->fallback = 0u;
     if (best < 0) {
         d->fallback = 1u;
-        best = (c.pool_cmd.pick.idx >= 0) ? c.pool_cmd.pick.idx : c.pool_cur.pick.idx;
+        best = (c.pool_cmd.pick.idx >= 0) ? c.pool_cmd.pick.idx : c.pool_all.pick.idx;
     }
-    rem = best % N_PER_MODE;
-    s_best = rem / N_TORQUES;
     d->engine_on = 1u;
-    d->mode = modes[best / N_PER_MODE];
-    d->engine_speed_rpm = speeds[s_best];
-    d->engine_torque_nm = ecms_torque(rem % N_TORQUES);
+    d->mode = mode;
+    d->engine_speed_rpm = speeds[best / N_TORQUES];
+    d->engine_torque_nm = ecms_torque(best % N_TORQUES);
     if (steering) {
         d->reason_flags |= AHS2_REASON_FLAG_STEER;
     }
@@ -692,13 +681,65 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t c
 
 /* ------------------------------------------------------------------ strategy.py */
 
+/* strategy.mode_plan: the mode of this step by the RB rule on Table 2's engine speed
+ * (every strategy); *steer: a shift is wanted but the state is not synchronous yet. */
+static int32_t mode_plan(const ahs2_inputs_t *in, const ahs2_memory_t *mem, bool may_shift,
+                         double rule_speed_rpm, bool *steer)
+{
+    int32_t mode = mem->mode;
+    int32_t want = natural_mode(rule_speed_rpm, in->out_speed_radps, mode);
+    *steer = false;
+    if (want == mode || !may_shift) {
+        return mode;
+    }
+    if (is_synchronous(in, mode)) {
+        return want;
+    }
+    *steer = true;
+    return mode;
+}
+
+/* strategy._rb_decision */
+static void rb_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, bool may_shift,
+                        ahs2_decision_t *d)
+{
+    double n, t;
+    bool steer;
+    int32_t mode;
+    rb_setpoint(in->out_torque_req_nm, in->soc, &n, &t);
+    mode = mode_plan(in, mem, may_shift, n, &steer);
+    if (steer) {
+        double n_sync = sync_speed_next_rpm(in);
+        if (AHS2_LIMITS_ENG_SPEED_MIN_RPM <= n_sync && n_sync <= AHS2_LIMITS_ENG_SPEED_MAX_RPM) {
+            n = n_sync;
+            d->reason_flags |= AHS2_REASON_FLAG_STEER;
+        }
+    }
+    d->engine_on = 1u;
+    d->mode = mode;
+    d->engine_speed_rpm = n;
+    d->engine_torque_nm = t;
+}
+
+/* The ECMS / A-ECMS branch of strategy.decide: mode first, then the engine point. */
+static void ecms_branch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const battery_t *b,
+                        bool may_shift, const factors_t *factors, ahs2_decision_t *d)
+{
+    double n_rule, t_rule;
+    bool steer;
+    int32_t mode;
+    rb_setpoint(in->out_torque_req_nm, in->soc, &n_rule, &t_rule);
+    mode = mode_plan(in, mem, may_shift, n_rule, &steer);
+    ecms_decision(in, b, mode, steer, factors, d);
+}
+
 static int32_t saturate_steps(int32_t steps)
 {
     return (steps >= AHS2_STEPS_SATURATED) ? AHS2_STEPS_SATURATED : steps + 1;
 }
 
 static void next_memory(const ahs2_memory_t *m, const ahs2_decision_t *d, bool latch,
-                        ahs2_memory_t *out)
+                        double integral, ahs2_memory_t *out)
 {
     ahs2_memory_t n;
     memset(&n, 0, sizeof n);
@@ -709,6 +750,7 @@ static void next_memory(const ahs2_memory_t *m, const ahs2_decision_t *d, bool l
     n.engine_speed_rpm = d->engine_speed_rpm;
     n.engine_torque_nm = d->engine_torque_nm;
     n.soc_latch = latch ? 1u : 0u;
+    n.soc_error_integral = integral;
     *out = n;
 }
 
@@ -718,6 +760,7 @@ void ahs2_memory_initial(ahs2_memory_t *memory)
     memory->mode = 1;
     memory->engine_steps = AHS2_STEPS_SATURATED;
     memory->mode_steps = AHS2_STEPS_SATURATED;
+    memory->soc_error_integral = 0.0;
 }
 
 static bool inputs_finite(const ahs2_inputs_t *in)
@@ -725,6 +768,26 @@ static bool inputs_finite(const ahs2_inputs_t *in)
     return isfinite(in->out_torque_req_nm) && isfinite(in->out_speed_radps)
            && isfinite(in->veh_speed_mps) && isfinite(in->soc) && isfinite(in->batt_voltage_v)
            && isfinite(in->batt_current_a) && isfinite(in->eng_speed_rpm);
+}
+
+bool ahs2_strategy_known(int32_t strategy)
+{
+    return strategy == AHS2_STRATEGY_RB || strategy == AHS2_STRATEGY_ECMS
+           || strategy == AHS2_STRATEGY_AECMS;
+}
+
+int32_t ahs2_strategy_id(const char *name)
+{
+    if (strcmp(name, "rb") == 0) {
+        return AHS2_STRATEGY_RB;
+    }
+    if (strcmp(name, "ecms") == 0) {
+        return AHS2_STRATEGY_ECMS;
+    }
+    if (strcmp(name, "aecms") == 0) {
+        return AHS2_STRATEGY_AECMS;
+    }
+    return 0;
 }
 
 int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
@@ -736,8 +799,9 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
     flow_t ev[2];
     bool may_shift, traction, ev_feasible;
     switch_t sw;
+    double integral;
 
-    if (strategy != AHS2_STRATEGY_RB && strategy != AHS2_STRATEGY_ECMS) {
+    if (!ahs2_strategy_known(strategy)) {
         return -1;
     }
     mem.mode = (mem.mode == 2) ? 2 : 1; /* only 1 and 2 exist */
@@ -747,8 +811,12 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
         d.fallback = 1u;
         d.reason = AHS2_REASON_BAD_INPUTS;
         *decision = d;
-        next_memory(&mem, &d, mem.soc_latch != 0u, next);
+        next_memory(&mem, &d, mem.soc_latch != 0u, mem.soc_error_integral, next);
         return 0;
+    }
+    integral = mem.soc_error_integral;
+    if (strategy == AHS2_STRATEGY_AECMS) {
+        integral = aecms_integral_next(in->soc, integral); /* every step, engine on or off */
     }
 
     b = battery_state(in->soc);
@@ -775,10 +843,12 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
     } else if (strategy == AHS2_STRATEGY_RB) {
         rb_decision(in, &mem, may_shift, &d);
     } else {
-        ecms_decision(in, &b, mem.mode, may_shift, &d);
+        factors_t f = (strategy == AHS2_STRATEGY_AECMS) ? aecms_factors(in->soc, integral)
+                                                         : ecms_factors(in->soc);
+        ecms_branch(in, &mem, &b, may_shift, &f, &d);
     }
     *decision = d;
-    next_memory(&mem, &d, sw.soc_latch, next);
+    next_memory(&mem, &d, sw.soc_latch, integral, next);
     return 0;
 }
 

@@ -1,8 +1,10 @@
 /* Portable energy-management core of the AHS-II reference ECU.
  *
- * The same step as controller/strategy.py decide(): engine switch (paper 3.4), mode
- * selection, Table 2 (rb) or ECMS eqs (31)-(33) over the bounded candidate set (ecms),
- * on the fixed-point tables of the generated calibration header (ahs2_cal.h).
+ * The same step as controller/strategy.py decide(): engine switch (paper 3.4), then Table 2
+ * (rb), or the mode first by RB's rule and the cheapest engine point in that mode by ECMS
+ * eqs (31)-(33) over the bounded candidate set, with the SOC-feedback factor (ecms) or a PI
+ * on SOC whose integrator lives in the memory struct (aecms), on the fixed-point tables of
+ * the generated calibration header (ahs2_cal.h).
  *
  * MCU rules: no allocation, no static mutable state (the caller owns the memory
  * struct), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
@@ -18,6 +20,7 @@
 
 #define AHS2_STRATEGY_RB (1)
 #define AHS2_STRATEGY_ECMS (2)
+#define AHS2_STRATEGY_AECMS (4) /* 3 is the node's safe fallback (DBC StrategyId) */
 
 /* Step counters saturate here ("long ago"), as controller/interface.py STEPS_SATURATED. */
 #define AHS2_STEPS_SATURATED (1000000)
@@ -55,6 +58,7 @@ typedef struct {
 typedef struct {
     double engine_speed_rpm;
     double engine_torque_nm;
+    double soc_error_integral; /* A-ECMS integrator of soc_ref - SOC, SOC s (0 otherwise) */
     int32_t mode;
     int32_t engine_steps;     /* decisions since the engine state last changed */
     int32_t mode_steps;       /* decisions since the mode last changed */
@@ -75,6 +79,12 @@ typedef struct {
 } ahs2_decision_t;
 
 void ahs2_memory_initial(ahs2_memory_t *memory);
+
+/* AHS2_STRATEGY_RB, _ECMS or _AECMS. */
+bool ahs2_strategy_known(int32_t strategy);
+
+/* "rb", "ecms", "aecms" -> its AHS2_STRATEGY_*, anything else 0. */
+int32_t ahs2_strategy_id(const char *name);
 
 /* One step. Returns 0, or -1 for an unknown strategy (outputs untouched). in and out
  * memory may be the same object. */

@@ -69,7 +69,7 @@ typedef struct {
 } ahs2_state_frame_t;
 
 typedef struct {
-    int32_t strategy;          /* AHS2_STRATEGY_RB / _ECMS */
+    int32_t strategy;          /* AHS2_STRATEGY_RB / _ECMS / _AECMS */
     uint32_t dbc_crc32;
     uint32_t calibration_crc32;
     uint64_t deadline_ns;

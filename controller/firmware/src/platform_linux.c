@@ -44,7 +44,7 @@ static uint64_t monotonic_ns(void *ctx)
 static int usage(FILE *to, const char *prog)
 {
     fprintf(to,
-            "usage: %s --strategy rb|ecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
+            "usage: %s --strategy rb|ecms|aecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
             "          [--idle-exit-s S]\n"
             "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
             "with CTRL_COMMAND and CTRL_DIAG, exits on BENCH_CONTROL shutdown or SIGTERM.\n"
@@ -158,8 +158,8 @@ int main(int argc, char **argv)
         }
         i++;
     }
-    if (strategy == NULL || (strcmp(strategy, "rb") != 0 && strcmp(strategy, "ecms") != 0)) {
-        fprintf(stderr, "ahs2_ecu: --strategy rb|ecms is required\n");
+    if (strategy == NULL || ahs2_strategy_id(strategy) == 0) {
+        fprintf(stderr, "ahs2_ecu: --strategy rb|ecms|aecms is required\n");
         return usage(stderr, argv[0]);
     }
     if (!(deadline_ms > 0.0) || idle_exit_s < 0.0) {
@@ -172,7 +172,7 @@ int main(int argc, char **argv)
         fprintf(stderr, "ahs2_ecu: --bus %s: only SocketCAN (vcan0, socketcan:IFACE)\n", bus);
         return 2;
     }
-    sid = (strategy[0] == 'r') ? AHS2_STRATEGY_RB : AHS2_STRATEGY_ECMS;
+    sid = ahs2_strategy_id(strategy);
     ahs2_node_init(&node, sid, AHS2_DBC_CRC32, ahs2_core_calibration_crc32(),
                    (uint64_t)(deadline_ms * 1e6), monotonic_ns, NULL);
     s = open_can(bus);

@@ -30,7 +30,7 @@ from plant.node import PlantNode
 DECISION_FIELDS = ("engine_on", "mode", "engine_speed_rpm", "engine_torque_nm", "fallback",
                    "reason")
 MEMORY_FIELDS = ("engine_on", "mode", "engine_speed_rpm", "engine_torque_nm", "engine_steps",
-                 "mode_steps", "soc_latch")
+                 "mode_steps", "soc_latch", "soc_error_integral")
 
 
 @dataclass(frozen=True)

@@ -41,11 +41,14 @@ def random_case(rng: np.random.Generator, k: int) -> tuple[Inputs, Memory]:
                  engine_speed_rpm=n_e, engine_torque_nm=float(rng.uniform(0, 200)),
                  engine_steps=int(rng.choice([1, 19, 20, 21, 1_000_000])),
                  mode_steps=int(rng.choice([1, 9, 10, 11, 1_000_000])),
-                 soc_latch=bool(rng.random() < 0.2))
+                 soc_latch=bool(rng.random() < 0.2),
+                 # A-ECMS integrator: zero, inside and at the anti-windup clamp (+-15 SOC s)
+                 soc_error_integral=float(rng.choice([0.0, 15.0, -15.0,
+                                                      float(rng.uniform(-16.0, 16.0))])))
     return inp, mem
 
 
-@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms"])
 def test_c_core_equals_python_on_random_inputs(c_core: ccore.CCore, cal: Calibration,
                                                strategy: str) -> None:
     rng = np.random.default_rng(14)

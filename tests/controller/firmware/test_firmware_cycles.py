@@ -1,7 +1,7 @@
 """C core vs Python strategy on every step of FTP-75 and HWFET, fed the same plant frames.
 
 The Python controller drives the offline plant loop and the C core decides in its shadow on
-the same decoded inputs and memory at every step: RB and ECMS must give identical decisions
+the same decoded inputs and memory at every step: RB, ECMS and A-ECMS must give identical decisions
 (set-points, mode, fallback, reason) and identical next memory. Then the C core drives the
 loop itself and its MPG must be within 0.1 % of Python's. The comparison runs against
 whatever controller/ Python code is in the tree, so a change on either side shows here.
@@ -25,7 +25,7 @@ def c_core() -> ccore.CCore:
 
 pytestmark = pytest.mark.slow
 
-CASES = [(c, s) for c in ("ftp75", "hwfet") for s in ("rb", "ecms")]
+CASES = [(c, s) for c in ("ftp75", "hwfet") for s in ("rb", "ecms", "aecms")]
 
 
 @pytest.fixture(scope="module")

@@ -33,10 +33,14 @@ int main(int argc, char **argv)
     record_t *rec;
     int strategy, repeats;
     if (argc != 4) {
-        fprintf(stderr, "usage: %s FILE rb|ecms REPEATS\n", argv[0]);
+        fprintf(stderr, "usage: %s FILE rb|ecms|aecms REPEATS\n", argv[0]);
         return 2;
     }
-    strategy = (argv[2][0] == 'r') ? AHS2_STRATEGY_RB : AHS2_STRATEGY_ECMS;
+    strategy = ahs2_strategy_id(argv[2]);
+    if (strategy == 0) {
+        fprintf(stderr, "bench_decide: unknown strategy %s\n", argv[2]);
+        return 2;
+    }
     repeats = atoi(argv[3]);
     f = fopen(argv[1], "rb");
     if (f == NULL || fseek(f, 0, SEEK_END) != 0 || (size = ftell(f)) <= 0) {
