@@ -98,6 +98,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
     )
+    p.add_argument(
+        "--core",
+        choices=("python", "c"),
+        default="python",
+        help="the controller's decide(): python (default) or c, the C firmware core (same "
+        "decisions, faster offline and balance runs; build: make -C controller/firmware lib)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,7 +17,15 @@ from plant.cycles import load_cycle
 
 from ..calibrate import build_calibration
 from ..loop.buses import bus_endpoint, resolve_bus_name
-from ..loop.session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
+from ..loop.session import (
+    RunResult,
+    RunSpec,
+    decide_fn,
+    fault_plan,
+    faults_line,
+    run_cycle,
+    run_name,
+)
 from ..optimum.balance import Balance, find_balances
 from ..report.write import write_report
 from ..results.atomic import write_json_atomic
@@ -36,6 +44,7 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         soc_init=args.soc_init,
         faults=tuple(getattr(args, "fault", None) or ()),
         seed=getattr(args, "seed", 0),
+        core=args.core,
     )
     if args.command == "paper":
         specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
@@ -54,6 +63,8 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
     out.mkdir(parents=True, exist_ok=True)
     calibration = build_calibration(cfg)
+    if args.core != "python":  # a C core that is not built or not for this calibration: say so now
+        decide_fn(args.core, calibration)
     cal_path = out / "calibration.toml"
     calibration.save(cal_path)
     bus_name = resolve_bus_name(args.bus)

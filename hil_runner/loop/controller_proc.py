@@ -38,6 +38,7 @@ class ControllerProcess:
         deadline_ms: float,
         dbc: Path | None = None,
         python: str = sys.executable,
+        core: str = "python",
     ) -> None:
         self.log_path = log_path
         self.last_peak_rss_mb: float | None = None
@@ -61,6 +62,8 @@ class ControllerProcess:
         ]
         if dbc is not None:
             cmd += ["--dbc", str(dbc)]
+        if core != "python":
+            cmd += ["--core", core]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env

@@ -27,8 +27,10 @@ import can
 import numpy as np
 import pandas as pd
 
+from controller import ccore
 from controller.calibration import Calibration
-from controller.node import ControllerNode
+from controller.node import ControllerNode, DecideFn
+from controller.strategy import decide
 from dbc import dbc_hash, load_database
 from dbc.codec import Codec
 from plant.config import PlantConfig
@@ -47,7 +49,8 @@ from .summary import build_run_summary, fault_summary, faults_line
 from .transport import BusTransport, OfflineTransport, Reply, Transport
 
 __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / summary.py
-    "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "fault_plan",
+    "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "decide_fn",
+    "fault_plan",
     "faults_line", "run_cycle", "run_name",
 ]
 
@@ -61,6 +64,20 @@ class ControllerLostError(ControllerTimeoutError):
 
 class RunInterrupted(KeyboardInterrupt):
     """SIGTERM (or another signal) asked the runner to stop; handled like Ctrl-C."""
+
+
+def decide_fn(core: str, calibration: Calibration) -> DecideFn:
+    """``decide`` of the asked-for core; the C core must be built for ``calibration``."""
+    if core == "python":
+        return decide
+    if core != "c":
+        raise RunnerError(f"unknown controller core {core!r}; expected 'python' or 'c'")
+    try:
+        c = ccore.load()
+        c.check_calibration(calibration)
+    except ccore.CCoreError as exc:
+        raise RunnerError(str(exc)) from None
+    return c.decide
 
 
 def _response_timeout_s(spec: RunSpec) -> float:
@@ -215,6 +232,7 @@ class CycleRun:
                 Codec(self.db),
                 dbc_hash=self.the_hash,
                 deadline_s=spec.deadline_ms / 1000.0,
+                decide_fn=decide_fn(spec.core, self.calibration),
             )
             self.transport = OfflineTransport(
                 self.cnode, self.codec, self.log, self.dt,
@@ -230,6 +248,7 @@ class CycleRun:
             spec=self.endpoint.spec,
             log_path=log_dir / "controller.log",
             deadline_ms=spec.deadline_ms,
+            core=spec.core,
         )
         self.proc.handshake(self.bus, self.codec, self.the_hash, self.calibration.hash)
         self.transport = BusTransport(

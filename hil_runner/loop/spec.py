@@ -31,6 +31,9 @@ class RunSpec:
     #: ``--fault`` specs (hil_runner/loop/faults.py grammar) and the seed of their RNG
     faults: tuple[str, ...] = ()
     seed: int = 0
+    #: the controller's decide(): "python" (controller/strategy.py) or "c" (the C firmware
+    #: core through controller/ccore.py; same decisions, built by make -C controller/firmware)
+    core: str = "python"
 
 
 @dataclass

@@ -142,6 +142,7 @@ def build_run_summary(
         "strategy": spec.strategy,
         "cycle": spec.cycle,
         "bus": bus_label,
+        "controller_core": spec.core,
         "complete": error is None,
         "error": error,
         "reason": error or "done",

@@ -95,3 +95,17 @@ def test_vcan0_and_offline_give_identical_runs(
     assert off.timeseries[COMMAND_COLS].equals(bus.timeseries[COMMAND_COLS])
     assert off.timeseries[RESULT_COLS].equals(bus.timeseries[RESULT_COLS])
     assert off.summary["fuel_kg"] == bus.summary["fuel_kg"]
+
+
+def test_core_c_without_the_library_is_one_line_before_any_run(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from controller import ccore
+    from hil_runner.cli import main
+
+    monkeypatch.setenv(ccore.LIB_ENV, str(tmp_path / "missing.so"))
+    code = main(["cycle", "ftp75", "--strategy", "rb", "--bus", "offline", "--quiet",
+                 "--no-balance", "--core", "c", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and "not built" in err
+    assert not (tmp_path / "o" / "ftp75_rb").exists()
