@@ -63,6 +63,14 @@ def _build_parser() -> argparse.ArgumentParser:
         help="execution-time budget per step; longer steps count as overruns (default 10)",
     )
     p.add_argument(
+        "--step-clock-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="lock-step: judge data freshness on step time, (last step + 1) x MS, instead of "
+        "the wall clock (the bench waits between steps; default: wall clock)",
+    )
+    p.add_argument(
         "--idle-exit-s",
         type=float,
         default=0.0,
@@ -124,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         Codec(db),
         dbc_hash=dbc_hash(args.dbc),
         deadline_s=args.deadline_ms / 1000.0,
+        step_clock_s=None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
     )
     try:
         bus = can.Bus(**spec.bus_kwargs())

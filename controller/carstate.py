@@ -41,6 +41,11 @@ class CarState:
         self._last_step: int | None = None  #: unwrapped step of the last demand
         self.old_demands = 0  #: PLANT_DEMAND frames for a step at or before the last one
 
+    @property
+    def last_step(self) -> int | None:
+        """Unwrapped step of the last PLANT_DEMAND used (None before the first)."""
+        return self._last_step
+
     def update(self, decoded: Decoded) -> StepState | None:
         """Record a valid plant frame; return the step's state when it is a PLANT_DEMAND."""
         if decoded.name != "PLANT_DEMAND":

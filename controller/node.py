@@ -73,6 +73,7 @@ class ControllerNode:
         dbc_hash: int,
         deadline_s: float = 0.010,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        step_clock_s: float | None = None,
     ) -> None:
         if strategy not in ("rb", "ecms"):
             raise ValueError(f"unknown strategy {strategy!r}; expected 'rb' or 'ecms'")
@@ -82,6 +83,10 @@ class ControllerNode:
         self._dbc_hash = dbc_hash
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
+        # Lock-step: the bench pauses between steps as long as it likes, so wall time says
+        # nothing about freshness; time is then the step's, (last step + 1) x period, the
+        # same clock in the controller process and in the offline runner.
+        self._step_clock_s = step_clock_s
         self._state = CarState()
         timeouts = {
             n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
@@ -99,6 +104,9 @@ class ControllerNode:
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         """Handle one received frame; return the frames to send in answer (maybe none)."""
         t0 = self._clock_ns()
+        if self._step_clock_s is not None:
+            last = self._state.last_step
+            now_s = (0 if last is None else last + 1) * self._step_clock_s
         name = self._codec.name_of(msg.arbitration_id) if not msg.is_extended_id else None
         if name == "BENCH_CONTROL":
             try:

@@ -97,6 +97,12 @@ class PlantNode:
         )
 
 
+def answered_step(decoded: Decoded) -> int:
+    """The (16-bit) step a CTRL_COMMAND or CTRL_DIAG answers."""
+    key = "CmdStep" if decoded.name == COMMAND_MESSAGE else "DiagStep"
+    return int(decoded.signals[key])
+
+
 #: The plant holds the last valid command for this many consecutive steps without one,
 #: then applies ``Plant.safe_command()`` (docs/reliability.md).
 COMMAND_HOLD_STEPS = 3
@@ -119,16 +125,25 @@ class CommandReceiver:
                             timeout_s={COMMAND_MESSAGE: t, DIAG_MESSAGE: t})
         self.wrong_step: dict[str, int] = {COMMAND_MESSAGE: 0, DIAG_MESSAGE: 0}
 
-    def feed(self, msg: can.Message, now_s: float, want_step: int) -> Decoded | None:
-        """An accepted CTRL_COMMAND or CTRL_DIAG for ``want_step``, else None (counted)."""
+    def feed(
+        self, msg: can.Message, now_s: float, want_step: int, *, previous_diag: bool = False
+    ) -> Decoded | None:
+        """An accepted CTRL_COMMAND or CTRL_DIAG for ``want_step``, else None (counted).
+
+        ``previous_diag``: also accept the CTRL_DIAG of ``want_step - 1`` (it carries only
+        timing and status, and in lock-step it may trail its command into the next step);
+        tell it apart with :func:`answered_step`.
+        """
         dec = self.rx.feed(msg, now_s)
         if dec is None:
             return None
-        key = "CmdStep" if dec.name == COMMAND_MESSAGE else "DiagStep"
-        if int(dec.signals[key]) != want_step % STEP_MODULO:
-            self.wrong_step[dec.name] += 1
-            return None
-        return dec
+        got = answered_step(dec)
+        if got == want_step % STEP_MODULO:
+            return dec
+        if previous_diag and dec.name == DIAG_MESSAGE and got == (want_step - 1) % STEP_MODULO:
+            return dec
+        self.wrong_step[dec.name] += 1
+        return None
 
     def counters(self) -> dict[str, dict[str, int]]:
         out = self.rx.counters()

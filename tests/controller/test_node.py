@@ -95,3 +95,25 @@ def test_old_demand_is_not_answered(cal: Calibration) -> None:
                           counter=6)
     assert node2.on_message(sneaky, 0.6) == []
     assert node2.report()["old_demands"] == 1
+
+
+def test_step_clock_ignores_wall_time_between_steps(cal: Calibration) -> None:
+    """Lock-step: a bench that pauses seconds between steps must not change the answers."""
+    codec = Codec()
+    sim = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    lock = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash(), step_clock_s=0.1)
+    wall = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    got: dict[str, list] = {"sim": [], "lock": [], "wall": []}
+
+    def answers(node: ControllerNode, k: int, skip: tuple[str, ...], dt: float) -> list:
+        out = step(node, codec, k, skip, dt)  # [command, diag]; the diag's exec time varies
+        return [codec.decode(out[0]).signals, int(codec.decode(out[1]).signals["StrategyId"])]
+
+    for k in range(12):
+        skip = ("PLANT_BATTERY",) if k in (4, 5) else ()
+        got["sim"] += answers(sim, k, skip, 0.1)
+        # the stepped node is given a wall clock with a 2 s stall per step
+        got["lock"] += answers(lock, k, skip, 2.0)
+        got["wall"] += answers(wall, k, skip, 2.0)
+    assert got["lock"] == got["sim"]
+    assert got["wall"] != got["sim"]  # on the stalled wall clock the held data times out

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc.codec import Codec, DecodeError
-from plant.node import CommandReceiver, PlantNode
+from plant.node import CommandReceiver, PlantNode, answered_step
 
 CODEC = Codec()
 CMD_ID = CODEC.frame_id("CTRL_COMMAND")
@@ -31,6 +31,23 @@ def test_receiver_accepts_the_steps_command_only() -> None:
     assert rx.feed(bad, 0.3, 3) is None
     c = rx.counters()["CTRL_COMMAND"]
     assert (c["repeated"], c["wrong_step"], c["crc_errors"]) == (1, 1, 1)
+
+
+def diag(step: int, counter: int) -> can.Message:
+    return CODEC.encode("CTRL_DIAG", {"StrategyId": 1, "DiagStep": step, "ExecTime": 300,
+                                      "OverrunCount": 0, "FaultFlags": 0}, counter=counter)
+
+
+def test_previous_steps_diag_is_accepted_only_when_asked() -> None:
+    rx = CommandReceiver(CODEC)
+    assert rx.feed(diag(4, 4), 0.5, 5, previous_diag=True) is not None
+    got = rx.feed(diag(5, 5), 0.5, 5, previous_diag=True)
+    assert got is not None and answered_step(got) == 5
+    assert rx.feed(diag(5, 6), 0.6, 7, previous_diag=True) is None  # two steps back
+    assert rx.feed(diag(7, 7), 0.7, 8) is None  # not asked
+    assert rx.counters()["CTRL_DIAG"]["wrong_step"] == 2
+    assert rx.feed(command(7, 0), 0.7, 8, previous_diag=True) is None  # commands never
+    assert rx.counters()["CTRL_COMMAND"]["wrong_step"] == 1
 
 
 @settings(max_examples=200, deadline=None)
