@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -19,16 +20,24 @@ FLUSH_S = 0.5
 
 
 class CanLog:
-    def __init__(self, directory: Path | None, *, flush_s: float = FLUSH_S) -> None:
+    def __init__(
+        self, directory: Path | None, *, flush_s: float = FLUSH_S, channel: str = "vcan0"
+    ) -> None:
+        """``channel``: the interface name candump shows (vcan0, loopback, offline, can0)."""
         self._writers: list[can.Listener] = []
         self._text: can.CanutilsLogWriter | None = None
         if directory is not None:
             directory.mkdir(parents=True, exist_ok=True)
-            self._text = can.CanutilsLogWriter(directory / "can.log", channel="vcan0")
+            self._text = can.CanutilsLogWriter(directory / "can.log", channel=channel)
             self._writers = [can.BLFWriter(directory / "can.blf"), self._text]
         self.frames = 0
         self._flush_s = flush_s
         self._last_flush = time.monotonic()
+        self._on_flush: list[Callable[[], None]] = []
+
+    def on_flush(self, fn: Callable[[], None]) -> None:
+        """Also call ``fn`` whenever the candump file is flushed (e.g. the time series)."""
+        self._on_flush.append(fn)
 
     def write(self, msg: can.Message) -> None:
         self.frames += 1
@@ -41,6 +50,8 @@ class CanLog:
                 self._last_flush = now
 
     def flush(self) -> None:
+        for fn in self._on_flush:
+            fn()
         if self._text is not None:
             fh = getattr(self._text, "file", None)
             if fh is not None and not fh.closed:

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -38,6 +39,7 @@ class ControllerProcess:
         deadline_ms: float,
         dbc: Path | None = None,
         python: str = sys.executable,
+        step_clock_ms: float | None = None,
     ) -> None:
         self.log_path = log_path
         self.last_peak_rss_mb: float | None = None
@@ -61,6 +63,8 @@ class ControllerProcess:
         ]
         if dbc is not None:
             cmd += ["--dbc", str(dbc)]
+        if step_clock_ms is not None:  # lock-step: freshness on step time, not wall time
+            cmd += ["--step-clock-ms", str(step_clock_ms)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env
@@ -117,8 +121,13 @@ class ControllerProcess:
         dbc_hash: int,
         calibration_hash: int,
         timeout_s: float = 30.0,
+        record: Callable[[can.Message], None] | None = None,
     ) -> None:
-        """Send START until the controller says hello with the same DBC and calibration."""
+        """Send START until the controller says hello with the same DBC and calibration.
+
+        ``record`` sees every frame sent and received (the run's CAN log keeps the handshake).
+        """
+        keep = record or (lambda m: None)
         deadline = time.monotonic() + timeout_s
         next_start = 0.0
         while time.monotonic() < deadline:
@@ -127,20 +136,21 @@ class ControllerProcess:
                 raise ControllerStartError(f"{why} (log: {self.log_path})")
             now = time.monotonic()
             if now >= next_start:
-                bus.send(
-                    codec.encode(
-                        "BENCH_CONTROL",
-                        {
-                            "BenchCommand": BENCH_START,
-                            "BenchDbcHash": dbc_hash,
-                            "BenchProtocolVersion": PROTOCOL_VERSION,
-                        },
-                    )
+                start = codec.encode(
+                    "BENCH_CONTROL",
+                    {
+                        "BenchCommand": BENCH_START,
+                        "BenchDbcHash": dbc_hash,
+                        "BenchProtocolVersion": PROTOCOL_VERSION,
+                    },
                 )
+                bus.send(start)
+                keep(_stamped(start))
                 next_start = now + 0.25
             msg = bus.recv(timeout=0.05)
             if msg is None:
                 continue
+            keep(msg)
             try:
                 dec = codec.decode(msg)
             except DecodeError:
@@ -160,8 +170,8 @@ class ControllerProcess:
                     f"{calibration_hash & 0xFFFF:04x})"
                 )
             # Let the START repeats that crossed the hello drain away before stepping.
-            while bus.recv(timeout=0.05) is not None:
-                pass
+            while (late := bus.recv(timeout=0.05)) is not None:
+                keep(late)
             return
         raise ControllerStartError(
             f"controller did not say hello within {timeout_s:.0f} s (log: {self.log_path})"
@@ -194,21 +204,28 @@ class ControllerProcess:
                 return int(line.split()[1]) / 1024.0
         return None
 
-    def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
+    def shutdown(
+        self,
+        bus: can.BusABC | None,
+        codec: Codec,
+        dbc_hash: int,
+        record: Callable[[can.Message], None] | None = None,
+    ) -> None:
         self.last_peak_rss_mb = self.peak_rss_mb()
         self.resume()  # a stopped process cannot hear the shutdown (nor SIGTERM)
         if bus is not None and self.proc.poll() is None:
+            bye = codec.encode(
+                "BENCH_CONTROL",
+                {
+                    "BenchCommand": BENCH_SHUTDOWN,
+                    "BenchDbcHash": dbc_hash,
+                    "BenchProtocolVersion": PROTOCOL_VERSION,
+                },
+            )
             with contextlib.suppress(can.CanError):
-                bus.send(
-                    codec.encode(
-                        "BENCH_CONTROL",
-                        {
-                            "BenchCommand": BENCH_SHUTDOWN,
-                            "BenchDbcHash": dbc_hash,
-                            "BenchProtocolVersion": PROTOCOL_VERSION,
-                        },
-                    )
-                )
+                bus.send(bye)
+                if record is not None:
+                    record(_stamped(bye))
         self.close()
 
     def close(self, grace_s: float = 5.0) -> None:
@@ -235,3 +252,14 @@ class ControllerProcess:
         if self.proc.poll() is None:
             self.proc.terminate()
         self.close(grace_s=3.0)
+
+
+def _stamped(msg: can.Message) -> can.Message:
+    """A sent frame as the log shows it: with the wall time it went out."""
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        data=bytes(msg.data),
+        dlc=msg.dlc,
+        is_extended_id=msg.is_extended_id,
+        timestamp=time.time(),
+    )

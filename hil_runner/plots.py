@@ -398,6 +398,10 @@ def plot_timing(run: RunData, out_dir: Path, dpi: int) -> FigureInfo:
             continue
         v = vals[ok]
         over = int((v > deadline_ms).sum())
+        # a step whose command never came has no round trip, but it missed its deadline
+        held = run.column("command_held") if col == "rtt_ms" else None
+        lost = np.zeros(len(t), dtype=bool) if held is None else held[: len(t)] > 0
+        over_text = f"{over} over" + (f", {int(lost.sum())} never came" if lost.any() else "")
         counts, _, _ = hist_ax.hist(v, bins=_log_bins(v, deadline_ms), color="tab:blue", alpha=0.8,
                      label=f"{v.size} steps; p50 {np.percentile(v, 50):.3g}, "
                            f"p99 {np.percentile(v, 99):.3g}, max {v.max():.3g} {unit}")
@@ -405,19 +409,23 @@ def plot_timing(run: RunData, out_dir: Path, dpi: int) -> FigureInfo:
         hist_ax.set_yscale("log")
         hist_ax.set_ylim(0.7, float(np.max(counts)) * 12.0)  # room for the legend
         hist_ax.axvline(deadline_ms, color="tab:red", ls="--", lw=1.5,
-                        label=f"deadline {deadline_ms:g} ms ({over} over)")
+                        label=f"deadline {deadline_ms:g} ms ({over_text})")
         hist_ax.set_xlabel(f"{what.split(' (')[0]} ({unit}, log)")
         hist_ax.set_ylabel("steps (log)")
         hist_ax.legend(loc="upper right", fontsize=8)
         hist_ax.grid(alpha=0.3)
         ts_ax.plot(t[ok], v, lw=0.6, color="tab:blue")
         ts_ax.axhline(deadline_ms, color="tab:red", ls="--", lw=1.5)
-        ts_ax.text(0.99, deadline_ms * 1.15, f"deadline {deadline_ms:g} ms ({over} over)",
+        ts_ax.text(0.99, deadline_ms * 1.15, f"deadline {deadline_ms:g} ms ({over_text})",
                    transform=ts_ax.get_yaxis_transform(), ha="right", va="bottom",
                    color="tab:red", fontsize=8)
         if over:
             bad = v > deadline_ms
             ts_ax.scatter(t[ok][bad], v[bad], color="tab:red", s=14, marker="x", zorder=3)
+        if lost.any():
+            top = max(float(v.max()), deadline_ms) * 2.0
+            ts_ax.scatter(t[lost], np.full(int(lost.sum()), top), color="tab:red", s=18,
+                          marker="v", zorder=3, label="command never came (held)")
         _mark_stop(ts_ax, run)
         ts_ax.set_yscale("log")
         ts_ax.set_ylim(top=max(float(v.max()), deadline_ms) * 3.0)

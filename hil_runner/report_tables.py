@@ -397,8 +397,9 @@ def charge_balance_table(folder: RunFolder) -> Table:
         [
             f"NEC = energy into the battery terminals over the run; balanced when "
             f"|NEC| <= {CHARGE_BALANCE_LIMIT * 100:.0f} % of the fuel energy (LHV). "
-            "'MPG balanced' corrects the fuel by what the engine would burn (or save) "
-            "to put NEC back through the charging path (hil_runner/metrics.py)."
+            "'MPG balanced' is the MPG at NEC = 0, read off the line through two runs of "
+            "the SOC iteration (SAE J1711's regression with two points, hil_runner/"
+            "balance.py); 'extrapolated' when the two runs do not bracket NEC = 0."
         ],
     )
 
