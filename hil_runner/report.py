@@ -16,6 +16,7 @@ missing optional data (no RTT offline, no time series) is reported, not fatal.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from collections.abc import Sequence
@@ -82,7 +83,9 @@ def _header(folder: RunFolder) -> list[str]:
         "",
     ]
     warnings = []
-    if not complete:
+    if never_finished(s):
+        warnings.append(NEVER_FINISHED)
+    elif not complete:
         warnings.append(f"**The job did not complete** ({s.get('reason', 'no reason recorded')}); "
                         "the tables show what was saved.")
     for r in folder.runs:
@@ -98,6 +101,18 @@ def _header(folder: RunFolder) -> list[str]:
     for w in warnings:
         out += [f"> {w}", ""]
     return out
+
+
+NEVER_FINISHED = (
+    "**The job never finished**: summary.json still says \"running\", so the runner itself "
+    "was killed (SIGKILL, out of memory, power loss) and wrote no final results. The "
+    "figures show the steps streamed to each run's timeseries.csv before it died."
+)
+
+
+def never_finished(summary: dict[str, object]) -> bool:
+    """A job that never wrote its end state (a runner killed outright)."""
+    return summary.get("reason") == "running" and "finished" not in summary
 
 
 def _figures_md(figs: Sequence[FigureInfo]) -> list[str]:
@@ -175,6 +190,12 @@ def report_main(run_dir: Path | str) -> int:
     except ReportDataError as exc:
         print(f"hil-run report: {exc}", file=sys.stderr)
         return 2
+    if never_finished(json.loads((Path(run_dir) / "summary.json").read_text(encoding="utf-8"))):
+        print(
+            f"hil-run report: {run_dir}: the job never finished (the runner was killed); "
+            "the report draws what was saved",
+            file=sys.stderr,
+        )
     print(f"report: {md}")
     print(f"report: {md.with_name(REPORT_HTML)}")
     return 0

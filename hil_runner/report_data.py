@@ -223,6 +223,11 @@ def load_run_folder(run_dir: Path, plant_config: PlantConfig | None = None) -> R
     for info in infos:
         name = run_folder_name(str(info.get("cycle", "?")), str(info.get("strategy", "?")))
         ts, ts_note = _read_timeseries(run_dir / name / "timeseries.csv")
+        if info.get("reason") == "running" and ts is not None:
+            # the runner died in this run: its run.json is the start record, the time
+            # series was streamed up to the last flush
+            info = {**info, "steps_run": len(ts),
+                    "error": "never finished: the runner was killed during this run"}
         runs.append(RunData(name=name, info=info, ts=ts, ts_note=ts_note))
     missing: list[tuple[str, str]] = []
     if summary.get("command") == "paper":

@@ -1,0 +1,50 @@
+"""The time series written while the run goes, so a runner killed outright leaves it.
+
+Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever the
+candump log is (``CanLog.on_flush``); at the end of the run the complete table
+(with the columns only known then) replaces the file atomically. A folder whose
+runner died with SIGKILL therefore has every step up to the last flush.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, Any
+
+FILE = "timeseries.csv"
+
+
+class TimeseriesStream:
+    """Append rows of ``columns`` to ``directory/timeseries.csv`` (nothing when None)."""
+
+    def __init__(self, directory: Path | None, columns: Sequence[str]) -> None:
+        self.rows = 0
+        self._fh: IO[str] | None = None
+        self._writer: Any = None
+        self._n = len(columns)
+        if directory is None:
+            return
+        directory.mkdir(parents=True, exist_ok=True)
+        self._fh = open(directory / FILE, "w", encoding="utf-8", newline="")  # noqa: SIM115
+        self._writer = csv.writer(self._fh, lineterminator="\n")
+        self._writer.writerow(columns)
+        self._fh.flush()
+
+    def write(self, row: Sequence[Any]) -> None:
+        if self._writer is None:
+            return
+        if len(row) != self._n:
+            raise ValueError(f"time-series row has {len(row)} values, header {self._n}")
+        self._writer.writerow(["" if isinstance(v, float) and math.isnan(v) else v for v in row])
+        self.rows += 1
+
+    def flush(self) -> None:
+        if self._fh is not None and not self._fh.closed:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None and not self._fh.closed:
+            self._fh.close()
