@@ -79,6 +79,10 @@ class ControllerProcess:
         how = f"(killed by {signal.Signals(-code).name})" if code < 0 else f"with code {code}"
         return f"controller process exited {how}" + (f": {tail}" if tail else "")
 
+    def exited(self) -> str | None:
+        """None while the process exists (running or stopped); else how it ended."""
+        return None if self.proc.poll() is None else self.exit_reason()
+
     def is_stopped(self) -> bool:
         """True while the process is stopped (state T in /proc, e.g. after SIGSTOP)."""
         try:
