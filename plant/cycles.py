@@ -43,6 +43,9 @@ from .errors import ConfigError, CycleFileError
 from .lookup import FloatArray
 
 BUILTIN_CYCLES = ("ftp75", "udds", "hwfet")
+#: No road vehicle drives a cycle faster (US06 peaks at 36 m/s); a higher value is a unit
+#: mistake (km/h or mph in the m/s column) and would only crash the backward model later.
+MAX_CYCLE_SPEED_MPS = 100.0
 _ALIASES = {
     "ftp75": "ftp75",
     "ftp-75": "ftp75",
@@ -122,6 +125,10 @@ def _validate(table: CsvTable) -> None:
         raise err(f"{table.source}, line {table.line_of(int(nan[0]))}: speed_mps is NaN")
     require_finite(table, "speed_mps", err)
     require_range(table, "speed_mps", err, low=0.0, what="negative speed")
+    require_range(
+        table, "speed_mps", err, high=MAX_CYCLE_SPEED_MPS,
+        what=f"above {MAX_CYCLE_SPEED_MPS:.0f} m/s: km/h or mph in the m/s column?",
+    )
     if "grade" in table.columns:
         require_finite(table, "grade", err)
         require_range(table, "grade", err, low=-1.0, high=1.0, what="grade is rise/run")

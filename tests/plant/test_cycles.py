@@ -100,6 +100,7 @@ def _bad(tmp_path: Path, text: str | bytes) -> Path:
         ("time_s,speed_mps\n0,0\n1,1\n1,2\n", 4, "must strictly increase"),
         ("time_s,speed_mps\n0,0\n2,1\n1,2\n", 4, "must strictly increase"),
         ("time_s,speed_mps\n0,0\n1,-0.5\n2,0\n", 3, "negative speed"),
+        ("time_s,speed_mps\n0,0\n1,5\n2,500\n", 4, "above 100 m/s"),
         ("time_s,speed_mps\n0,0\n1,nan\n2,0\n", 3, "speed_mps is NaN"),
         ("time_s,speed_mps\n0,0\n1,inf\n2,0\n", 3, "must be a finite number"),
         ("time_s,speed_mps\n0,0\n1,fast\n", 3, "is not a number"),
