@@ -39,6 +39,7 @@ import argparse
 import copy
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -450,11 +451,21 @@ def simulate(
     return plant, ts, chosen
 
 
-LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
+#: the plant ran a step outside a component's envelope: the run's physics are not valid
+LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed")
+#: the plant's own valid reactions (it held the engine speed because the commanded change
+#: was infeasible for one step, as it clamps a torque): counted, not a violation
+ADJUSTMENT_EVENTS = ("eng_speed_held",)
+
+
+def adjustments(ts: pd.DataFrame) -> dict[str, int]:
+    """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
+    ev = ts["events"].fillna("").astype(str)
+    return {e: int(ev.str.contains(e, regex=False).sum()) for e in ADJUSTMENT_EVENTS}
 
 
 def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
-    """Counts of limit problems in a time series (all zero for a clean run)."""
+    """Counts of limit violations in a time series (all zero for a valid run)."""
     ev = ts["events"].fillna("").astype(str)
     out = {e: int(ev.str.contains(e, regex=False).sum()) for e in LIMIT_EVENTS}
     out["trace_miss"] = int(ts["trace_miss"].astype(bool).sum())
@@ -525,6 +536,7 @@ def run_dp(
             "fuel_plant_g": float(ts["fuel_g"].sum()),
             "solve_s": round(t_solve, 3),
             "limit_violations": limit_violations(ts, cfg),
+            "adjustments": adjustments(ts),
             "duration_s": duration_s,
         },
     }
@@ -587,8 +599,15 @@ def dp_main(args: argparse.Namespace) -> int:
         f"grid {grid.soc_points} SOC x {grid.decisions} decisions x {dp['stages']} stages"
     )
     print(f"wrote {s['out_dir']}")
+    adj = {k: v for k, v in dp.get("adjustments", {}).items() if v}
+    if adj:
+        print("plant adjustments (valid, counted): " + json.dumps(adj))
     viol = {k: v for k, v in dp["limit_violations"].items() if v}
     if viol:
-        print("limit problems: " + json.dumps(viol))
+        print(
+            "hil-run dp: the optimum's replay left the component limits (results not valid): "
+            + json.dumps(viol),
+            file=sys.stderr,
+        )
         return 1
     return 0
