@@ -29,7 +29,7 @@ from .carcontroller import (
     FAULT_PLANT_STALE,
     CarController,
 )
-from .carstate import STATE_MESSAGES, CarState
+from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
 from .interface import STEPS_SATURATED
 from .strategy import Decision, Memory, decide
 
@@ -84,9 +84,10 @@ class ControllerNode:
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
         # Lock-step: the bench pauses between steps as long as it likes, so wall time says
-        # nothing about freshness; time is then the step's, (last step + 1) x period, the
-        # same clock in the controller process and in the offline runner.
+        # nothing about freshness; time is then the step's (see _step_time), the same
+        # clock in the controller process and in the offline runner.
         self._step_clock_s = step_clock_s
+        self._clock_step = -1  #: latest step seen on a PLANT_DEMAND (before E2E checks)
         self._state = CarState()
         timeouts = {
             n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
@@ -104,9 +105,6 @@ class ControllerNode:
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         """Handle one received frame; return the frames to send in answer (maybe none)."""
         t0 = self._clock_ns()
-        if self._step_clock_s is not None:
-            last = self._state.last_step
-            now_s = (0 if last is None else last + 1) * self._step_clock_s
         name = self._codec.name_of(msg.arbitration_id) if not msg.is_extended_id else None
         if name == "BENCH_CONTROL":
             try:
@@ -117,6 +115,8 @@ class ControllerNode:
             return self._on_bench_control(bench.signals)
         if name is None or not name.startswith("PLANT_"):
             return []  # our own frames echoed back, or traffic that is not ours
+        if self._step_clock_s is not None:
+            now_s = self._step_time(msg, name) * self._step_clock_s
         decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
         if decoded is None:
             return []
@@ -154,6 +154,29 @@ class ControllerNode:
             flags,
         )
         return [command, diag]
+
+    def _step_time(self, msg: can.Message, name: str) -> int:
+        """The step a plant frame belongs to, for the lock-step clock.
+
+        A PLANT_DEMAND names its step (read here before any E2E check, only for the
+        clock; a frame that does not decode says nothing); the other state frames go
+        before their step's demand, so their E2E counter says how many steps after the
+        last demand they are (1..7; anything else, e.g. a replayed old frame, counts as
+        the next step). So a silence advances the clock as it advances the plant.
+        """
+        last = self._clock_step
+        try:
+            dec = self._codec.decode(msg)
+        except DecodeError:
+            return last + 1
+        if name == "PLANT_DEMAND":
+            raw = int(dec.signals["Step"])
+            ahead = (raw - last) % STEP_MODULO if last >= 0 else raw + 1
+            if 0 < ahead < STEP_MODULO // 2:
+                self._clock_step = last + ahead
+            return self._clock_step
+        ahead = (dec.counter - last) % 16
+        return last + ahead if 1 <= ahead <= 7 else last + 1
 
     def report(self) -> dict[str, Any]:
         """Counts for the run summary / the exit log line (JSON-able)."""

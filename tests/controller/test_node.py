@@ -117,3 +117,18 @@ def test_step_clock_ignores_wall_time_between_steps(cal: Calibration) -> None:
         got["wall"] += answers(wall, k, skip, 2.0)
     assert got["lock"] == got["sim"]
     assert got["wall"] != got["sim"]  # on the stalled wall clock the held data times out
+
+
+def test_step_clock_advances_over_a_silence_like_the_plant(cal: Calibration) -> None:
+    """Lock-step: 4 silent steps are 0.4 s of step time, past the 0.35 s timeout, so the
+    receivers resync and the first frames after the silence are used (as offline)."""
+    codec = Codec()
+    lock = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash(), step_clock_s=0.1)
+    sim = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    for node, dt in ((lock, 99.0), (sim, 0.1)):  # the stepped node sees a useless wall clock
+        for k in range(5):
+            assert len(step(node, codec, k, dt=dt)) == 2
+        out = step(node, codec, 9, dt=dt)  # steps 5..8 never sent
+        assert len(out) == 2, "the demand after the silence is answered"
+        assert int(codec.decode(out[1]).signals["StrategyId"]) == 1  # fresh data, rb
+        assert node.report()["rx"]["PLANT_BATTERY"]["timeouts"] == 1
