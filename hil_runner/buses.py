@@ -44,6 +44,18 @@ def resolve_bus_name(name: str) -> str:
     return name
 
 
+def check_bus_name(name: str) -> str:
+    """The resolved name, or one-line ``BusOpenError`` for a spec that cannot parse (no I/O
+    beyond ``auto``'s look at /sys): checked before any work, not after the balance step."""
+    resolved = resolve_bus_name(name)
+    if resolved not in ("offline", "loopback"):
+        try:
+            parse_bus_spec(resolved)
+        except BusSpecError as exc:
+            raise BusOpenError(str(exc)) from exc
+    return resolved
+
+
 @dataclass(frozen=True)
 class BusEndpoint:
     """Where a run's nodes connect: the spec for each client and the label for reports."""

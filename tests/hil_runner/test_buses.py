@@ -6,7 +6,14 @@ import can
 import pytest
 
 from controller.busspec import OFF_MACHINE_INTERFACES, BusSpecError, parse_bus_spec
-from hil_runner.buses import LoopbackHub, bus_endpoint, open_bus, resolve_bus_name, vcan0_is_up
+from hil_runner.buses import (
+    LoopbackHub,
+    bus_endpoint,
+    check_bus_name,
+    open_bus,
+    resolve_bus_name,
+    vcan0_is_up,
+)
 from hil_runner.errors import BusOpenError
 
 
@@ -80,3 +87,11 @@ def test_opening_a_missing_bus_is_one_clear_line() -> None:
 def test_offline_has_no_endpoint() -> None:
     with bus_endpoint("offline") as ep:
         assert ep is None
+
+
+def test_bus_names_are_checked_without_opening_anything() -> None:
+    assert check_bus_name("offline") == "offline"
+    assert check_bus_name("loopback") == "loopback"
+    assert check_bus_name("pcan:PCAN_USBBUS1") == "pcan:PCAN_USBBUS1"  # not opened
+    with pytest.raises(BusOpenError, match="nonsense"):
+        check_bus_name("nonsense")
