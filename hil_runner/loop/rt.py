@@ -67,3 +67,35 @@ def reset_scheduler(pid: int = 0) -> None:
     """Back to SCHED_OTHER (best effort): the runner's work after the timed loop is not RT."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+
+
+class RtSession:
+    """``--rt`` for one run: pin the plant (this thread), then the controller process; undo
+    the plant's part at the end. ``warnings`` collects what the OS refused (one line each)."""
+
+    def __init__(self) -> None:
+        self._affinity = available_cpus()
+        self.plan = plan_cpus(self._affinity)
+        self._warnings: list[str] = list(self.plan.warnings)
+
+    @property
+    def warnings(self) -> list[str]:
+        return list(dict.fromkeys(self._warnings))
+
+    def pin_plant(self) -> None:
+        self._warnings += apply_rt(0, self.plan.plant_cpus, PLANT_PRIORITY)
+
+    def pin_controller(self, pid: int) -> None:
+        self._warnings += apply_rt(pid, self.plan.controller_cpus, CONTROLLER_PRIORITY)
+
+    def release(self) -> None:
+        reset_scheduler(0)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, self._affinity)
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "plant_cpus": sorted(self.plan.plant_cpus),
+            "controller_cpus": sorted(self.plan.controller_cpus),
+            "warnings": self.warnings,
+        }

@@ -17,9 +17,11 @@ import contextlib
 import gc
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -33,18 +35,21 @@ from dbc import dbc_hash, load_database
 from dbc.codec import Codec
 from plant.config import PlantConfig
 from plant.cycles import load_cycle
-from plant.model import Command, Plant
+from plant.model import TIME_SERIES_COLUMNS, Command, Plant
 from plant.node import COMMAND_HOLD_STEPS, CommandReceiver, PlantNode
 
 from ..errors import ControllerTimeoutError, RunnerError
 from ..results.atomic import json_safe, write_csv_atomic, write_json_atomic, write_text_atomic
+from ..results.schedule import schedule_figures
 from .buses import BusEndpoint, open_bus
 from .canlog import CanLog
 from .controller_proc import ControllerProcess
 from .faults import FaultInjector
+from .rt import RtSession
 from .spec import RunResult, RunSpec, fault_plan, run_name
 from .summary import build_run_summary, fault_summary, faults_line
 from .transport import BusTransport, OfflineTransport, Reply, Transport
+from .tsstream import TimeseriesStream
 
 __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / summary.py
     "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "fault_plan",
@@ -64,6 +69,10 @@ class RunInterrupted(KeyboardInterrupt):
 
 
 def _response_timeout_s(spec: RunSpec) -> float:
+    """Lock-step waits for the command (up to the liveness timeout); realtime only within
+    its response window (default: the deadline)."""
+    if not spec.realtime:
+        return spec.liveness_timeout_ms / 1000.0
     ms = spec.response_timeout_ms if spec.response_timeout_ms is not None else spec.deadline_ms
     return ms / 1000.0
 
@@ -92,6 +101,10 @@ def run_cycle(
     return run.finish()
 
 
+#: the columns the runner adds to the plant's time series
+EXTRA_COLUMNS = ("exec_us", "rtt_ms", "strategy_id", "command_held", "deadline_miss")
+
+
 class StepRecords:
     """What the runner adds to the plant's time series, one slot per step."""
 
@@ -100,6 +113,14 @@ class StepRecords:
         self.rtt_ms = np.full(n_steps, np.nan)
         self.strategy_id = np.zeros(n_steps, dtype=np.int8)
         self.held = np.zeros(n_steps, dtype=bool)
+        self.starts = np.full(n_steps, np.nan)  #: wall time each step began (schedule)
+
+    def extra_row(self, k: int, spec: RunSpec, use_rtt: bool) -> list[Any]:
+        """Step k's runner columns as :meth:`add_to` gives them (for the streamed file)."""
+        timed = self.rtt_ms[k] if use_rtt else self.exec_us[k] / 1000.0
+        held = bool(self.held[k])
+        return [self.exec_us[k], self.rtt_ms[k], int(self.strategy_id[k]), held,
+                held or bool(timed > spec.deadline_ms)]
 
     def add_to(self, ts: pd.DataFrame, spec: RunSpec, use_rtt: bool) -> None:
         """The runner's columns of the first ``len(ts)`` steps, and each step's deadline miss."""
@@ -153,9 +174,18 @@ class CycleRun:
         self.dt = spec.control_period_s
         self.injector = FaultInjector(self.plan, self.codec, self.dt)
         self.receiver = CommandReceiver(self.codec, self.dt)
-        self.log = CanLog(out_dir)
+        self.log = CanLog(out_dir, channel=_channel(endpoint))
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
+        self.use_rtt = endpoint is not None or self.plan.has_delay
+        # the time series as it goes, flushed with the candump log: a runner killed outright
+        # leaves it (finish() replaces it with the complete table)
+        self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS])
+        self.log.on_flush(self.stream.flush)
+        self._row = attrgetter(*TIME_SERIES_COLUMNS)
+        if out_dir is not None:  # the start record; finish() writes the run's summary over it
+            write_json_atomic(out_dir / "run.json", _start_record(spec, endpoint, self.n_steps))
+        self.rt = RtSession() if spec.rt else None
         self.proc: ControllerProcess | None = None
         self.cnode: ControllerNode | None = None
         self.bus: can.BusABC | None = None
@@ -171,9 +201,11 @@ class CycleRun:
             "process": [],
         }
         self.t_kill: float | None = None  # when the controller was killed or frozen
-        self.resume_at: float | None = None  # when a frozen controller resumes
+        self.resume_timer: threading.Timer | None = None  # SIGCONTs a frozen controller
         self.last_cmd = Plant.safe_command()  # before the first valid command the plant is safe
         self.misses = 0  # steps in a row without a valid command
+        self.why_missed: list[str] = []  # Reply.why of each of those steps
+        self._plant_row: tuple[Any, ...] = ()  # the plant's record of the step just run
         self.t_next = 0.0  # realtime: the current step's absolute deadline
         self.t_wall0 = time.perf_counter()
         self.wall_s = 0.0
@@ -208,6 +240,10 @@ class CycleRun:
     def _connect(self) -> None:
         """The controller: a node in this process (offline) or a process on the bus."""
         spec = self.spec
+        # lock-step: the controller judges freshness on step time, never on the wall clock
+        step_clock_s = None if spec.realtime else self.dt
+        if self.rt is not None:
+            self.rt.pin_plant()
         if self.endpoint is None:
             self.cnode = ControllerNode(
                 self.calibration,
@@ -215,6 +251,7 @@ class CycleRun:
                 Codec(self.db),
                 dbc_hash=self.the_hash,
                 deadline_s=spec.deadline_ms / 1000.0,
+                step_clock_s=step_clock_s,
             )
             self.transport = OfflineTransport(
                 self.cnode, self.codec, self.log, self.dt,
@@ -230,8 +267,13 @@ class CycleRun:
             spec=self.endpoint.spec,
             log_path=log_dir / "controller.log",
             deadline_ms=spec.deadline_ms,
+            step_clock_ms=None if step_clock_s is None else step_clock_s * 1000.0,
         )
-        self.proc.handshake(self.bus, self.codec, self.the_hash, self.calibration.hash)
+        if self.rt is not None:
+            self.rt.pin_controller(self.proc.proc.pid)
+        self.proc.handshake(
+            self.bus, self.codec, self.the_hash, self.calibration.hash, record=self.log.write
+        )
         self.transport = BusTransport(
             self.bus,
             self.codec,
@@ -241,20 +283,25 @@ class CycleRun:
             dt_s=self.dt,
             injector=self.injector,
             receiver=self.receiver,
-            alive=self.proc.exit_reason,
+            alive=self.proc.exited,
         )
 
     def _tear_down(self, switch_interval: float) -> None:
+        if self.rt is not None:
+            self.rt.release()
+        if self.resume_timer is not None:
+            self.resume_timer.cancel()
         gc.enable()
         gc.unfreeze()
         sys.setswitchinterval(switch_interval)
         with contextlib.suppress(Exception):
             if self.proc is not None:
-                self.proc.shutdown(self.bus, self.codec, self.the_hash)
+                self.proc.shutdown(self.bus, self.codec, self.the_hash, record=self.log.write)
         with contextlib.suppress(Exception):
             if self.bus is not None:
                 self.bus.shutdown()
         self.log.close()
+        self.stream.close()
 
     # ------------------------------------------------------------------ the steps
 
@@ -270,11 +317,15 @@ class CycleRun:
         # over within 0.5 ms instead of Python's default 5 ms, or a frame can wait a
         # whole switch interval per hop.
         sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
+        if self.rt is not None:
+            for w in self.rt.warnings:
+                stderr_line(f"hil-run: {w}")
         while not self.plant.done:
             self._step()
 
     def _step(self) -> None:
         """One control step: process faults due, exchange frames, apply, record, pace."""
+        self.records.starts[self.k] = time.perf_counter()
         if self.spec.realtime:
             self.t_next += self.dt
         if self.proc is not None:
@@ -299,11 +350,12 @@ class CycleRun:
                 proc.freeze()
                 self.t_kill = t_pf
                 if pf.duration_ms is not None:
-                    self.resume_at = t_pf + pf.duration_ms / 1000.0
+                    # on the wall clock, also while the plant waits inside a step
+                    self.resume_timer = threading.Timer(pf.duration_ms / 1000.0, proc.resume)
+                    self.resume_timer.start()
             self.ev["process"].append({"kind": pf.kind, "step": k})
-        if self.resume_at is not None and time.perf_counter() >= self.resume_at:
-            proc.resume()
-            self.resume_at, self.t_kill = None, None
+        if self.resume_timer is not None and not self.resume_timer.is_alive():
+            self.resume_timer, self.t_kill = None, None
             self.ev["process"][-1]["resumed_at_step"] = k
 
     def _exchange(self) -> Reply:
@@ -327,20 +379,22 @@ class CycleRun:
         command: Command
         if cmd is None:
             self.misses += 1
-            self._check_lost()
+            self.why_missed.append(reply.why or "late")
+            self._check_lost(reply)
             self.records.held[self.k] = True
             command = self.last_cmd
         else:
             self.misses = 0
+            self.why_missed.clear()
             command = PlantNode.command_from(cmd).command
             self.last_cmd = command
         self.ev["max_consecutive_held"] = max(self.ev["max_consecutive_held"], self.misses)
-        self.plant.step(command)
+        self._plant_row = self._row(self.plant.step(command))
 
-    def _check_lost(self) -> None:
+    def _check_lost(self, reply: Reply) -> None:
         """Raise ``ControllerLostError`` when the controller is dead or silent for too long."""
         k, misses, proc = self.k, self.misses, self.proc
-        dead = proc is not None and proc.proc.poll() is not None
+        dead = reply.why == "dead" or (proc is not None and proc.proc.poll() is not None)
         if not (dead or misses > COMMAND_HOLD_STEPS):
             return
         t_det = time.perf_counter()
@@ -352,18 +406,21 @@ class CycleRun:
                 (t_det - self.t_kill) * 1000.0 / self.spec.deadline_ms, 2
             )
         line = _lost_line(
-            k, misses, self.timeout_s, self.bus_label, proc, self.receiver, self.dt, dead
+            k, self.why_missed, self.timeout_s, self.bus_label, proc, self.receiver, self.dt,
+            dead,
         )
         raise ControllerLostError(line)
 
     def _record(self, reply: Reply) -> None:
         """The controller's exec time, strategy and round trip of this step; progress."""
-        k = self.k
-        if reply.diag is not None:
-            self.records.exec_us[k] = float(reply.diag.signals["ExecTime"])
-            self.records.strategy_id[k] = int(reply.diag.signals["StrategyId"])
+        k, rec = self.k, self.records
+        for step, diag in ((k, reply.diag), (k - 1, reply.late_diag)):
+            if diag is not None and step >= 0:  # a late diag belongs to the previous step
+                rec.exec_us[step] = float(diag.signals["ExecTime"])
+                rec.strategy_id[step] = int(diag.signals["StrategyId"])
         if reply.rtt_ms is not None:
-            self.records.rtt_ms[k] = reply.rtt_ms
+            rec.rtt_ms[k] = reply.rtt_ms
+        self.stream.write([*self._plant_row, *rec.extra_row(k, self.spec, self.use_rtt)])
         self.k = k = k + 1
         if self.progress is not None and (k % 200 == 0 or self.plant.done):
             self.progress(k, self.n_steps, time.perf_counter() - self.t_wall0)
@@ -374,11 +431,17 @@ class CycleRun:
         """The time series and summary of the steps run; written to ``out_dir`` if given."""
         spec, out_dir = self.spec, self.out_dir
         ts = self.plant.results()
-        self.records.add_to(ts, spec, use_rtt=self.endpoint is not None or self.plan.has_delay)
+        self.records.add_to(ts, spec, use_rtt=self.use_rtt)
         summary = build_run_summary(
             spec, self.bus_label, ts, self.plant, self.cfg, self.calibration, self.wall_s,
             self.error,
         )
+        timing = summary["timing"]
+        timing.update(schedule_figures(self.records.starts[: len(ts)], self.dt,
+                                       realtime=spec.realtime))
+        timing["liveness_timeout_ms"] = None if spec.realtime else spec.liveness_timeout_ms
+        if self.rt is not None:
+            summary["rt"] = self.rt.as_dict()
         controller_counts = self.cnode.report() if self.cnode is not None else (
             self.proc.counters() if self.proc is not None else None
         )
@@ -399,7 +462,7 @@ class CycleRun:
 
 def _lost_line(
     k: int,
-    misses: int,
+    whys: list[str],
     timeout_s: float,
     label: str,
     proc: ControllerProcess | None,
@@ -408,18 +471,50 @@ def _lost_line(
     dead: bool,
 ) -> str:
     why = proc.exit_reason() if proc is not None else None
+    misses = len(whys)
     first = k - misses + 1
     wait = f"{timeout_s * 1000:.0f} ms"
     if dead:
-        head = f"controller lost at step {k}: no valid CTRL_COMMAND within {wait} on {label}"
+        head = f"controller lost at step {k}: its process is gone (no CTRL_COMMAND) on {label}"
     else:
+        counts = {w: whys.count(w) for w in dict.fromkeys(whys)}
+        text = ", ".join(f"{MISS_TEXT.get(w, w).format(wait=wait)} {n}" for w, n in counts.items())
         head = (
-            f"no valid CTRL_COMMAND for {misses} steps (steps {first}..{k}, {wait} wait each) "
+            f"no valid CTRL_COMMAND for {misses} steps (steps {first}..{k}: {text}) "
             f"on {label}, held the last command {misses - 1} steps"
         )
     stale = receiver.rx.faults(k * dt)
     parts = [head, *(f"[{why}]" for _ in (0,) if why), *stale[:1]]
     return "; ".join(parts) + "; plant in safe state (engine off, zero torque, friction brakes)"
+
+
+#: how the one-line error names each kind of missing command (``Reply.why``)
+MISS_TEXT = {
+    "lost": "lost (its CTRL_DIAG came alone)",
+    "unsent": "demand not sent intact",
+    "timeout": "no answer within {wait}",
+    "late": "later than the deadline (realtime)",
+    "dead": "process gone",
+}
+
+
+def _channel(endpoint: BusEndpoint | None) -> str:
+    """The interface name the candump log shows: one word (vcan0, loopback, can0, ...)."""
+    if endpoint is None:
+        return "offline"
+    first = endpoint.label.split()[0]
+    return first.rsplit(":", 1)[-1]
+
+
+def _start_record(spec: RunSpec, endpoint: BusEndpoint | None, steps: int) -> dict[str, Any]:
+    """run.json while the run goes (a runner killed outright leaves this)."""
+    return json_safe({
+        "strategy": spec.strategy, "cycle": spec.cycle,
+        "bus": "offline" if endpoint is None else endpoint.label,
+        "complete": False, "error": None, "reason": "running", "steps_total": steps,
+        "timing": {"deadline_ms": spec.deadline_ms, "mode": "realtime" if spec.realtime
+                   else "lock-step", "control_period_ms": spec.control_period_s * 1000.0},
+    })
 
 
 def _save_traceback(out_dir: Path | None) -> Path | None:

@@ -19,10 +19,16 @@ class RunSpec:
     strategy: str
     control_period_s: float = 0.1
     deadline_ms: float = 10.0
-    #: lock-step and realtime: how long the plant waits for each step's command
-    #: (default: the deadline; a miss = the last valid command is held)
+    #: realtime: how long the plant waits for each step's command (default: the
+    #: deadline; a miss = the last valid command is held)
     response_timeout_ms: float | None = None
     realtime: bool = False
+    #: lock-step: how long the plant waits for a step's command before it counts as
+    #: missing; a command is normally settled long before (it arrives, its CTRL_DIAG
+    #: arrives alone = lost, or the step's demand never went out intact)
+    liveness_timeout_ms: float = 1000.0
+    #: --rt: plant and controller pinned to separate CPUs, SCHED_FIFO where permitted
+    rt: bool = False
     duration_s: float | None = None
     soc_init: float | None = None
     #: fault injection: SIGKILL the controller process when this step is reached

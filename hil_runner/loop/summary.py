@@ -133,6 +133,7 @@ def build_run_summary(
     exec_us = ts["exec_us"].to_numpy()
     exec_us = exec_us[~np.isnan(exec_us)]
     timing = timing_figures(exec_us, rtt if rtt.size else None, spec.deadline_ms, bus_label)
+    timing["steps"] = int(len(ts))  # every step run, not only those whose diag came back
     timing["control_period_ms"] = spec.control_period_s * 1000.0
     timing["mode"] = "realtime" if spec.realtime else "lock-step"
     timing["commands_held"] = int(ts["command_held"].sum()) if len(ts) else 0

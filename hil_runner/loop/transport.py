@@ -8,8 +8,11 @@ Both pass every frame through the same :class:`~hil_runner.loop.faults.FaultInje
 plant-side :class:`~plant.node.CommandReceiver` (E2E CRC/counter checks, step match),
 and return the same :class:`Reply`, so a run gives identical numbers on every bus.
 
-A :class:`Reply` without a command is a *miss* (nothing valid for this step within the
-response window); the session decides what the plant does about it (hold, then safe state).
+A :class:`Reply` without a command is a *miss* and says why (``Reply.why``): lost (its
+CTRL_DIAG came alone), unsent (the step's demand never went out intact), timeout, or the
+controller process is gone; the session decides what the plant does about it (hold, then
+safe state). Lock-step waits for the command up to the liveness timeout, so a late one is
+still applied (docs/reliability.md, "Lock-step: deterministic whatever the load").
 """
 
 from __future__ import annotations
@@ -25,21 +28,30 @@ import can
 
 from controller.node import ControllerNode
 from dbc.codec import Codec, Decoded
-from plant.node import CommandReceiver
+from plant.node import CommandReceiver, answered_step
 
 from .canlog import CanLog
 from .faults import C2P, P2C, FaultInjector, FaultPlan
 
 STEP_MODULO = 1 << 16
-#: After the step's command arrived, wait at most this long for its CTRL_DIAG (sent right after).
+#: After the step's command arrived, wait at most this long for its CTRL_DIAG (sent right after;
+#: a later one is taken in the next step as ``Reply.late_diag``).
 DIAG_GRACE_S = 0.005
+#: While waiting, check this often whether the controller process is still alive.
+ALIVE_POLL_S = 0.005
 
 
 @dataclass(frozen=True)
 class Reply:
-    command: Decoded | None  #: None: no valid CTRL_COMMAND for the step within the window
+    command: Decoded | None  #: None: no valid CTRL_COMMAND for the step (see ``why``)
     diag: Decoded | None
     rtt_ms: float | None
+    #: the previous step's CTRL_DIAG, which trailed its command into this step
+    late_diag: Decoded | None = None
+    #: without a command: "lost" (its CTRL_DIAG came alone), "unsent" (the step's
+    #: PLANT_DEMAND did not reach the wire intact: no answer can come), "timeout"
+    #: (nothing valid within the wait), "dead" (the controller process exited)
+    why: str | None = None
 
 
 class Transport(Protocol):
@@ -66,12 +78,62 @@ def _no_faults(codec: Codec, dt_s: float) -> FaultInjector:
     return FaultInjector(FaultPlan(), codec, dt_s)
 
 
+def demand_sent(
+    demand_id: int, frames: list[can.Message], wire: list[tuple[float, can.Message]]
+) -> bool:
+    """Did the step's PLANT_DEMAND go on the wire intact (maybe delayed)?
+
+    The plant knows what it transmitted: a demand the fault layer dropped, corrupted or
+    truncated cannot be answered, so waiting out the liveness timeout would only cost
+    time (and give the same result as not waiting).
+    """
+    want = next((bytes(f.data) for f in frames if f.arbitration_id == demand_id), None)
+    if want is None:
+        return True
+    return any(m.arbitration_id == demand_id and bytes(m.data) == want for _, m in wire)
+
+
+class _Answer:
+    """The bookkeeping of one step's answer, the same for both transports."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step % STEP_MODULO
+        self.command: Decoded | None = None
+        self.diag: Decoded | None = None
+        self.late_diag: Decoded | None = None
+        self.why: str | None = None
+
+    def take(self, dec: Decoded, command_pending: bool) -> bool:
+        """Record an accepted frame; True when the step's answer is settled."""
+        if answered_step(dec) != self.step:  # the previous step's trailing diag
+            self.late_diag = self.late_diag or dec
+            return False
+        if dec.name == "CTRL_COMMAND" and self.command is None:
+            self.command = dec
+        elif dec.name == "CTRL_DIAG" and self.diag is None:
+            self.diag = dec
+            if self.command is None and not command_pending:
+                # the controller sends its command first: a diag alone means the command
+                # was lost on the way (no need to wait for it)
+                self.why = "lost"
+                return True
+        return self.command is not None and self.diag is not None
+
+    def reply(self, rtt_ms: float | None, why: str | None = None) -> Reply:
+        if self.command is None and self.why is None:
+            self.why = why or "timeout"
+        return Reply(self.command, self.diag, rtt_ms, self.late_diag,
+                     None if self.command is not None else self.why)
+
+
 class OfflineTransport:
     """In-process: every frame still goes through DBC encode -> bytes -> decode.
 
     Time is simulated: step k starts at ``k * dt_s``; a delayed frame arrives that much
-    later; the command counts if it arrives within ``response_timeout_s`` of the step's
-    start. Frames delayed past the window arrive during a later step (late, wrong step).
+    later. The plant waits for the step's command up to ``response_timeout_s`` of
+    simulated time (lock-step: the liveness timeout), unless the answer is settled
+    earlier: the command and its diag came, the diag came alone (command lost), or the
+    step's PLANT_DEMAND never went out intact.
     """
 
     label = "offline"
@@ -85,7 +147,7 @@ class OfflineTransport:
         *,
         injector: FaultInjector | None = None,
         receiver: CommandReceiver | None = None,
-        response_timeout_s: float = 0.010,
+        response_timeout_s: float = 1.0,
     ) -> None:
         self._node = node
         self._codec = codec
@@ -96,35 +158,44 @@ class OfflineTransport:
         self._timeout_s = response_timeout_s
         self._queue: list[tuple[float, int, str, can.Message]] = []
         self._seq = itertools.count()
+        self._demand_id = codec.frame_id("PLANT_DEMAND")
+        self._command_id = codec.frame_id("CTRL_COMMAND")
+
+    def _command_queued(self) -> bool:
+        return any(d == C2P and m.arbitration_id == self._command_id for _, _, d, m in self._queue)
 
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         t0 = step * self._dt_s
-        for delay, frame in self._inj.apply(P2C, frames, step):
+        wire = self._inj.apply(P2C, frames, step)
+        for delay, frame in wire:
             heapq.heappush(self._queue, (t0 + delay, next(self._seq), P2C, frame))
-        command: Decoded | None = None
-        diag: Decoded | None = None
+        ans = _Answer(step)
         t_cmd: float | None = None
-        end = t0 + self._timeout_s
+        sent = demand_sent(self._demand_id, frames, wire)
+        end = t0 + self._timeout_s if sent else t0
         while self._queue and self._queue[0][0] <= end:
             t, _, direction, frame = heapq.heappop(self._queue)
-            wire = _copy_on_wire(frame, t)
-            self._log.write(wire)
+            wire_msg = _copy_on_wire(frame, t)
+            self._log.write(wire_msg)
             if direction == P2C:
-                answers = self._node.on_message(wire, t)
-                for delay, ans in self._inj.apply(C2P, answers, step):
-                    heapq.heappush(self._queue, (t + delay, next(self._seq), C2P, ans))
+                answers = self._node.on_message(wire_msg, t)
+                for delay, a in self._inj.apply(C2P, answers, step):
+                    heapq.heappush(self._queue, (t + delay, next(self._seq), C2P, a))
                 continue
-            dec = self.receiver.feed(wire, t0, step)
+            dec = self.receiver.feed(wire_msg, t0, step, previous_diag=True)
             if dec is None:
                 continue
-            if dec.name == "CTRL_COMMAND" and command is None:
-                command, t_cmd = dec, t
-            elif dec.name == "CTRL_DIAG" and diag is None:
-                diag = dec
+            had = ans.command
+            settled = ans.take(dec, self._command_queued())
+            if had is None and ans.command is not None:
+                t_cmd = t
+                end = min(end, t + DIAG_GRACE_S)
+            if settled:
+                break
         rtt = None
         if self._inj.plan.has_delay and t_cmd is not None:
             rtt = (t_cmd - t0) * 1000.0
-        return Reply(command, diag, rtt)
+        return ans.reply(rtt, None if sent else "unsent")
 
     def close(self) -> None:
         pass
@@ -133,8 +204,11 @@ class OfflineTransport:
 class BusTransport:
     """Lock-step over a python-can bus: send the step's frames, wait for its command + diag.
 
-    Delayed outgoing frames are sent when due (a frame delayed past the window goes out
-    during the next step); delayed incoming frames are held back until due.
+    Frames the fault layer delays are ordered on step time, as offline: a frame of step j
+    delayed by d is due at ``j * dt + d``; within the current step that maps to the wall
+    time elapsed since its frames went out, and anything due before the step started goes
+    first. So a delay means the same on every bus and the order of frames does not depend
+    on how fast the host ran the previous steps.
     """
 
     def __init__(
@@ -164,6 +238,8 @@ class BusTransport:
         self._out: list[tuple[float, int, can.Message]] = []
         self._in: list[tuple[float, int, can.Message]] = []
         self._seq = itertools.count()
+        self._demand_id = codec.frame_id("PLANT_DEMAND")
+        self._command_id = codec.frame_id("CTRL_COMMAND")
 
     def send(self, msg: can.Message) -> None:
         self._bus.send(msg)
@@ -171,49 +247,57 @@ class BusTransport:
 
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         t_sent = self._clock()
-        for delay, frame in self._inj.apply(P2C, frames, step):
-            if delay <= 0 and not self._out:
-                self.send(frame)
-            else:
-                heapq.heappush(self._out, (t_sent + delay, next(self._seq), frame))
-        command: Decoded | None = None
-        diag: Decoded | None = None
+        sim0 = step * self._dt_s
+
+        def sim_now() -> float:
+            return sim0 + (self._clock() - t_sent)
+
+        wire = self._inj.apply(P2C, frames, step)
+        for delay, frame in wire:
+            heapq.heappush(self._out, (sim0 + delay, next(self._seq), frame))
+        sent = demand_sent(self._demand_id, frames, wire)
+        ans = _Answer(step)
         rtt_ms: float | None = None
-        deadline = t_sent + self._timeout_s
-        now_sim = step * self._dt_s
-        while command is None or diag is None:
+        deadline = t_sent + (self._timeout_s if sent else 0.0)
+        next_alive = t_sent + ALIVE_POLL_S
+        while True:
             now = self._clock()
-            while self._out and self._out[0][0] <= now:
+            s_now = sim0 + (now - t_sent)
+            while self._out and self._out[0][0] <= s_now:
                 self.send(heapq.heappop(self._out)[2])
-            while self._in and self._in[0][0] <= now:
+            settled = False
+            while self._in and self._in[0][0] <= s_now:
                 msg = heapq.heappop(self._in)[2]
                 self._log.write(_copy_on_wire(msg, time.time()))
-                dec = self.receiver.feed(msg, now_sim, step)
+                dec = self.receiver.feed(msg, sim0, step, previous_diag=True)
                 if dec is None:
                     continue
-                if dec.name == "CTRL_COMMAND" and command is None:
-                    command = dec
+                had = ans.command
+                pending = any(m.arbitration_id == self._command_id for _, _, m in self._in)
+                settled = ans.take(dec, pending)
+                if had is None and ans.command is not None:
                     rtt_ms = (now - t_sent) * 1000.0
                     deadline = min(deadline, now + DIAG_GRACE_S)
-                elif dec.name == "CTRL_DIAG" and diag is None:
-                    diag = dec
-            if command is not None and diag is not None:
+                if settled:
+                    break
+            if settled or now >= deadline:
                 break
-            wake = deadline
+            if now >= next_alive and self._alive is not None:
+                next_alive = now + ALIVE_POLL_S
+                if self._alive() is not None:
+                    return ans.reply(rtt_ms, "dead")
+            wake = min(deadline, next_alive)
             if self._out:
-                wake = min(wake, self._out[0][0])
+                wake = min(wake, t_sent + (self._out[0][0] - sim0))
             if self._in:
-                wake = min(wake, self._in[0][0])
-            remaining = wake - now
-            if now >= deadline:
-                break
-            got = self._bus.recv(timeout=max(remaining, 0.0))
+                wake = min(wake, t_sent + (self._in[0][0] - sim0))
+            got = self._bus.recv(timeout=max(wake - now, 0.0))
             if got is None:
                 continue
-            t_rx = self._clock()
+            t_rx = sim_now()
             for delay, m in self._inj.apply(C2P, [got], step):
                 heapq.heappush(self._in, (t_rx + delay, next(self._seq), m))
-        return Reply(command, diag, rtt_ms)
+        return ans.reply(rtt_ms, None if sent else "unsent")
 
     def why_silent(self) -> str | None:
         return self._alive() if self._alive else None

@@ -38,10 +38,11 @@ def _run(
     seed: int = 0,
     duration_s: float = DUR_S,
     strategy: str = "rb",
+    liveness_ms: float = 1000.0,
 ) -> RunResult:
     cal, path = cal_file
     spec = RunSpec(cycle="ftp75", strategy=strategy, duration_s=duration_s, faults=faults,
-                   seed=seed)
+                   seed=seed, liveness_timeout_ms=liveness_ms)
     with bus_endpoint(bus) as ep:
         return run_cycle(spec, ep, plant_config=cfg, calibration=cal, calibration_path=path,
                          out_dir=out)
@@ -195,7 +196,7 @@ def test_wrong_dlc_is_a_format_error(plant_config: PlantConfig,
     assert fmt_ctrl > 0 and res.complete
 
 
-def test_delay_past_the_window_is_a_miss(plant_config: PlantConfig,
+def test_delay_past_the_deadline_is_a_miss_not_a_lost_command(plant_config: PlantConfig,
                                          cal_file: tuple[Calibration, Path]) -> None:
     short = _run(("delay=3ms",), "offline", plant_config, cal_file, None)
     assert short.complete and short.summary["faults"]["commands_held"] == 0
@@ -206,9 +207,11 @@ def test_delay_past_the_window_is_a_miss(plant_config: PlantConfig,
     assert jitter.timeseries["rtt_ms"].max() <= 8.0
     late = _run(("delay=12ms,dir=c2p,rate=0.1",), "offline", plant_config, cal_file, None)
     f = late.summary["faults"]
-    assert f["commands_held"] > 0  # 12 ms > the 10 ms wait
-    assert f["detected"]["plant"]["CTRL_COMMAND"]["wrong_step"] > 0  # arrived a step late
-    assert late.timeseries["deadline_miss"].sum() >= f["commands_held"]
+    # lock-step waits: a command 12 ms late is applied and counted as a deadline miss
+    assert f["commands_held"] == 0 and "CTRL_COMMAND" not in f["detected"]["plant"]
+    rtt = late.timeseries["rtt_ms"].to_numpy()
+    assert late.timeseries["deadline_miss"].sum() == (rtt > 10.0).sum() > 0
+    assert rtt.max() == pytest.approx(12.0)
 
 
 def test_silence_within_the_hold_is_survived_and_longer_is_safe_state(
@@ -299,22 +302,27 @@ def test_killed_controller_is_detected_within_three_deadlines(
 def test_frozen_controller_is_held_then_safe_state(
     plant_config: PlantConfig, cal_file: tuple[Calibration, Path], tmp_path: Path
 ) -> None:
-    res = _run(("freeze@30",), "loopback", plant_config, cal_file, tmp_path, duration_s=10.0)
+    # alive but silent: each step waits the liveness timeout, the 4th miss is the safe state
+    res = _run(("freeze@30",), "loopback", plant_config, cal_file, tmp_path, duration_s=10.0,
+               liveness_ms=100.0)
     f = res.summary["faults"]
     assert not res.complete and res.error is not None
     assert "SIGSTOP" in res.error and "4 steps (steps 30..33" in res.error
+    assert "no answer within 100 ms 4" in res.error
     assert f["commands_held"] == 3 and f["safe_state_step"] == 33
-    assert f["detect_ms"] < 4 * 10.0 + 30.0
+    assert 4 * 100.0 <= f["detect_ms"] < 4 * 100.0 + 200.0
     assert (tmp_path / "controller.log").exists()  # reaped: the process wrote its exit line
 
 
 def test_short_freeze_is_survived(plant_config: PlantConfig,
                                   cal_file: tuple[Calibration, Path]) -> None:
-    # frozen for 15 ms of wall time: one or two 10 ms waits miss, then it answers again
+    # frozen for 15 ms of wall time: lock-step waits, the command comes late (a deadline
+    # miss), nothing is held
     res = _run(("freeze=15ms@30",), "loopback", plant_config, cal_file, None, duration_s=6.0)
     assert res.complete, res.error
     f = res.summary["faults"]
-    assert f["commands_held"] >= 1 and f["safe_state_entries"] == 0
+    assert f["commands_held"] == 0 and f["safe_state_entries"] == 0
+    assert res.timeseries["rtt_ms"].iloc[30] >= 15.0 and res.timeseries["deadline_miss"].iloc[30]
     assert f["process_faults"][0]["kind"] == "freeze"
 
 

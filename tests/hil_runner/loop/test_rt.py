@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from hil_runner import rt
+from hil_runner.loop import rt
 
 
 def test_plan_gives_the_controller_its_own_cpu():
@@ -47,3 +47,20 @@ def test_apply_and_reset_on_a_child_process():
     finally:
         child.kill()
         child.wait()
+
+
+def test_session_pins_and_releases_this_thread(monkeypatch):
+    calls = []
+    monkeypatch.setattr(rt, "apply_rt", lambda pid, cpus, prio: calls.append((pid, prio)) or [
+        f"--rt: refused {pid}"])
+    before = os.sched_getaffinity(0)
+    s = rt.RtSession()
+    s.pin_plant()
+    s.pin_controller(1234)
+    s.pin_controller(1234)
+    s.release()
+    assert calls == [(0, rt.PLANT_PRIORITY), (1234, rt.CONTROLLER_PRIORITY)] * 1 + [
+        (1234, rt.CONTROLLER_PRIORITY)]
+    assert s.warnings.count("--rt: refused 1234") == 1  # each warning once
+    assert os.sched_getaffinity(0) == before
+    assert s.as_dict()["warnings"] == s.warnings

@@ -3,7 +3,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from hil_runner.tsstream import TimeseriesStream
+from hil_runner.loop.tsstream import TimeseriesStream
 
 
 def test_rows_are_readable_after_each_flush(tmp_path: Path) -> None:

@@ -1,6 +1,6 @@
 import numpy as np
 
-from hil_runner.schedule import schedule_figures
+from hil_runner.results.schedule import schedule_figures
 
 
 def test_period_and_lateness_of_a_schedule_with_one_stall():

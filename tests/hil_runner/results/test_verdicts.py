@@ -1,6 +1,6 @@
 import pytest
 
-from hil_runner.verdicts import LimitError, TimingLimits, broken, judge
+from hil_runner.results.verdicts import LimitError, TimingLimits, broken, judge
 
 SUMMARY = {
     "timing": {
