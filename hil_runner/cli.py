@@ -7,6 +7,7 @@ hil-run cycle my_cycle.csv --strategy rb --realtime
 hil-run replay runs/paper/ftp75_ecms/can.blf --strategy ecms
 hil-run calibrate --out my_cal.toml
 hil-run report runs/paper
+hil-run timing runs/paper --max-misses 0 --junit timing.xml
 hil-run busload
 """
 
@@ -19,12 +20,14 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from controller.calibration import CalibrationError
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
 from .errors import RunnerError
+from .results.verdicts import INT_LIMITS, LIMITS
 
 EPILOG = """\
 buses (--bus):
@@ -37,6 +40,13 @@ buses (--bus):
 Every run folder holds summary.json / run.json, timeseries.csv, can.blf + can.log
 (replayable) and controller.log. Figures in summary.json name their cycle, SOC
 start/end, charge balance, and what was timed on which bus.
+
+exit codes:
+  0    ok (every run completed; every timing limit given was met)
+  1    a run failed (controller lost, plant error, ...): partial results are kept
+  2    bad input (options, cycle file, fault spec, plant config, bus name): nothing ran
+  3    a timing limit (--max-...) was broken: the runs completed and wrote everything
+  130  interrupted (Ctrl-C, SIGTERM): partial results are kept
 """
 
 
@@ -47,23 +57,40 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         help="auto | loopback | offline | vcan0 | IFACE:CHANNEL (default auto)",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="run folder (default runs/<command>-<time>)"
+        "--out", type=Path, default=None, metavar="DIR",
+        help="folder for summary.json and one folder per run (default runs/<command>-<time>)",
     )
     p.add_argument("--period-ms", type=float, default=100.0, help="control period (default 100 ms)")
     p.add_argument(
-        "--deadline-ms", type=float, default=10.0, help="per-step deadline (default 10 ms)"
+        "--deadline-ms", type=float, default=10.0,
+        help="per-step deadline the timing is judged against (default 10 ms)",
+    )
+    p.add_argument(
+        "--liveness-timeout-ms",
+        type=float,
+        default=1000.0,
+        help="lock-step: how long the plant waits for a step's command before it counts as "
+        "missing (a late command is applied and counted as a deadline miss; a lost one is "
+        "noticed at once from its CTRL_DIAG); 4 missing in a row = safe state, the run "
+        "stops (default 1000 ms)",
     )
     p.add_argument(
         "--response-timeout-ms",
         type=float,
         default=None,
-        help="how long the plant waits for each step's command; a miss holds the last "
-        "command, 4 misses in a row = safe state and the run stops (default: the deadline)",
+        help="--realtime only: how long the plant waits for each step's command before it "
+        "holds the last one (default: the deadline)",
     )
     p.add_argument(
         "--realtime",
         action="store_true",
         help="pace steps on the wall clock; a late command is replaced by the last valid one",
+    )
+    p.add_argument(
+        "--rt",
+        action="store_true",
+        help="real-time hygiene: plant and controller pinned to separate CPUs, SCHED_FIFO "
+        "where permitted (one warning line where not)",
     )
     p.add_argument(
         "--duration-s",
@@ -77,7 +104,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)"
     )
-    p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
+    p.add_argument(
+        "--quiet", action="store_true",
+        help="print errors and broken timing limits only (no tables, no progress)",
+    )
     p.add_argument(
         "--no-balance",
         action="store_true",
@@ -97,6 +127,33 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
     )
+    _add_limit_options(p)
+    _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "
+               "charge-balanced, trace misses, each timing limit)")
+
+
+def _add_out_quiet(p: argparse.ArgumentParser, out_help: str) -> None:
+    """The two options every subcommand has: where its files go, and silence."""
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help=out_help)
+    p.add_argument("--quiet", action="store_true", help="print errors only")
+
+
+def _add_junit(p: argparse.ArgumentParser, text: str) -> None:
+    p.add_argument("--junit", type=Path, default=None, metavar="FILE", help=text)
+
+
+def _add_limit_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "timing limits (a broken one: the run completes, then exit 3 with one line)"
+    )
+    for name, option, _key, what, unit in LIMITS:
+        count = name in INT_LIMITS
+        g.add_argument(
+            option, dest=name, type=int if count else float, default=None,
+            metavar="N" if count else "MS",
+            help=f"exit 3 when a run's {what}{' (' + unit.strip() + ')' if unit else ''} "
+            "is above this",
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,65 +165,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=EPILOG,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser(
-        "paper",
-        help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=EPILOG,
-    )
-    _add_run_options(p)
-
-    p.add_argument(
-        "--dp",
-        action="store_true",
-        help="also solve the dynamic-programming optimum of each cycle (about 20 s) "
-        "and show DP / ECMS / RB",
-    )
-
-    p = sub.add_parser(
-        "cycle",
-        help="one cycle with one strategy",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=EPILOG,
-    )
-    p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
-    )
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
-    _add_run_options(p)
-
-    p = sub.add_parser(
-        "replay", help="re-feed a log's plant frames to a controller and check its answers"
-    )
-    p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
-    p.add_argument(
-        "--calibration",
-        type=Path,
-        default=None,
-        help="calibration TOML (default: calibration.toml beside the log)",
-    )
-    p.add_argument(
-        "--bus", default="offline", help="offline (default) or a bus with a controller process"
-    )
-
-    p = sub.add_parser(
-        "calibrate", help="build the controller calibration file from the plant's component data"
-    )
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--plant-config", type=Path, default=None)
-    p.add_argument("--header", type=Path, default=None, help="also write the tables as a C header")
-
-    p = sub.add_parser(
-        "report", help="regenerate report.md / report.html and figures from a run folder"
-    )
-    p.add_argument(
-        "run_dir", type=Path, help="folder written by 'hil-run paper' or 'hil-run cycle'"
-    )
-
-    sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
+    _add_paper_cycle(sub)
+    _add_replay(sub)
+    _add_calibrate(sub)
+    _add_report(sub)
+    _add_busload(sub)
+    _add_timing(sub)
 
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
@@ -176,6 +182,105 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     add_sweep_parser(sub)
     return parser
+
+
+def _add_paper_cycle(sub: Any) -> None:
+    p = sub.add_parser(
+        "paper",
+        help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
+    _add_run_options(p)
+    p.add_argument(
+        "--dp",
+        action="store_true",
+        help="also solve the dynamic-programming optimum of each cycle (about 20 s) "
+        "and show DP / ECMS / RB",
+    )
+    p = sub.add_parser(
+        "cycle",
+        help="one cycle with one strategy",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
+    p.add_argument(
+        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+    )
+    p.add_argument(
+        "--strategy", choices=("rb", "ecms"), required=True,
+        help="rb = the paper's rule-based baseline; ecms = equivalent consumption minimisation",
+    )
+    _add_run_options(p)
+
+
+def _add_replay(sub: Any) -> None:
+    p = sub.add_parser(
+        "replay", help="re-feed a log's plant frames to a controller and check its answers"
+    )
+    p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
+    p.add_argument("--strategy", choices=("rb", "ecms"), required=True,
+                   help="the strategy the controller runs for the replay")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="calibration TOML (default: calibration.toml beside the log)",
+    )
+    p.add_argument(
+        "--bus", default="offline", help="offline (default) or a bus with a controller process"
+    )
+    _add_out_quiet(p, "also write the comparison to DIR/replay.json")
+
+
+def _add_calibrate(sub: Any) -> None:
+    p = sub.add_parser(
+        "calibrate", help="build the controller calibration file from the plant's component data"
+    )
+    _add_out_quiet(p, "folder for calibration.toml (or a .toml file name; default .)")
+    p.add_argument("--plant-config", type=Path, default=None,
+                   help="plant TOML whose component files the tables come from")
+    p.add_argument("--header", type=Path, default=None, metavar="FILE",
+                   help="also write the tables as a C header to FILE")
+
+
+def _add_report(sub: Any) -> None:
+    p = sub.add_parser(
+        "report", help="regenerate report.md / report.html and figures from a run folder"
+    )
+    p.add_argument(
+        "run_dir", type=Path, help="folder written by 'hil-run paper' or 'hil-run cycle'"
+    )
+    _add_out_quiet(p, "folder for report.md / report.html / figures (default RUN_DIR)")
+
+
+def _add_busload(sub: Any) -> None:
+    p = sub.add_parser(
+        "busload", help="bus load of the message set on a 500 kbit/s classic CAN bus"
+    )
+    _add_out_quiet(p, "also write the table to DIR/busload.txt")
+
+
+def _add_timing(sub: Any) -> None:
+    p = sub.add_parser(
+        "timing",
+        help="judge a finished run folder's timing against limits again (no re-run)",
+        epilog="exit codes: 0 every limit met, 1 a run in the folder did not complete, "
+        "2 bad input, 3 a limit broken",
+    )
+    p.add_argument("run_dir", type=Path, help="folder written by 'hil-run paper' or 'cycle'")
+    _add_limit_options(p)
+    _add_junit(p, "also write the verdicts as JUnit XML")
+    _add_out_quiet(p, "also write the verdicts to DIR/timing.json")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ahs2-hil-bench")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _default_out(command: str) -> Path:
@@ -214,11 +319,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             from .report import report_main
 
-            return report_main(args.run_dir)
+            return report_main(args.run_dir, args.out, quiet=args.quiet)
         if args.command == "busload":
             from .commands.busload import busload_main
 
-            return busload_main()
+            return busload_main(args)
+        if args.command == "timing":
+            from .commands.timing import timing_main
+
+            return timing_main(args)
         if hasattr(args, "func"):
             return int(args.func(args))
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:

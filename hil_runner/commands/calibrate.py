@@ -1,4 +1,4 @@
-"""``hil-run calibrate --out FILE``: the controller calibration from the plant's component data."""
+"""``hil-run calibrate --out DIR``: the controller calibration from the plant's component data."""
 
 from __future__ import annotations
 
@@ -8,14 +8,17 @@ from controller.export_c import export_c_header
 from plant.config import PlantConfig
 
 from ..calibrate import build_calibration
+from .files import file_in
 
 
 def calibrate_main(args: argparse.Namespace) -> int:
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
     cal = build_calibration(cfg)
-    cal.save(args.out)
-    print(f"wrote {args.out} (hash {cal.hash:08x})")
+    out = file_in(args.out, "calibration.toml")
+    cal.save(out)
+    say = (lambda text: None) if args.quiet else print
+    say(f"wrote {out} (hash {cal.hash:08x})")
     if args.header:
         args.header.write_text(export_c_header(cal), encoding="utf-8")
-        print(f"wrote {args.header}")
+        say(f"wrote {args.header}")
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,16 +20,23 @@ def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
         "dp", help="dynamic-programming optimum (charge-sustaining) on one cycle"
     )
     p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a cycle CSV")
-    p.add_argument("--out", type=Path, required=True, help="folder; the run goes to OUT/<cycle>_dp")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder; the run goes to DIR/<cycle>_dp (default runs/dp-<time>)")
+    p.add_argument("--quiet", action="store_true", help="print errors only")
     p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
     p.add_argument("--soc-init", type=float, default=None, help="initial (= final) SOC")
     p.add_argument("--plant-config", type=Path, default=None, help="plant TOML")
     d = DpGrid()
-    p.add_argument("--soc-points", type=int, default=d.soc_points)
-    p.add_argument("--speed-points", type=int, default=d.speed_points)
-    p.add_argument("--torque-points", type=int, default=d.torque_points)
-    p.add_argument("--speed-max-rpm", type=float, default=d.speed_max_rpm)
-    p.add_argument("--stage-s", type=float, default=d.stage_s)
+    p.add_argument("--soc-points", type=int, default=d.soc_points,
+                   help=f"SOC grid points (default {d.soc_points})")
+    p.add_argument("--speed-points", type=int, default=d.speed_points,
+                   help=f"engine speed set-points per stage (default {d.speed_points})")
+    p.add_argument("--torque-points", type=int, default=d.torque_points,
+                   help=f"engine torque set-points per stage (default {d.torque_points})")
+    p.add_argument("--speed-max-rpm", type=float, default=d.speed_max_rpm,
+                   help=f"highest engine speed set-point (default {d.speed_max_rpm:g} rpm)")
+    p.add_argument("--stage-s", type=float, default=d.stage_s,
+                   help=f"DP stage length (default {d.stage_s:g} s)")
     p.set_defaults(func=dp_main)
     return p
 
@@ -43,17 +52,26 @@ def dp_main(args: argparse.Namespace) -> int:
         speed_max_rpm=args.speed_max_rpm,
         stage_s=args.stage_s,
     )
-    s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=args.out)
+    out = args.out or Path("runs") / f"dp-{time.strftime('%Y%m%d-%H%M%S')}"
+    s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=out)
     dp = s["dp"]
-    print(
+    say = (lambda text: None) if args.quiet else print
+    say(
         f"dp {args.cycle}: {s['mpg']:.2f} mpg, "
         f"SOC {s['soc_start']:.4f} -> {s['soc_end']:.4f}, NEC {s['nec_share'] * 100:+.3f} %, "
         f"trace misses {s['trace_misses']}, solve {dp['solve_s']:.1f} s, "
         f"grid {grid.soc_points} SOC x {grid.decisions} decisions x {dp['stages']} stages"
     )
-    print(f"wrote {s['out_dir']}")
+    say(f"wrote {s['out_dir']}")
+    adj = {k: v for k, v in dp.get("adjustments", {}).items() if v}
+    if adj:
+        say("plant adjustments (valid, counted): " + json.dumps(adj))
     viol = {k: v for k, v in dp["limit_violations"].items() if v}
     if viol:
-        print("limit problems: " + json.dumps(viol))
+        print(
+            "hil-run dp: the optimum's replay left the component limits (results not valid): "
+            + json.dumps(viol),
+            file=sys.stderr,
+        )
         return 1
     return 0

@@ -16,12 +16,19 @@ from plant.config import PlantConfig
 from plant.cycles import load_cycle
 
 from ..calibrate import build_calibration
-from ..loop.buses import bus_endpoint, resolve_bus_name
+from ..loop.buses import bus_endpoint, check_bus_name
 from ..loop.session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
 from ..optimum.balance import Balance, find_balances
+from ..report.data import run_folder_name
 from ..report.write import write_report
 from ..results.atomic import write_json_atomic
+from ..results.checks import job_suite
+from ..results.junit import Suite, write_junit
 from ..results.paper import comparison, dp_text, tables_text
+from ..results.verdicts import TimingLimits, Verdict, broken, judge
+
+#: exit codes (documented in ``hil-run --help`` and the README)
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_TIMING, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 PAPER_RUNS = (("ftp75", "rb"), ("ftp75", "ecms"), ("hwfet", "rb"), ("hwfet", "ecms"))
 
@@ -31,6 +38,8 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         control_period_s=args.period_ms / 1000.0,
         deadline_ms=args.deadline_ms,
         response_timeout_ms=args.response_timeout_ms,
+        liveness_timeout_ms=args.liveness_timeout_ms,
+        rt=args.rt,
         realtime=args.realtime,
         duration_s=args.duration_s,
         soc_init=args.soc_init,
@@ -41,22 +50,21 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
     else:
         specs = [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
-    for spec in specs:  # a bad cycle file is a one-line error before anything runs
+    # every input is checked before any work: one line and exit 2, nothing written
+    offline = check_bus_name(args.bus) == "offline"
+    for spec in specs:
         load_cycle(spec.cycle, dt_s=spec.control_period_s)
-    offline = resolve_bus_name(args.bus) == "offline"
-    for spec in specs:  # a bad --fault is a one-line error before anything runs
         fault_plan(spec, bus_run=not offline)
+    TimingLimits.from_args(args)
     return specs
 
 
 def run_job(args: argparse.Namespace, out: Path) -> int:
     specs = _specs(args)
+    limits = TimingLimits.from_args(args)
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
+    bus_name = check_bus_name(args.bus)
     out.mkdir(parents=True, exist_ok=True)
-    calibration = build_calibration(cfg)
-    cal_path = out / "calibration.toml"
-    calibration.save(cal_path)
-    bus_name = resolve_bus_name(args.bus)
     summary: dict[str, Any] = {
         "command": args.command,
         "complete": False,
@@ -68,35 +76,33 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
             "platform": platform.platform(),
         },
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "calibration_file": str(cal_path),
         "runs": [],
     }
+    if not limits.empty:
+        summary["timing_limits"] = limits.as_dict()
     write_json_atomic(out / "summary.json", summary)
     results: list[RunResult] = []
     failed: str | None = None
-    balances: list[Balance | None] = [None] * len(specs)
     try:
-        if args.soc_init is None and not args.no_balance:
-            balances = list(_balance(args, specs, cfg, cal_path))
-            specs = [
-                dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
-                for spec, b in zip(specs, balances, strict=True)
-            ]
-            summary["balance"] = [b.as_dict() if b else None for b in balances]
-            write_json_atomic(out / "summary.json", summary)
-        failed = _run_all(
-            args, out, specs, bus_name, cfg, calibration, cal_path, summary, results, balances
-        )
+        failed = _job(args, out, specs, bus_name, cfg, summary, results)
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
+    except BaseException as exc:  # a crash still leaves a summary that says what happened
+        summary.update(complete=False, reason=f"{type(exc).__name__}: {exc}".splitlines()[0],
+                       finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        write_json_atomic(out / "summary.json", summary)
+        raise
     if failed is None and getattr(args, "dp", False):
         summary["dp"] = _dp_runs(args, out, cfg)
+    verdicts = _judge(results, limits, out)
     summary.update(comparison(summary))
     summary["complete"] = failed is None
     summary["reason"] = failed or "done"
     summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     write_json_atomic(out / "summary.json", summary)
     report_md = write_report(out)
+    if getattr(args, "junit", None):
+        write_junit(args.junit, [_suite(args, summary, specs, verdicts)])
     if failed:
         print(f"hil-run: run failed: {failed} (partial results in {out})", file=sys.stderr)
         for r in results:
@@ -105,36 +111,113 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
                 print(
                     f"hil-run: {r.summary['cycle']} {r.summary['strategy']} {line}", file=sys.stderr
                 )
-        return 130 if "interrupted (" in failed else 1
+        return EXIT_INTERRUPTED if "interrupted (" in failed else EXIT_FAILED
     if not args.quiet:
-        print()
-        if args.command == "paper":
-            print(tables_text(summary))
-            if summary.get("dp"):
-                print("\n" + dp_text(summary))
-        for r in results:
-            s = r.summary
-            t = s["timing"]
-            rtt = (
-                ""
-                if t["rtt_p99_ms"] is None
-                else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
-            )
-            print(
-                f"{s['cycle']} {s['strategy']}: {s['mpg']:.1f} MPG "
-                f"(balanced {_mpg(s['mpg_balanced'])}"
-                f"{', extrapolated' if s.get('balance_extrapolated') else ''}), "
-                f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
-                f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
-                f"trace misses {s['trace_misses']}; exec p99 {t['exec_p99_ms']:.3f} ms{rtt}, "
-                f"deadline misses {t['misses']} of {t['steps']} "
-                f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
-            )
-            line = faults_line(s.get("faults", {}))
-            if line:
-                print(f"  {line}")
-        print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
-    return 0
+        _print_results(args, summary, results, out, report_md)
+    bad = [v for vs in verdicts.values() for v in broken(vs)]
+    for v in bad:
+        print(f"hil-run: {v.line(str(out / v.run))}", file=sys.stderr)
+    return EXIT_TIMING if bad else EXIT_OK
+
+
+def _job(
+    args: argparse.Namespace,
+    out: Path,
+    specs: list[RunSpec],
+    bus_name: str,
+    cfg: PlantConfig,
+    summary: dict[str, Any],
+    results: list[RunResult],
+) -> str | None:
+    calibration = build_calibration(cfg)
+    cal_path = out / "calibration.toml"
+    calibration.save(cal_path)
+    summary["calibration_file"] = str(cal_path)
+    balances: list[Balance | None] = [None] * len(specs)
+    if args.soc_init is None and not args.no_balance:
+        balances = list(_balance(args, specs, cfg, cal_path))
+        specs[:] = [
+            dataclasses.replace(spec, soc_init=b.soc_start) if b and b.points else spec
+            for spec, b in zip(specs, balances, strict=True)
+        ]
+        summary["balance"] = [b.as_dict() if b else None for b in balances]
+        write_json_atomic(out / "summary.json", summary)
+    return _run_all(
+        args, out, specs, bus_name, cfg, calibration, cal_path, summary, results, balances
+    )
+
+
+def _judge(
+    results: list[RunResult], limits: TimingLimits, out: Path
+) -> dict[str, list[Verdict]]:
+    """Each completed run's timing verdicts, also kept in its run.json and summary."""
+    verdicts: dict[str, list[Verdict]] = {}
+    if limits.empty:
+        return verdicts
+    for r in results:
+        name = run_name(r.spec)
+        vs = judge(name, r.summary, limits)
+        verdicts[name] = vs
+        r.summary["timing_verdicts"] = [
+            {"option": v.option, "limit": v.limit, "measured": v.measured, "status": v.status}
+            for v in vs
+        ]
+        if r.out_dir is not None:
+            write_json_atomic(r.out_dir / "run.json", r.summary)
+    return verdicts
+
+
+def _suite(
+    args: argparse.Namespace,
+    summary: dict[str, Any],
+    specs: list[RunSpec],
+    verdicts: dict[str, list[Verdict]],
+) -> Suite:
+    ran = [(run_name_of(s), s, verdicts.get(run_name_of(s), [])) for s in summary["runs"]]
+    have = {name for name, _, _ in ran}
+    not_run = [run_name(s) for s in specs if run_name(s) not in have]
+    asked = args.soc_init is None and not args.no_balance
+    return job_suite(args.command, ran, balance_asked=asked, not_run=not_run)
+
+
+def _print_results(
+    args: argparse.Namespace,
+    summary: dict[str, Any],
+    results: list[RunResult],
+    out: Path,
+    report_md: Path,
+) -> None:
+    print()
+    if args.command == "paper":
+        print(tables_text(summary))
+        if summary.get("dp"):
+            print("\n" + dp_text(summary))
+    for r in results:
+        s = r.summary
+        t = s["timing"]
+        rtt = (
+            ""
+            if t["rtt_p99_ms"] is None
+            else f", rtt p50/p99 {t['rtt_p50_ms']:.2f}/{t['rtt_p99_ms']:.2f} ms"
+        )
+        print(
+            f"{s['cycle']} {s['strategy']}: {_mpg(s['mpg'])} MPG "
+            f"(balanced {_mpg(s['mpg_balanced'])}"
+            f"{', extrapolated' if s.get('balance_extrapolated') else ''}), "
+            f"SOC {s['soc_start']:.3f}->{s['soc_end']:.3f}, "
+            f"NEC {s['nec_share'] * 100:+.2f} % of fuel, "
+            f"trace misses {s['trace_misses']}; exec p99 {_ms(t['exec_p99_ms'])} ms{rtt}, "
+            f"deadline misses {t['misses']} of {t['steps']} "
+            f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
+        )
+        line = faults_line(s.get("faults", {}))
+        if line:
+            print(f"  {line}")
+    print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
+
+
+def _ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
 
 
 def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict[str, Any]]:
@@ -149,6 +232,10 @@ def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict
         s = run_dp(cycle, cfg, DpGrid(), duration_s=args.duration_s, out_dir=out)
         runs.append({k: s.get(k) for k in keep} | {"cycle": cycle, "solve_s": s["dp"]["solve_s"]})
     return runs
+
+
+def run_name_of(run: dict[str, Any]) -> str:
+    return run_folder_name(str(run.get("cycle", "?")), str(run.get("strategy", "?")))
 
 
 def _mpg(x: float | None) -> str:
@@ -168,6 +255,10 @@ def _balance(
     balances = find_balances(clean, cfg, cal_path)
     if not args.quiet:
         for b in balances:
+            if not b.points:  # its first offline run did not complete: the bus run will say why
+                print(f"  {b.cycle} {b.strategy}: no balanced start SOC (the offline run "
+                      "did not complete)")
+                continue
             its = " -> ".join(f"{p.soc_start:.3f}" for p in b.points)
             print(
                 f"  {b.cycle} {b.strategy}: start SOC {its}, "
@@ -195,10 +286,10 @@ def _run_all(
         for spec, balance in zip(specs, balances, strict=True):
             bar = (
                 None
-                if args.quiet
+                if args.quiet or not sys.stderr.isatty()  # progress: a terminal's stderr only
                 else tqdm(
                     total=1,
-                    file=sys.stdout,
+                    file=sys.stderr,
                     unit="step",
                     leave=True,
                     dynamic_ncols=True,
@@ -232,7 +323,7 @@ def _run_all(
             )
             if bar is not None:
                 bar.close()
-            if balance is not None and not spec.faults:
+            if balance is not None and balance.points and not spec.faults:
                 # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
                 # iteration's (same numbers offline and on the bus).
                 res.summary["mpg_balanced"] = balance.mpg_at_zero_nec

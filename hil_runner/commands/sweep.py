@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..optimum.sweep import SweepSpecError, load_spec, run_dask, run_serial, write_table
+from .files import file_in
 
 
 def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -18,7 +19,8 @@ def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
         "sweep", help="many offline runs (strategies x cycles x parameters) in parallel on Dask"
     )
     p.add_argument("spec", type=Path, help="SPEC.toml")
-    p.add_argument("--out", type=Path, default=Path("sweep.csv"), help="result table CSV")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for sweep.csv (or a .csv file name; default ./sweep.csv)")
     p.add_argument(
         "--scheduler",
         default=None,
@@ -43,10 +45,11 @@ def sweep_main(args: argparse.Namespace) -> int:
     else:
         rows = run_dask(jobs, args.scheduler, args.workers, progress=not args.quiet)
     wall = time.perf_counter() - t0
-    write_table(args.out, rows)
+    out = file_in(args.out, "sweep.csv")
+    write_table(out, rows)
     failed = [r for r in rows if r.get("error")]
     mpg = [r["mpg"] for r in rows if isinstance(r.get("mpg"), float) and math.isfinite(r["mpg"])]
     print(f"{len(rows)} runs in {wall:.1f} s ({len(failed)} failed); "
           f"MPG {min(mpg, default=float('nan')):.2f}..{max(mpg, default=float('nan')):.2f}; "
-          f"wrote {args.out}")  # fmt: skip
+          f"wrote {out}")  # fmt: skip
     return 1 if failed else 0

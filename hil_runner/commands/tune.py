@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ from plant.config import PlantConfig
 
 from ..calibrate import build_calibration
 from ..optimum.tune import TUNE_TOLERANCE, TuneError, format_curve, tune, write_curve
+from .files import file_in
 
 
 def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -20,18 +22,23 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a cycle CSV")
     p.add_argument(
-        "--out", type=Path, default=None, help="write the curve CSV here (file or folder)"
+        "--out", type=Path, default=None, metavar="DIR",
+        help="folder for tune_curve.csv (or a .csv file name)",
     )
+    p.add_argument("--quiet", action="store_true", help="print the result line and errors only")
     p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
-    p.add_argument("--soc-init", type=float, default=None)
-    p.add_argument("--plant-config", type=Path, default=None)
+    p.add_argument("--soc-init", type=float, default=None,
+                   help="initial SOC (default from the plant config)")
+    p.add_argument("--plant-config", type=Path, default=None,
+                   help="plant TOML (component files, parameters)")
     p.add_argument(
         "--calibration",
         type=Path,
         default=None,
         help="calibration TOML (default: built from the plant config)",
     )
-    p.add_argument("--bracket", type=float, nargs=2, default=(0.7, 1.4), metavar=("LO", "HI"))
+    p.add_argument("--bracket", type=float, nargs=2, default=(0.7, 1.4), metavar=("LO", "HI"),
+                   help="equivalence-factor interval searched (default 0.7 1.4)")
     p.add_argument(
         "--tolerance",
         type=float,
@@ -58,15 +65,17 @@ def tune_main(args: argparse.Namespace) -> int:
                    bracket=(args.bracket[0], args.bracket[1]), tolerance=args.tolerance,
                    curve_points=args.curve_points)  # fmt: skip
     except TuneError as exc:
-        print(f"hil-run tune: {exc}")
+        print(f"hil-run tune: {exc}", file=sys.stderr)
         return 2
-    print(format_curve(res.curve))
+    if not args.quiet:
+        print(format_curve(res.curve))
     state = "charge-balanced" if res.converged else "NOT within tolerance"
     print(f"factor {res.factor:.4f}: s_dis {res.s_dis:.4f}, s_chg {res.s_chg:.4f}, "
           f"NEC {res.nec_share * 100:+.3f} % ({state}), {res.mpg:.2f} mpg, "
           f"{res.evaluations} runs in the search")  # fmt: skip
     if args.out is not None:
-        out = args.out / "tune_curve.csv" if args.out.suffix != ".csv" else args.out
+        out = file_in(args.out, "tune_curve.csv")
         write_curve(out, res.curve)
-        print(f"wrote {out}")
+        if not args.quiet:
+            print(f"wrote {out}")
     return 0 if res.converged else 1

@@ -32,12 +32,17 @@ class ReplayResult:
         return self.mismatches == 0 and self.commands_logged == self.commands_replayed
 
 
-def replay_log(log_path: Path, strategy: str, calibration: Calibration) -> ReplayResult:
+def replay_log(
+    log_path: Path, strategy: str, calibration: Calibration, *, step_clock_s: float | None = 0.1
+) -> ReplayResult:
+    """``step_clock_s``: the lock-step run's control period (its controller judged freshness
+    on step time); None for a ``--realtime`` log, whose frame timestamps are the clock."""
     if not log_path.exists():
         raise RunnerError(f"replay: no such log file {log_path}")
     db = load_database()
     codec = Codec(db)
-    node = ControllerNode(calibration, strategy, Codec(db), dbc_hash=dbc_hash())
+    node = ControllerNode(calibration, strategy, Codec(db), dbc_hash=dbc_hash(),
+                          step_clock_s=step_clock_s)
     logged: dict[int, dict[str, float]] = {}
     replayed: dict[int, dict[str, float]] = {}
     try:

@@ -152,8 +152,9 @@ def build_markdown(folder: RunFolder, figs: Sequence[FigureInfo]) -> str:
 
 
 def write_report(run_dir: Path, *, plant_config: PlantConfig | None = None,
-                 dpi: int = DEFAULT_DPI) -> Path:
-    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``run_dir``.
+                 dpi: int = DEFAULT_DPI, out_dir: Path | None = None) -> Path:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out_dir``
+    (default ``run_dir``).
 
     ``plant_config`` gives the engine map scaling and SOC window for the plots (default:
     ``PlantConfig.default()`` with the engine files the runs name). Returns the path of
@@ -161,17 +162,19 @@ def write_report(run_dir: Path, *, plant_config: PlantConfig | None = None,
     """
     run_dir = Path(run_dir)
     folder = load_run_folder(run_dir, plant_config)
-    fig_dir = run_dir / FIGURES_DIR
+    dest = Path(out_dir) if out_dir is not None else run_dir
+    dest.mkdir(parents=True, exist_ok=True)
+    fig_dir = dest / FIGURES_DIR
     figs = make_figures(folder, fig_dir, dpi=dpi)
     keep = {f.filename for f in figs}
     for stale in fig_dir.glob("*.png"):
         if stale.name not in keep:
             stale.unlink()
     md = build_markdown(folder, figs)
-    md_path = run_dir / REPORT_MD
+    md_path = dest / REPORT_MD
     _write_readable(md_path, md)
-    page = markdown_to_html(md, run_dir, title=f"HIL bench report: {run_dir.name}")
-    _write_readable(run_dir / REPORT_HTML, page)
+    page = markdown_to_html(md, dest, title=f"HIL bench report: {run_dir.name}")
+    _write_readable(dest / REPORT_HTML, page)
     return md_path
 
 
@@ -183,10 +186,10 @@ def _write_readable(path: Path, text: str) -> None:
     path.chmod(0o666 & ~mask)
 
 
-def report_main(run_dir: Path | str) -> int:
+def report_main(run_dir: Path | str, out_dir: Path | None = None, *, quiet: bool = False) -> int:
     """CLI helper: write the report of ``run_dir`` and print where it is; 0 on success."""
     try:
-        md = write_report(Path(run_dir))
+        md = write_report(Path(run_dir), out_dir=out_dir)
     except ReportDataError as exc:
         print(f"hil-run report: {exc}", file=sys.stderr)
         return 2
@@ -196,8 +199,9 @@ def report_main(run_dir: Path | str) -> int:
             "the report draws what was saved",
             file=sys.stderr,
         )
-    print(f"report: {md}")
-    print(f"report: {md.with_name(REPORT_HTML)}")
+    if not quiet:
+        print(f"report: {md}")
+        print(f"report: {md.with_name(REPORT_HTML)}")
     return 0
 
 

@@ -13,6 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from ..errors import RunnerError
+
 #: (field, CLI option, summary ``timing`` key, what the number is, unit)
 LIMITS: tuple[tuple[str, str, str, str, str], ...] = (
     ("max_misses", "--max-misses", "misses", "deadline misses", ""),
@@ -27,7 +29,11 @@ LIMITS: tuple[tuple[str, str, str, str, str], ...] = (
 )
 
 
-class LimitError(ValueError):
+#: limits that count steps (integers); the others are milliseconds
+INT_LIMITS = frozenset({"max_misses", "max_held"})
+
+
+class LimitError(RunnerError, ValueError):
     """A limit that is not a finite number >= 0 (one line, names the option)."""
 
 
