@@ -68,11 +68,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--liveness-timeout-ms",
         type=float,
-        default=1000.0,
+        default=2000.0,
         help="lock-step: how long the plant waits for a step's command before it counts as "
         "missing (a late command is applied and counted as a deadline miss; a lost one is "
         "noticed at once from its CTRL_DIAG); 4 missing in a row = safe state, the run "
-        "stops (default 1000 ms)",
+        "stops (default 2000 ms)",
     )
     p.add_argument(
         "--response-timeout-ms",

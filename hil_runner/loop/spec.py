@@ -26,7 +26,7 @@ class RunSpec:
     #: lock-step: how long the plant waits for a step's command before it counts as
     #: missing; a command is normally settled long before (it arrives, its CTRL_DIAG
     #: arrives alone = lost, or the step's demand never went out intact)
-    liveness_timeout_ms: float = 1000.0
+    liveness_timeout_ms: float = 2000.0
     #: --rt: plant and controller pinned to separate CPUs, SCHED_FIFO where permitted
     rt: bool = False
     duration_s: float | None = None

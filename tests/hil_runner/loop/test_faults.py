@@ -38,7 +38,7 @@ def _run(
     seed: int = 0,
     duration_s: float = DUR_S,
     strategy: str = "rb",
-    liveness_ms: float = 1000.0,
+    liveness_ms: float = 2000.0,
 ) -> RunResult:
     cal, path = cal_file
     spec = RunSpec(cycle="ftp75", strategy=strategy, duration_s=duration_s, faults=faults,
