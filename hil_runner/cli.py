@@ -333,6 +333,10 @@ def main(argv: list[str] | None = None) -> int:
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
         print(f"hil-run: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. an --out folder that cannot be written: one line, no traceback
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"hil-run: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:
         print(f"hil-run: interrupted ({exc or 'Ctrl-C'})", file=sys.stderr)
         return 130

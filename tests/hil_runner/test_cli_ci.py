@@ -153,3 +153,13 @@ def test_sigkilled_runner_leaves_a_folder_the_report_can_draw(tmp_path: Path) ->
     assert "never finished" in r.stderr
     md = (out / "report.md").read_text()
     assert "never finished" in md and "ftp75_rb" in md
+
+
+def test_unwritable_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = main(["cycle", "ftp75", "--strategy", "rb", "--bus", "offline", "--no-balance",
+                 "--duration-s", "5", "--out", str(blocker / "sub")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert str(blocker / "sub") in err
