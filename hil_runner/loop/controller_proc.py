@@ -124,7 +124,9 @@ class ControllerProcess:
         codec: Codec,
         dbc_hash: int,
         calibration_hash: int,
-        timeout_s: float = 30.0,
+        # start-up, not step timing: inside CI's software-emulated VM on a loaded host the
+        # controller's imports took over 30 s in 3 of 4 tries (2026-12-15, load average 7)
+        timeout_s: float = 90.0,
         record: Callable[[can.Message], None] | None = None,
     ) -> None:
         """Send START until the controller says hello with the same DBC and calibration.
