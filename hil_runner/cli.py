@@ -26,8 +26,8 @@ from controller.calibration import CalibrationError
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
+from .commands.limits import add_limit_options
 from .errors import RunnerError
-from .results.verdicts import INT_LIMITS, LIMITS
 
 EPILOG = """\
 buses (--bus):
@@ -127,7 +127,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
     )
-    _add_limit_options(p)
+    add_limit_options(p)
     _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "
                "charge-balanced, trace misses, each timing limit)")
 
@@ -140,20 +140,6 @@ def _add_out_quiet(p: argparse.ArgumentParser, out_help: str) -> None:
 
 def _add_junit(p: argparse.ArgumentParser, text: str) -> None:
     p.add_argument("--junit", type=Path, default=None, metavar="FILE", help=text)
-
-
-def _add_limit_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group(
-        "timing limits (a broken one: the run completes, then exit 3 with one line)"
-    )
-    for name, option, _key, what, unit in LIMITS:
-        count = name in INT_LIMITS
-        g.add_argument(
-            option, dest=name, type=int if count else float, default=None,
-            metavar="N" if count else "MS",
-            help=f"exit 3 when a run's {what}{' (' + unit.strip() + ')' if unit else ''} "
-            "is above this",
-        )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -269,7 +255,7 @@ def _add_timing(sub: Any) -> None:
         "2 bad input, 3 a limit broken",
     )
     p.add_argument("run_dir", type=Path, help="folder written by 'hil-run paper' or 'cycle'")
-    _add_limit_options(p)
+    add_limit_options(p)
     _add_junit(p, "also write the verdicts as JUnit XML")
     _add_out_quiet(p, "also write the verdicts to DIR/timing.json")
 
