@@ -210,6 +210,14 @@ def _print_results(
             f"deadline misses {t['misses']} of {t['steps']} "
             f"({t['mode']}, {t['deadline_ms']:.0f} ms, on {t['bus']})"
         )
+        if t.get("lateness_max_ms") is not None:  # realtime: how well the schedule was kept
+            print(
+                f"  schedule: period p50/p99/max {_ms(t['period_p50_ms'])}/"
+                f"{_ms(t['period_p99_ms'])}/{_ms(t['period_max_ms'])} ms "
+                f"(target {t['period_target_ms']:.0f}), lateness p99/max "
+                f"{_ms(t['lateness_p99_ms'])}/{_ms(t['lateness_max_ms'])} ms, "
+                f"{t['lagging_steps']} steps a period or more behind"
+            )
         line = faults_line(s.get("faults", {}))
         if line:
             print(f"  {line}")
