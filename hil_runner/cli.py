@@ -23,6 +23,7 @@ from types import FrameType
 from typing import Any
 
 from controller.calibration import CalibrationError
+from controller.interface import STRATEGIES
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
@@ -191,11 +192,12 @@ def _add_paper_cycle(sub: Any) -> None:
         epilog=EPILOG,
     )
     p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
     )
     p.add_argument(
-        "--strategy", choices=("rb", "ecms"), required=True,
-        help="rb = the paper's rule-based baseline; ecms = equivalent consumption minimisation",
+        "--strategy", choices=STRATEGIES, required=True,
+        help="rb = the paper's rule-based baseline; ecms = equivalent consumption "
+        "minimisation; aecms = adaptive ECMS",
     )
     _add_run_options(p)
 
@@ -205,7 +207,7 @@ def _add_replay(sub: Any) -> None:
         "replay", help="re-feed a log's plant frames to a controller and check its answers"
     )
     p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True,
+    p.add_argument("--strategy", choices=STRATEGIES, required=True,
                    help="the strategy the controller runs for the replay")
     p.add_argument(
         "--calibration",
