@@ -29,7 +29,7 @@ from .carcontroller import (
     FAULT_PLANT_STALE,
     CarController,
 )
-from .carstate import STATE_MESSAGES, CarState
+from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
 from .interface import STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Memory, decide
 
@@ -73,6 +73,7 @@ class ControllerNode:
         dbc_hash: int,
         deadline_s: float = 0.010,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        step_clock_s: float | None = None,
     ) -> None:
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; expected one of {STRATEGIES}")
@@ -82,6 +83,11 @@ class ControllerNode:
         self._dbc_hash = dbc_hash
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
+        # Lock-step: the bench pauses between steps as long as it likes, so wall time says
+        # nothing about freshness; time is then the step's (see _step_time), the same
+        # clock in the controller process and in the offline runner.
+        self._step_clock_s = step_clock_s
+        self._clock_step = -1  #: latest step seen on a PLANT_DEMAND (before E2E checks)
         self._state = CarState()
         timeouts = {
             n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
@@ -109,6 +115,8 @@ class ControllerNode:
             return self._on_bench_control(bench.signals)
         if name is None or not name.startswith("PLANT_"):
             return []  # our own frames echoed back, or traffic that is not ours
+        if self._step_clock_s is not None:
+            now_s = self._step_time(msg, name) * self._step_clock_s
         decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
         if decoded is None:
             return []
@@ -146,6 +154,29 @@ class ControllerNode:
             flags,
         )
         return [command, diag]
+
+    def _step_time(self, msg: can.Message, name: str) -> int:
+        """The step a plant frame belongs to, for the lock-step clock.
+
+        A PLANT_DEMAND names its step (read here before any E2E check, only for the
+        clock; a frame that does not decode says nothing); the other state frames go
+        before their step's demand, so their E2E counter says how many steps after the
+        last demand they are (1..7; anything else, e.g. a replayed old frame, counts as
+        the next step). So a silence advances the clock as it advances the plant.
+        """
+        last = self._clock_step
+        try:
+            dec = self._codec.decode(msg)
+        except DecodeError:
+            return last + 1
+        if name == "PLANT_DEMAND":
+            raw = int(dec.signals["Step"])
+            ahead = (raw - last) % STEP_MODULO if last >= 0 else raw + 1
+            if 0 < ahead < STEP_MODULO // 2:
+                self._clock_step = last + ahead
+            return self._clock_step
+        ahead = (dec.counter - last) % 16
+        return last + ahead if 1 <= ahead <= 7 else last + 1
 
     def report(self) -> dict[str, Any]:
         """Counts for the run summary / the exit log line (JSON-able)."""

@@ -16,6 +16,7 @@ missing optional data (no RTT offline, no time series) is reported, not fatal.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from collections.abc import Sequence
@@ -82,7 +83,9 @@ def _header(folder: RunFolder) -> list[str]:
         "",
     ]
     warnings = []
-    if not complete:
+    if never_finished(s):
+        warnings.append(NEVER_FINISHED)
+    elif not complete:
         warnings.append(f"**The job did not complete** ({s.get('reason', 'no reason recorded')}); "
                         "the tables show what was saved.")
     for r in folder.runs:
@@ -98,6 +101,18 @@ def _header(folder: RunFolder) -> list[str]:
     for w in warnings:
         out += [f"> {w}", ""]
     return out
+
+
+NEVER_FINISHED = (
+    "**The job never finished**: summary.json still says \"running\", so the runner itself "
+    "was killed (SIGKILL, out of memory, power loss) and wrote no final results. The "
+    "figures show the steps streamed to each run's timeseries.csv before it died."
+)
+
+
+def never_finished(summary: dict[str, object]) -> bool:
+    """A job that never wrote its end state (a runner killed outright)."""
+    return summary.get("reason") == "running" and "finished" not in summary
 
 
 def _figures_md(figs: Sequence[FigureInfo]) -> list[str]:
@@ -137,8 +152,9 @@ def build_markdown(folder: RunFolder, figs: Sequence[FigureInfo]) -> str:
 
 
 def write_report(run_dir: Path, *, plant_config: PlantConfig | None = None,
-                 dpi: int = DEFAULT_DPI) -> Path:
-    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``run_dir``.
+                 dpi: int = DEFAULT_DPI, out_dir: Path | None = None) -> Path:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out_dir``
+    (default ``run_dir``).
 
     ``plant_config`` gives the engine map scaling and SOC window for the plots (default:
     ``PlantConfig.default()`` with the engine files the runs name). Returns the path of
@@ -146,17 +162,19 @@ def write_report(run_dir: Path, *, plant_config: PlantConfig | None = None,
     """
     run_dir = Path(run_dir)
     folder = load_run_folder(run_dir, plant_config)
-    fig_dir = run_dir / FIGURES_DIR
+    dest = Path(out_dir) if out_dir is not None else run_dir
+    dest.mkdir(parents=True, exist_ok=True)
+    fig_dir = dest / FIGURES_DIR
     figs = make_figures(folder, fig_dir, dpi=dpi)
     keep = {f.filename for f in figs}
     for stale in fig_dir.glob("*.png"):
         if stale.name not in keep:
             stale.unlink()
     md = build_markdown(folder, figs)
-    md_path = run_dir / REPORT_MD
+    md_path = dest / REPORT_MD
     _write_readable(md_path, md)
-    page = markdown_to_html(md, run_dir, title=f"HIL bench report: {run_dir.name}")
-    _write_readable(run_dir / REPORT_HTML, page)
+    page = markdown_to_html(md, dest, title=f"HIL bench report: {run_dir.name}")
+    _write_readable(dest / REPORT_HTML, page)
     return md_path
 
 
@@ -168,15 +186,22 @@ def _write_readable(path: Path, text: str) -> None:
     path.chmod(0o666 & ~mask)
 
 
-def report_main(run_dir: Path | str) -> int:
+def report_main(run_dir: Path | str, out_dir: Path | None = None, *, quiet: bool = False) -> int:
     """CLI helper: write the report of ``run_dir`` and print where it is; 0 on success."""
     try:
-        md = write_report(Path(run_dir))
+        md = write_report(Path(run_dir), out_dir=out_dir)
     except ReportDataError as exc:
         print(f"hil-run report: {exc}", file=sys.stderr)
         return 2
-    print(f"report: {md}")
-    print(f"report: {md.with_name(REPORT_HTML)}")
+    if never_finished(json.loads((Path(run_dir) / "summary.json").read_text(encoding="utf-8"))):
+        print(
+            f"hil-run report: {run_dir}: the job never finished (the runner was killed); "
+            "the report draws what was saved",
+            file=sys.stderr,
+        )
+    if not quiet:
+        print(f"report: {md}")
+        print(f"report: {md.with_name(REPORT_HTML)}")
     return 0
 
 
