@@ -73,6 +73,14 @@ def _build_parser() -> argparse.ArgumentParser:
         "'make -C controller/firmware lib' (same decisions, faster)",
     )
     p.add_argument(
+        "--step-clock-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="lock-step: judge data freshness on step time, (last step + 1) x MS, instead of "
+        "the wall clock (the bench waits between steps; default: wall clock)",
+    )
+    p.add_argument(
         "--idle-exit-s",
         type=float,
         default=0.0,
@@ -146,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         dbc_hash=dbc_hash(args.dbc),
         deadline_s=args.deadline_ms / 1000.0,
         decide_fn=decide_fn,
+        step_clock_s=None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
     )
     try:
         bus = can.Bus(**spec.bus_kwargs())

@@ -7,6 +7,7 @@ hil-run cycle my_cycle.csv --strategy rb --realtime
 hil-run replay runs/paper/ftp75_ecms/can.blf --strategy ecms
 hil-run calibrate --out my_cal.toml
 hil-run report runs/paper
+hil-run timing runs/paper --max-misses 0 --junit timing.xml
 hil-run busload
 """
 
@@ -19,12 +20,14 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from controller.calibration import CalibrationError
 from controller.interface import STRATEGIES
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
+from .commands.limits import add_limit_options
 from .errors import RunnerError
 
 EPILOG = """\
@@ -38,6 +41,13 @@ buses (--bus):
 Every run folder holds summary.json / run.json, timeseries.csv, can.blf + can.log
 (replayable) and controller.log. Figures in summary.json name their cycle, SOC
 start/end, charge balance, and what was timed on which bus.
+
+exit codes:
+  0    ok (every run completed; every timing limit given was met)
+  1    a run failed (controller lost, plant error, ...): partial results are kept
+  2    bad input (options, cycle file, fault spec, plant config, bus name): nothing ran
+  3    a timing limit (--max-...) was broken: the runs completed and wrote everything
+  130  interrupted (Ctrl-C, SIGTERM): partial results are kept
 """
 
 
@@ -48,23 +58,40 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         help="auto | loopback | offline | vcan0 | IFACE:CHANNEL (default auto)",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="run folder (default runs/<command>-<time>)"
+        "--out", type=Path, default=None, metavar="DIR",
+        help="folder for summary.json and one folder per run (default runs/<command>-<time>)",
     )
     p.add_argument("--period-ms", type=float, default=100.0, help="control period (default 100 ms)")
     p.add_argument(
-        "--deadline-ms", type=float, default=10.0, help="per-step deadline (default 10 ms)"
+        "--deadline-ms", type=float, default=10.0,
+        help="per-step deadline the timing is judged against (default 10 ms)",
+    )
+    p.add_argument(
+        "--liveness-timeout-ms",
+        type=float,
+        default=2000.0,
+        help="lock-step: how long the plant waits for a step's command before it counts as "
+        "missing (a late command is applied and counted as a deadline miss; a lost one is "
+        "noticed at once from its CTRL_DIAG); 4 missing in a row = safe state, the run "
+        "stops (default 2000 ms)",
     )
     p.add_argument(
         "--response-timeout-ms",
         type=float,
         default=None,
-        help="how long the plant waits for each step's command; a miss holds the last "
-        "command, 4 misses in a row = safe state and the run stops (default: the deadline)",
+        help="--realtime only: how long the plant waits for each step's command before it "
+        "holds the last one (default: the deadline)",
     )
     p.add_argument(
         "--realtime",
         action="store_true",
         help="pace steps on the wall clock; a late command is replaced by the last valid one",
+    )
+    p.add_argument(
+        "--rt",
+        action="store_true",
+        help="real-time hygiene: plant and controller pinned to separate CPUs, SCHED_FIFO "
+        "where permitted (one warning line where not)",
     )
     p.add_argument(
         "--duration-s",
@@ -78,7 +105,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)"
     )
-    p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
+    p.add_argument(
+        "--quiet", action="store_true",
+        help="print errors and broken timing limits only (no tables, no progress)",
+    )
     p.add_argument(
         "--no-balance",
         action="store_true",
@@ -105,6 +135,19 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         help="the controller's decide(): python (default) or c, the C firmware core (same "
         "decisions, faster offline and balance runs; build: make -C controller/firmware lib)",
     )
+    add_limit_options(p)
+    _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "
+               "charge-balanced, trace misses, each timing limit)")
+
+
+def _add_out_quiet(p: argparse.ArgumentParser, out_help: str) -> None:
+    """The two options every subcommand has: where its files go, and silence."""
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help=out_help)
+    p.add_argument("--quiet", action="store_true", help="print errors only")
+
+
+def _add_junit(p: argparse.ArgumentParser, text: str) -> None:
+    p.add_argument("--junit", type=Path, default=None, metavar="FILE", help=text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,65 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=EPILOG,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser(
-        "paper",
-        help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=EPILOG,
-    )
-    _add_run_options(p)
-
-    p.add_argument(
-        "--dp",
-        action="store_true",
-        help="also solve the dynamic-programming optimum of each cycle (about 20 s) "
-        "and show DP / ECMS / RB",
-    )
-
-    p = sub.add_parser(
-        "cycle",
-        help="one cycle with one strategy",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=EPILOG,
-    )
-    p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
-    )
-    p.add_argument("--strategy", choices=STRATEGIES, required=True)
-    _add_run_options(p)
-
-    p = sub.add_parser(
-        "replay", help="re-feed a log's plant frames to a controller and check its answers"
-    )
-    p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=STRATEGIES, required=True)
-    p.add_argument(
-        "--calibration",
-        type=Path,
-        default=None,
-        help="calibration TOML (default: calibration.toml beside the log)",
-    )
-    p.add_argument(
-        "--bus", default="offline", help="offline (default) or a bus with a controller process"
-    )
-
-    p = sub.add_parser(
-        "calibrate", help="build the controller calibration file from the plant's component data"
-    )
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--plant-config", type=Path, default=None)
-    p.add_argument("--header", type=Path, default=None, help="also write the tables as a C header")
-
-    p = sub.add_parser(
-        "report", help="regenerate report.md / report.html and figures from a run folder"
-    )
-    p.add_argument(
-        "run_dir", type=Path, help="folder written by 'hil-run paper' or 'hil-run cycle'"
-    )
-
-    sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
+    _add_paper_cycle(sub)
+    _add_replay(sub)
+    _add_calibrate(sub)
+    _add_report(sub)
+    _add_busload(sub)
+    _add_timing(sub)
 
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
@@ -184,6 +176,106 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     add_sweep_parser(sub)
     return parser
+
+
+def _add_paper_cycle(sub: Any) -> None:
+    p = sub.add_parser(
+        "paper",
+        help="RB vs ECMS on FTP-75 and HWFET, compared with the paper's Tables 3-6",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
+    _add_run_options(p)
+    p.add_argument(
+        "--dp",
+        action="store_true",
+        help="also solve the dynamic-programming optimum of each cycle (about 20 s) "
+        "and show DP / ECMS / RB",
+    )
+    p = sub.add_parser(
+        "cycle",
+        help="one cycle with one strategy",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
+    )
+    p.add_argument(
+        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
+    )
+    p.add_argument(
+        "--strategy", choices=STRATEGIES, required=True,
+        help="rb = the paper's rule-based baseline; ecms = equivalent consumption "
+        "minimisation; aecms = adaptive ECMS",
+    )
+    _add_run_options(p)
+
+
+def _add_replay(sub: Any) -> None:
+    p = sub.add_parser(
+        "replay", help="re-feed a log's plant frames to a controller and check its answers"
+    )
+    p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
+    p.add_argument("--strategy", choices=STRATEGIES, required=True,
+                   help="the strategy the controller runs for the replay")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="calibration TOML (default: calibration.toml beside the log)",
+    )
+    p.add_argument(
+        "--bus", default="offline", help="offline (default) or a bus with a controller process"
+    )
+    _add_out_quiet(p, "also write the comparison to DIR/replay.json")
+
+
+def _add_calibrate(sub: Any) -> None:
+    p = sub.add_parser(
+        "calibrate", help="build the controller calibration file from the plant's component data"
+    )
+    _add_out_quiet(p, "folder for calibration.toml (or a .toml file name; default .)")
+    p.add_argument("--plant-config", type=Path, default=None,
+                   help="plant TOML whose component files the tables come from")
+    p.add_argument("--header", type=Path, default=None, metavar="FILE",
+                   help="also write the tables as a C header to FILE")
+
+
+def _add_report(sub: Any) -> None:
+    p = sub.add_parser(
+        "report", help="regenerate report.md / report.html and figures from a run folder"
+    )
+    p.add_argument(
+        "run_dir", type=Path, help="folder written by 'hil-run paper' or 'hil-run cycle'"
+    )
+    _add_out_quiet(p, "folder for report.md / report.html / figures (default RUN_DIR)")
+
+
+def _add_busload(sub: Any) -> None:
+    p = sub.add_parser(
+        "busload", help="bus load of the message set on a 500 kbit/s classic CAN bus"
+    )
+    _add_out_quiet(p, "also write the table to DIR/busload.txt")
+
+
+def _add_timing(sub: Any) -> None:
+    p = sub.add_parser(
+        "timing",
+        help="judge a finished run folder's timing against limits again (no re-run)",
+        epilog="exit codes: 0 every limit met, 1 a run in the folder did not complete, "
+        "2 bad input, 3 a limit broken",
+    )
+    p.add_argument("run_dir", type=Path, help="folder written by 'hil-run paper' or 'cycle'")
+    add_limit_options(p)
+    _add_junit(p, "also write the verdicts as JUnit XML")
+    _add_out_quiet(p, "also write the verdicts to DIR/timing.json")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ahs2-hil-bench")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _default_out(command: str) -> Path:
@@ -222,15 +314,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             from .report import report_main
 
-            return report_main(args.run_dir)
+            return report_main(args.run_dir, args.out, quiet=args.quiet)
         if args.command == "busload":
             from .commands.busload import busload_main
 
-            return busload_main()
+            return busload_main(args)
+        if args.command == "timing":
+            from .commands.timing import timing_main
+
+            return timing_main(args)
         if hasattr(args, "func"):
             return int(args.func(args))
     except (RunnerError, PlantError, CalibrationError, DbcError) as exc:
         print(f"hil-run: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. an --out folder that cannot be written: one line, no traceback
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"hil-run: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
         print(f"hil-run: interrupted ({exc or 'Ctrl-C'})", file=sys.stderr)

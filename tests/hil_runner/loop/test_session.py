@@ -108,4 +108,4 @@ def test_core_c_without_the_library_is_one_line_before_any_run(
                  "--no-balance", "--core", "c", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and "not built" in err
-    assert not (tmp_path / "o" / "ftp75_rb").exists()
+    assert not (tmp_path / "o").exists()  # checked with the other inputs, nothing written
