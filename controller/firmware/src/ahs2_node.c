@@ -53,6 +53,12 @@ void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
         ahs2_e2e_receiver_reset(&node->rx[i].e2e);
     }
     ahs2_memory_initial(&node->memory);
+    node->clock_step = -1;
+}
+
+void ahs2_node_set_step_clock(ahs2_node_t *node, uint64_t step_clock_ns)
+{
+    node->step_clock_ns = step_clock_ns;
 }
 
 /* ------------------------------------------------------------------ transmit */
@@ -126,7 +132,8 @@ static void diag_frame(ahs2_node_t *node, uint32_t step, uint8_t strategy_id, ui
 
 static bool is_fresh(const ahs2_node_t *node, const ahs2_tracker_t *tr, uint64_t now_ns)
 {
-    return tr->has_rx && now_ns - tr->last_rx_ns <= node->timeout_ns;
+    /* signed: on the step clock a frame may carry an earlier time than the last one */
+    return tr->has_rx && (int64_t)(now_ns - tr->last_rx_ns) <= (int64_t)node->timeout_ns;
 }
 
 /* can_valid with its bookkeeping: count a silence once and resync the E2E receiver. */
@@ -397,6 +404,40 @@ static ahs2_node_event_t on_bench_control(ahs2_node_t *node, const ahs2_frame_t 
     return AHS2_NODE_CONTINUE;
 }
 
+static int64_t floor_mod(int64_t a, int64_t m)
+{
+    int64_t r = a % m;
+    return (r < 0) ? r + m : r;
+}
+
+/* node._step_time: the step a plant frame belongs to, for the lock-step clock. A
+ * PLANT_DEMAND names its step (read before any E2E check, only for the clock; a frame that
+ * does not decode says nothing); the other state frames go before their step's demand, so
+ * their E2E counter says how many steps after the last demand they are (1..7; anything
+ * else counts as the next step). */
+static int64_t step_time(ahs2_node_t *node, uint32_t i, const ahs2_frame_t *f)
+{
+    const int64_t last = node->clock_step;
+    ahs2_state_frame_t d;
+    int64_t ahead;
+    frame_check_t chk = check_shape_and_crc(f);
+    if (chk == FRAME_OK) {
+        chk = decode_state(i, f->data, &d);
+    }
+    if (chk != FRAME_OK) {
+        return last + 1;
+    }
+    if (i == I_DEMAND) {
+        ahead = (last >= 0) ? floor_mod((int64_t)d.i[0] - last, STEP_MODULO) : d.i[0] + 1;
+        if (0 < ahead && ahead < STEP_MODULO / 2) {
+            node->clock_step = last + ahead;
+        }
+        return node->clock_step;
+    }
+    ahead = floor_mod((int64_t)d.counter - last, AHS2_E2E_COUNTER_MODULO);
+    return (1 <= ahead && ahead <= 7) ? last + ahead : last + 1;
+}
+
 ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
                                      uint64_t now_ns, ahs2_frame_t *out, uint32_t *n_out)
 {
@@ -412,6 +453,9 @@ ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
     for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
         if (in->id != MSG_IDS[i]) {
             continue;
+        }
+        if (node->step_clock_ns != 0u) { /* two's complement: step -1 is a time before 0 */
+            now_ns = (uint64_t)step_time(node, i, in) * node->step_clock_ns;
         }
         if (!feed(node, i, in, now_ns, &data)) {
             return AHS2_NODE_CONTINUE;

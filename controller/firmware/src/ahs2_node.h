@@ -7,6 +7,10 @@
  * then the safe strategy (engine off, mode 1) until every message is fresh again.
  * BENCH_CONTROL start is answered with CTRL_HELLO; shutdown ends the loop.
  *
+ * Freshness is judged on the platform's clock (now_ns), or, in lock-step where the bench
+ * pauses between steps as it likes, on step time (ahs2_node_set_step_clock: node.py's
+ * step_clock_s, the step a frame belongs to x the control period).
+ *
  * The platform passes every received frame with its arrival time and a clock for the
  * execution time (CTRL_DIAG ExecTime: check + decide + encode, measured here).
  */
@@ -76,6 +80,8 @@ typedef struct {
     uint64_t timeout_ns;       /* (HOLD_STEPS + 0.5) cycle times */
     uint64_t (*clock_ns)(void *ctx);
     void *clock_ctx;
+    uint64_t step_clock_ns;    /* 0: freshness on now_ns; else on step time x this */
+    int64_t clock_step;        /* latest step seen on a PLANT_DEMAND (before E2E checks) */
 
     ahs2_tracker_t rx[AHS2_N_STATE_MSGS];
     ahs2_state_frame_t latest[AHS2_N_STATE_MSGS - 1];
@@ -96,6 +102,10 @@ void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
                     uint32_t calibration_crc32, uint64_t deadline_ns,
                     uint64_t (*clock_ns)(void *ctx), void *clock_ctx);
 /* clock_ns NULL: no execution timing (ExecTime 0), for reproducible tests. */
+
+/* Lock-step: judge freshness on step time, (step) x step_clock_ns, instead of the now_ns
+ * the platform passes (0: back to now_ns). */
+void ahs2_node_set_step_clock(ahs2_node_t *node, uint64_t step_clock_ns);
 
 /* The CTRL_HELLO announcement (sent once at start and in answer to a start). */
 void ahs2_node_hello(ahs2_node_t *node, ahs2_frame_t *out);

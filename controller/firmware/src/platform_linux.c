@@ -1,6 +1,7 @@
 /* Linux platform layer of the reference ECU: SocketCAN raw socket, CLOCK_MONOTONIC, signals.
  *
  *   ahs2_ecu --bus vcan0 --strategy ecms [--deadline-ms 10] [--idle-exit-s 0]
+ *            [--step-clock-ms 100]
  *
  * Everything the bench protocol needs is in the portable node (ahs2_node.c); this file only
  * moves frames between the socket and the node, gives it the time, and reports the
@@ -45,9 +46,11 @@ static int usage(FILE *to, const char *prog)
 {
     fprintf(to,
             "usage: %s --strategy rb|ecms|aecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
-            "          [--idle-exit-s S]\n"
+            "          [--idle-exit-s S] [--step-clock-ms MS]\n"
             "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
             "with CTRL_COMMAND and CTRL_DIAG, exits on BENCH_CONTROL shutdown or SIGTERM.\n"
+            "--step-clock-ms: lock-step, judge data freshness on step time (step x MS)\n"
+            "instead of the wall clock, as python -m controller --step-clock-ms.\n"
             "Built for DBC crc32 %08x, calibration crc32 %08x.\n",
             prog, AHS2_DBC_CRC32, ahs2_core_calibration_crc32());
     return 2;
@@ -125,7 +128,7 @@ int main(int argc, char **argv)
 {
     const char *bus = "vcan0";
     const char *strategy = NULL;
-    double deadline_ms = 10.0, idle_exit_s = 0.0;
+    double deadline_ms = 10.0, idle_exit_s = 0.0, step_clock_ms = 0.0;
     int32_t sid;
     int s, code = 0;
     ahs2_node_t node;
@@ -152,6 +155,8 @@ int main(int argc, char **argv)
             deadline_ms = atof(v);
         } else if (strcmp(a, "--idle-exit-s") == 0) {
             idle_exit_s = atof(v);
+        } else if (strcmp(a, "--step-clock-ms") == 0) {
+            step_clock_ms = atof(v);
         } else {
             fprintf(stderr, "ahs2_ecu: unknown option %s\n", a);
             return usage(stderr, argv[0]);
@@ -162,8 +167,9 @@ int main(int argc, char **argv)
         fprintf(stderr, "ahs2_ecu: --strategy rb|ecms|aecms is required\n");
         return usage(stderr, argv[0]);
     }
-    if (!(deadline_ms > 0.0) || idle_exit_s < 0.0) {
-        fprintf(stderr, "ahs2_ecu: --deadline-ms must be > 0 and --idle-exit-s >= 0\n");
+    if (!(deadline_ms > 0.0) || idle_exit_s < 0.0 || !(step_clock_ms >= 0.0)) {
+        fprintf(stderr, "ahs2_ecu: --deadline-ms must be > 0, --idle-exit-s and "
+                "--step-clock-ms >= 0\n");
         return 2;
     }
     if (strncmp(bus, "socketcan:", 10) == 0) {
@@ -175,6 +181,7 @@ int main(int argc, char **argv)
     sid = ahs2_strategy_id(strategy);
     ahs2_node_init(&node, sid, AHS2_DBC_CRC32, ahs2_core_calibration_crc32(),
                    (uint64_t)(deadline_ms * 1e6), monotonic_ns, NULL);
+    ahs2_node_set_step_clock(&node, (uint64_t)(step_clock_ms * 1e6 + 0.5));
     s = open_can(bus);
     if (s < 0) {
         return 2;

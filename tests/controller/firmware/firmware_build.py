@@ -63,7 +63,8 @@ class CNode:
         _fields_ = [("id", ctypes.c_uint32), ("dlc", ctypes.c_uint8), ("flags", ctypes.c_uint8),
                     ("data", ctypes.c_uint8 * 8)]
 
-    def __init__(self, core: ccore.CCore, strategy: str, dbc_crc32: int) -> None:
+    def __init__(self, core: ccore.CCore, strategy: str, dbc_crc32: int,
+                 step_clock_s: float | None = None) -> None:
         lib = ctypes.CDLL(str(core.path))
         lib.ahs2_node_size.restype = ctypes.c_uint32
         lib.ahs2_node_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_uint32,
@@ -78,6 +79,9 @@ class CNode:
         self._buf = ctypes.create_string_buffer(lib.ahs2_node_size())
         lib.ahs2_node_init(self._buf, ccore.STRATEGY_IDS[strategy], dbc_crc32,
                            core.calibration_crc32, 10_000_000, None, None)
+        if step_clock_s is not None:
+            lib.ahs2_node_set_step_clock.argtypes = [ctypes.c_void_p, ctypes.c_uint64]
+            lib.ahs2_node_set_step_clock(self._buf, int(round(step_clock_s * 1e9)))
         self._out = (self.Frame * 2)()
         self._n = ctypes.c_uint32(0)
         self.event = 0

@@ -29,9 +29,9 @@ def c_core() -> ccore.CCore:
     return built_core()
 
 
-def py_node(strategy: str) -> ControllerNode:
+def py_node(strategy: str, step_clock_s: float | None = None) -> ControllerNode:
     return ControllerNode(Calibration.load_default(), strategy, Codec(), dbc_hash=dbc_hash(),
-                          clock_ns=lambda: 0)
+                          clock_ns=lambda: 0, step_clock_s=step_clock_s)
 
 
 def frames_of(msgs: list[can.Message]) -> list[tuple[int, bytes]]:
@@ -70,14 +70,22 @@ def test_node_frames_equal_over_a_cycle(c_core: ccore.CCore, cycle: str, strateg
     assert k > 3000
 
 
-def test_node_frames_equal_under_faults(c_core: ccore.CCore) -> None:
+@pytest.mark.parametrize("step_clock_s", [None, 0.1], ids=["wall-clock", "step-clock"])
+def test_node_frames_equal_under_faults(c_core: ccore.CCore, step_clock_s: float | None) -> None:
+    """Freshness on the wall clock, or (lock-step) on step time, where only lost steps age."""
     codec = Codec()
-    py, c = py_node("rb"), CNode(c_core, "rb", dbc_hash())
+    py = py_node("rb", step_clock_s)
+    c = CNode(c_core, "rb", dbc_hash(), step_clock_s=step_clock_s)
     rng = np.random.default_rng(7)
     t = 0.0
     answers = 0
+    silent_until = -1
     for k in range(600):
-        t += 0.1 if rng.random() > 0.03 else 0.5  # now and then a silence past the timeout
+        t += 0.1 if rng.random() > 0.03 else 0.5  # now and then a wall-clock pause
+        if rng.random() < 0.01:
+            silent_until = k + 5                   # the plant's frames of 5 steps are lost
+        if k < silent_until:
+            continue
         cnt = k % 16
         msgs = [
             codec.encode("PLANT_BATTERY", {"Soc": float(rng.uniform(0.38, 0.62)),
