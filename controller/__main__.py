@@ -21,8 +21,12 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
-from .busspec import BusSpecError, parse_bus_spec
+from .busspec import BusSpec, BusSpecError, parse_bus_spec
+
+if TYPE_CHECKING:
+    import can
 
 #: Prefix of the exit log line carrying the node's counters as JSON.
 RX_COUNTERS_PREFIX = "controller: counters "
@@ -52,8 +56,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--bus",
         default="vcan0",
-        help="vcan0 | socketcan:CHANNEL | remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL "
-        "(default vcan0)",
+        help="vcan0 | socketcan:CHANNEL | loopback:PORT (the runner's hub on 127.0.0.1) | "
+        "remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL (default vcan0)",
     )
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the packaged one)")
     p.add_argument(
@@ -61,6 +65,13 @@ def _build_parser() -> argparse.ArgumentParser:
         type=float,
         default=10.0,
         help="execution-time budget per step; longer steps count as overruns (default 10)",
+    )
+    p.add_argument(
+        "--wait-for-bus-s",
+        type=float,
+        default=60.0,
+        help="loopback:PORT only: keep trying to reach the bench's hub for this long, so the "
+        "controller can be started before the runner (default 60)",
     )
     p.add_argument(
         "--idle-exit-s",
@@ -104,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.errors import DbcError
 
     from .calibration import Calibration, CalibrationError
-    from .node import ControllerNode, DbcMismatchError
+    from .node import ControllerNode
 
     def fail(text: str) -> int:
         print(f"controller: {text}", file=sys.stderr)
@@ -126,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         deadline_s=args.deadline_ms / 1000.0,
     )
     try:
-        bus = can.Bus(**spec.bus_kwargs())
+        bus = _open_bus(spec, args.wait_for_bus_s if spec.hub_port is not None else 0.0)
     except Exception as exc:
         return fail(f"cannot open CAN bus {spec.label}: {exc}")
 
@@ -159,10 +170,11 @@ def run(args: argparse.Namespace) -> int:
                     break
                 continue
             last_rx = now
+            refused = node.stats.refused_starts
             for out in node.on_message(msg, now):
                 bus.send(out)
-    except DbcMismatchError as exc:
-        code = fail(str(exc))
+            if node.stats.refused_starts != refused:
+                print(f"controller: {node.refusal}", file=sys.stderr)
     except can.CanError as exc:
         code = fail(f"CAN error on {spec.label}: {exc}")
     finally:
@@ -176,6 +188,25 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return code
+
+
+def _open_bus(spec: BusSpec, wait_s: float) -> can.BusABC:
+    """Open the bus; for the loopback hub retry until it is up (the runner hosts it)."""
+    import can
+
+    t_end = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            return can.Bus(**spec.bus_kwargs())
+        except OSError:
+            if time.monotonic() >= t_end:
+                raise
+            if not said:
+                print(f"controller: waiting up to {wait_s:.0f} s for the hub on {spec.label}",
+                      file=sys.stderr)
+                said = True
+            time.sleep(0.2)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,9 @@ the same thing everywhere.
 Accepted forms::
 
     vcan0                       socketcan on vcan0 (any bare name starting with "vcan" or "can")
+    loopback:PORT               the bench's loopback hub on 127.0.0.1:PORT (python-can-remote);
+                                the runner hosts it, the controller connects to it, so two
+                                terminals can name the same bus
     socketcan:CHANNEL           python-can socketcan
     remote:ws://127.0.0.1:PORT/ python-can-remote client (the loopback hub)
     virtual:CHANNEL             python-can virtual bus (same process only)
@@ -22,6 +25,8 @@ from dataclasses import dataclass
 from typing import Any
 
 OFF_MACHINE_INTERFACES = frozenset({"udp_multicast"})
+#: The loopback hub only ever listens on (and is only ever reached at) this address.
+LOOPBACK_HOST = "127.0.0.1"
 
 
 class BusSpecError(ValueError):
@@ -34,10 +39,14 @@ class BusSpec:
 
     interface: str
     channel: str
+    #: set for ``loopback:PORT``: the port of the hub on 127.0.0.1 (the runner hosts it)
+    hub_port: int | None = None
 
     @property
     def label(self) -> str:
         """Human-readable name used in summaries (e.g. ``socketcan:vcan0``)."""
+        if self.hub_port is not None:
+            return f"loopback:{self.hub_port} (python-can-remote hub on {LOOPBACK_HOST})"
         return f"{self.interface}:{self.channel}"
 
     @property
@@ -66,4 +75,21 @@ def parse_bus_spec(spec: str) -> BusSpec:
     interface = interface.strip().lower()
     if not interface or not channel:
         raise BusSpecError(f"--bus {text!r}: both interface and channel are needed")
+    if interface == "loopback":
+        return loopback_spec(_port(text, channel))
     return BusSpec(interface, channel)
+
+
+def loopback_spec(port: int) -> BusSpec:
+    """The client side of the loopback hub listening on 127.0.0.1:``port``."""
+    return BusSpec("remote", f"ws://{LOOPBACK_HOST}:{port}/", hub_port=port)
+
+
+def _port(text: str, value: str) -> int:
+    try:
+        port = int(value)
+    except ValueError:
+        port = 0
+    if not 1 <= port <= 65535:
+        raise BusSpecError(f"--bus {text!r}: loopback:PORT needs a TCP port 1..65535")
+    return port

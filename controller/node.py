@@ -49,10 +49,6 @@ HOLD_STEPS = 3
 SAFE_DECISION = Decision(False, 1, 0.0, 0.0, fallback=True, reason="safe_fallback")
 
 
-class DbcMismatchError(RuntimeError):
-    """The bench announced a DBC other than the one this controller was started with."""
-
-
 @dataclass
 class NodeStats:
     steps: int = 0
@@ -61,6 +57,7 @@ class NodeStats:
     stale_steps: int = 0  #: steps decided on held (not this step's) data
     fallback_steps: int = 0  #: steps commanded by the safe strategy
     fallback_entries: int = 0  #: transitions normal -> safe strategy
+    refused_starts: int = 0  #: BENCH_CONTROL starts refused for a DBC hash other than ours
 
 
 class ControllerNode:
@@ -92,6 +89,9 @@ class ControllerNode:
         self._memory = Memory.initial()
         self.stats = NodeStats()
         self.shutdown_requested = False
+        #: why the last session start was refused (one line), None while in a session or idle;
+        #: plant frames are ignored while it is set
+        self.refusal: str | None = None
 
     def hello(self) -> can.Message:
         return self._cc.hello(self.strategy, self._dbc_hash, self.calibration.hash)
@@ -109,6 +109,8 @@ class ControllerNode:
             return self._on_bench_control(bench.signals)
         if name is None or not name.startswith("PLANT_"):
             return []  # our own frames echoed back, or traffic that is not ours
+        if self.refusal is not None:
+            return []  # no session with a bench on another DBC: its frames mean something else
         decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
         if decoded is None:
             return []
@@ -156,6 +158,7 @@ class ControllerNode:
             "stale_steps": s.stale_steps,
             "fallback_steps": s.fallback_steps,
             "fallback_entries": s.fallback_entries,
+            "refused_starts": s.refused_starts,
             "old_demands": self._state.old_demands,
             "bench_rx_errors": dict(s.rx_errors),
             "rx": self.rx.counters(),
@@ -180,10 +183,16 @@ class ControllerNode:
         if command == BENCH_START:
             bench_hash = int(signals["BenchDbcHash"])
             if bench_hash != self._dbc_hash:
-                raise DbcMismatchError(
-                    f"bench DBC hash {bench_hash:08x} != controller DBC hash {self._dbc_hash:08x}: "
-                    "both sides must load the same DBC file"
+                # Refuse the session but stay up, as an ECU does: the hello names our DBC so
+                # the bench can report both hashes, and a later start with ours is accepted.
+                self.stats.refused_starts += 1
+                self.refusal = (
+                    f"bench DBC hash {bench_hash:08x} != controller DBC hash "
+                    f"{self._dbc_hash:08x}: session refused, both sides must load the same "
+                    "DBC file"
                 )
+            else:
+                self.refusal = None
             return [self.hello()]
         return []
 

@@ -95,3 +95,24 @@ def test_old_demand_is_not_answered(cal: Calibration) -> None:
                           counter=6)
     assert node2.on_message(sneaky, 0.6) == []
     assert node2.report()["old_demands"] == 1
+
+
+def _start(codec: Codec, bench_hash: int) -> object:
+    return codec.encode("BENCH_CONTROL", {"BenchCommand": 1, "BenchDbcHash": bench_hash,
+                                          "BenchProtocolVersion": 1})
+
+
+def test_wrong_dbc_hash_is_refused_without_exiting_and_a_good_start_is_accepted(
+    cal: Calibration,
+) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    (hello,) = node.on_message(_start(codec, dbc_hash() ^ 0x5A5A), 0.0)
+    # the hello names the controller's own DBC, so the bench can report both hashes
+    assert int(codec.decode(hello).signals["HelloDbcHash"]) == dbc_hash()
+    assert node.refusal is not None and f"{dbc_hash() ^ 0x5A5A:08x}" in node.refusal
+    assert step(node, codec, 0) == []  # no session: plant frames are not answered
+    assert node.stats.refused_starts == 1 and node.rx.counters()["PLANT_DEMAND"]["received"] == 0
+    (hello,) = node.on_message(_start(codec, dbc_hash()), 0.05)
+    assert node.refusal is None
+    assert len(step(node, codec, 0)) == 2
