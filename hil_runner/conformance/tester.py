@@ -1,0 +1,277 @@
+"""Play bench, runner and plant against a controller on a bus; record what it sends.
+
+Sequence (docs/ecu.md): a start with a wrong DBC hash and one step of plant frames (the
+controller must refuse), a start with the right hash (CTRL_HELLO expected), a short
+closed-loop stretch of a cycle through :func:`~.schedule.default_schedule`, a shutdown
+and one more step of plant frames (no answer expected). Nothing is judged here
+(:mod:`.cases` does); the tester only keeps time and the record honest.
+
+Time per step: lock-step sends the next step as soon as the step's CTRL_COMMAND and
+CTRL_DIAG are in (or after ``window_s``); ``realtime`` starts step k at k x period on
+the wall clock, as a vehicle would, and listens until the next step starts. The plant
+silence is wall time in both (``SILENT`` steps x period), so a controller that judges
+freshness on its own clock sees it too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from dbc import dbc_hash, load_database
+from dbc.codec import Codec
+from dbc.errors import DecodeError, E2ECrcError
+from plant.config import PlantConfig
+from plant.cycles import load_cycle
+from plant.errors import PlantError
+from plant.model import Command, Plant
+from plant.node import PlantNode
+
+from .schedule import (
+    CORRUPTED,
+    CORRUPTED_DEMAND,
+    MISSING,
+    SILENT,
+    STALE,
+    Episode,
+    default_schedule,
+    episode_at,
+    total_steps,
+)
+from .trace import Rx, Trace, Window
+
+BENCH_START = 1
+BENCH_SHUTDOWN = 2
+PROTOCOL_VERSION = 1
+#: XOR applied to the bench's DBC hash for the refusal probe (any other value would do).
+WRONG_HASH_XOR = 0x5A5A5A5A
+#: The probe's plant frames carry the step before step 0 (counter 15), so a controller that
+#: wrongly takes them sees the run's step 0 as their normal successor.
+PROBE_STEP = (1 << 16) - 1
+
+
+@dataclass(frozen=True)
+class TesterConfig:
+    cycle: str = "hwfet"
+    deadline_ms: float = 10.0
+    realtime: bool = False
+    control_period_s: float = 0.1
+    window_s: float = 0.1  #: lock-step: longest wait for a step's answer
+    hello_timeout_s: float = 10.0
+    probe_s: float = 0.5  #: listening time after the wrong-hash start and after shutdown
+    #: stop the schedule when this many steps in a row got no frame at all
+    give_up_steps: int = 20
+
+
+class Tester:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        label: str,
+        cfg: TesterConfig,
+        *,
+        plant_config: PlantConfig | None = None,
+        schedule: tuple[Episode, ...] | None = None,
+        exit_code: Callable[[], int | None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self._bus = bus
+        self._cfg = cfg
+        self._codec = Codec(load_database())
+        self._plant_config = plant_config or PlantConfig.default()
+        self.schedule = schedule if schedule is not None else default_schedule()
+        self._exit_code = exit_code
+        self._clock = clock
+        self._ecu = {
+            self._codec.frame_id(n)
+            for n in self._codec.message_names
+            if "ECU" in self._codec.db.get_message_by_name(n).senders
+        }
+        h = dbc_hash()
+        self.trace = Trace(label, h, cfg.deadline_ms, cfg.realtime, wrong_hash=h ^ WRONG_HASH_XOR,
+                           hello_timeout_s=cfg.hello_timeout_s)
+
+    # -- bus helpers -------------------------------------------------------------------
+    def _rx(self, msg: can.Message, t: float) -> Rx | None:
+        if msg.is_extended_id or msg.arbitration_id not in self._ecu:
+            return None  # our own frames (if the bus echoes them), other traffic
+        name = self._codec.name_of(msg.arbitration_id) or "?"
+        data = bytes(msg.data)
+        try:
+            return Rx(t, name, data, self._codec.decode(msg))
+        except E2ECrcError as exc:
+            return Rx(t, name, data, None, str(exc), crc_ok=False)
+        except DecodeError as exc:
+            return Rx(t, name, data, None, str(exc))
+
+    def _listen(self, until: float, sink: list[Rx],
+                done: Callable[[list[Rx]], bool] | None = None) -> None:
+        while True:
+            left = until - self._clock()
+            if left <= 0 or (done is not None and done(sink)):
+                return
+            msg = self._bus.recv(timeout=left)
+            if msg is not None:
+                r = self._rx(msg, self._clock())
+                if r is not None:
+                    sink.append(r)
+
+    def _bench(self, command: int, dbc: int) -> None:
+        self._bus.send(self._codec.encode("BENCH_CONTROL", {
+            "BenchCommand": command, "BenchDbcHash": dbc,
+            "BenchProtocolVersion": PROTOCOL_VERSION}))
+
+    # -- the session -------------------------------------------------------------------
+    def run(self) -> Trace:
+        tr = self.trace
+        self._probe()
+        if self._handshake():
+            self._steps()
+        self._shutdown()
+        return tr
+
+    def _probe(self) -> None:
+        tr = self.trace
+        self._listen(self._clock() + 0.05, tr.probe_rx)  # whatever was queued (e.g. a hello)
+        for _ in range(2):
+            self._bench(BENCH_START, tr.wrong_hash)
+            self._listen(self._clock() + 0.1, tr.probe_rx)
+        plant = self._plant()
+        demand = dataclasses.replace(plant.demand(), step=PROBE_STEP)
+        for f in PlantNode(self._codec).state_frames(demand, plant.measured()):
+            self._bus.send(f)
+        tr.probe_sent = True
+        self._listen(self._clock() + self._cfg.probe_s, tr.probe_rx)
+
+    def _handshake(self) -> bool:
+        tr = self.trace
+        t_end = self._clock() + self._cfg.hello_timeout_s
+
+        def hello(rx: list[Rx]) -> bool:
+            return any(r.name == "CTRL_HELLO" and r.decoded is not None for r in rx)
+
+        while not hello(tr.hello_rx) and self._clock() < t_end:
+            self._bench(BENCH_START, tr.bench_dbc_hash)
+            self._listen(min(t_end, self._clock() + 0.25), tr.hello_rx, hello)
+        h = tr.hello()
+        if h is None:
+            tr.aborted = (f"no CTRL_HELLO within {self._cfg.hello_timeout_s:g} s on {tr.bus}")
+            return False
+        # hellos answering START repeats that crossed the first one
+        self._listen(self._clock() + 0.1, tr.hello_rx)
+        if int(h.signal("HelloDbcHash")) != tr.bench_dbc_hash:
+            tr.aborted = "the controller's hello names another DBC"
+            return False
+        return True
+
+    def _plant(self) -> Plant:
+        dt = self._cfg.control_period_s
+        cycle = load_cycle(self._cfg.cycle, dt_s=dt)
+        n = total_steps(self.schedule) + 1
+        return Plant(self._plant_config, cycle.truncated(min(n * dt, cycle.duration_s)))
+
+    def _steps(self) -> None:
+        tr, cfg = self.trace, self._cfg
+        dt = cfg.control_period_s
+        plant = self._plant()
+        node = PlantNode(self._codec)
+        last: dict[str, can.Message] = {}
+        quiet = 0
+        t0 = self._clock()
+        for k in range(total_steps(self.schedule)):
+            if plant.done:
+                tr.aborted = f"cycle {cfg.cycle} ended at step {k}"
+                return
+            ep = episode_at(self.schedule, k)
+            kind = ep.kind if ep else "clean"
+            frames = self._frames(node, plant)
+            if kind == STALE and ep and ep.message in last:
+                # the frame sent before the episode, again: old data, old counter
+                frames[ep.message] = last[ep.message]
+            else:
+                last = frames
+            if cfg.realtime or kind == SILENT:
+                wait = t0 + k * dt - self._clock()
+                if wait > 0:
+                    time.sleep(wait)
+            else:
+                t0 = self._clock() - k * dt  # lock-step: the wall clock follows the steps
+            w = Window(k, kind, demand_intact=kind not in (SILENT, CORRUPTED_DEMAND),
+                       t_demand_s=None)
+            if kind != SILENT:
+                for name in ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG", "PLANT_DEMAND"):
+                    if kind == MISSING and ep and name == ep.message:
+                        continue
+                    msg = frames[name]
+                    if (kind == CORRUPTED and ep and name == ep.message) or (
+                        kind == CORRUPTED_DEMAND and name == "PLANT_DEMAND"
+                    ):
+                        msg = _corrupt(msg)
+                    self._bus.send(msg)
+                w.t_demand_s = self._clock()
+            tr.windows.append(w)
+            if cfg.realtime or kind == SILENT:
+                self._listen(t0 + (k + 1) * dt, w.rx)
+            else:
+                self._listen(self._clock() + cfg.window_s, w.rx, _answered)
+            cmd = w.command()
+            command = Plant.safe_command()
+            if cmd is not None and cmd.decoded is not None:
+                command = PlantNode.command_from(cmd.decoded).command
+            _step(plant, command)
+            quiet = quiet + 1 if not w.rx and kind != SILENT else 0
+            why = self._exit_code() if self._exit_code else None
+            if why is not None:
+                tr.aborted = f"the controller process exited with code {why} at step {k}"
+                return
+            if quiet >= cfg.give_up_steps:
+                tr.aborted = (f"no frame from the controller for {quiet} steps "
+                              f"(steps {k - quiet + 1}..{k}) on {tr.bus}")
+                return
+
+    def _frames(self, node: PlantNode, plant: Plant) -> dict[str, can.Message]:
+        return {self._codec.name_of(m.arbitration_id) or "?": m
+                for m in node.state_frames(plant.demand(), plant.measured())}
+
+    def _shutdown(self) -> None:
+        tr = self.trace
+        self._bench(BENCH_SHUTDOWN, tr.bench_dbc_hash)
+        tr.shutdown_sent = True
+        self._listen(self._clock() + 0.2, tr.shutdown_rx)
+        plant = self._plant()
+        step = len(tr.windows)
+        demand = dataclasses.replace(plant.demand(), step=step)
+        for f in PlantNode(self._codec).state_frames(demand, plant.measured()):
+            self._bus.send(f)
+        self._listen(self._clock() + self._cfg.probe_s, tr.shutdown_rx)
+        if self._exit_code is not None:
+            t_end = self._clock() + 5.0
+            while self._exit_code() is None and self._clock() < t_end:
+                time.sleep(0.05)
+            tr.exit_known = True
+            tr.exit_code = self._exit_code()
+
+
+def _answered(rx: list[Rx]) -> bool:
+    """Lock-step: the step is over once a command and a diag came (valid or not)."""
+    names = {r.name for r in rx}
+    return "CTRL_COMMAND" in names and "CTRL_DIAG" in names
+
+
+def _corrupt(msg: can.Message) -> can.Message:
+    """The same frame with one payload bit flipped: the CRC (byte 0) no longer matches."""
+    data = bytearray(msg.data)
+    data[3] ^= 0x08
+    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(data),
+                       is_extended_id=False)
+
+
+def _step(plant: Plant, command: Command) -> None:
+    try:
+        plant.step(command)
+    except PlantError:
+        plant.step(Plant.safe_command())  # a command the plant cannot take: judged elsewhere
