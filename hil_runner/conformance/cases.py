@@ -31,7 +31,7 @@ from .schedule import (
     STALE,
     Episode,
 )
-from .trace import Rx, Trace, Window
+from .trace import Rx, Trace, Window, first_hello
 
 STEP_MODULO = 1 << 16
 #: Share of answered steps that may come back later than the deadline (noise on a shared
@@ -184,10 +184,14 @@ def wrong_dbc_refused(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) 
     if answered:
         return _fail(name, f"after a start with DBC {trace.wrong_hash:08x} the controller "
                            f"answered plant frames ({len(answered)} CTRL_COMMAND/CTRL_DIAG)")
-    own = [r for r in trace.probe_rx if r.name == "CTRL_HELLO" and r.decoded is not None]
-    extra = f"; its hello names its own DBC {int(own[0].signal('HelloDbcHash')):08x}" if own else ""
+    again = first_hello(trace.rehello_rx)
+    if again is None or int(again.signal("HelloDbcHash")) != trace.bench_dbc_hash:
+        return _fail(name, "no CTRL_HELLO with the bench's DBC for the good start after the "
+                           "refused one (the session must be possible again)")
+    own = first_hello(trace.probe_rx)
+    extra = f"; its hello names its own DBC {int(own.signal('HelloDbcHash')):08x}" if own else ""
     return _ok(name, f"start with DBC {trace.wrong_hash:08x} refused: no answer to the "
-                     f"plant frames{extra}")
+                     f"plant frames{extra}; the next good start accepted")
 
 
 def _ecu_frames(trace: Trace, c: Contract) -> list[Rx]:

@@ -1,7 +1,8 @@
 """Play bench, runner and plant against a controller on a bus; record what it sends.
 
-Sequence (docs/ecu.md): a start with a wrong DBC hash and one step of plant frames (the
-controller must refuse), a start with the right hash (CTRL_HELLO expected), a short
+Sequence (docs/ecu.md): a start with the right DBC hash (CTRL_HELLO expected), a start
+with a wrong hash and one step of plant frames (the controller must refuse), a start with
+the right hash again (CTRL_HELLO expected: the session is back), a short
 closed-loop stretch of a cycle through :func:`~.schedule.default_schedule`, a shutdown
 and one more step of plant frames (no answer expected). Nothing is judged here
 (:mod:`.cases` does); the tester only keeps time and the record honest.
@@ -42,7 +43,7 @@ from .schedule import (
     episode_at,
     total_steps,
 )
-from .trace import Rx, Trace, Window
+from .trace import Rx, Trace, Window, first_hello
 
 BENCH_START = 1
 BENCH_SHUTDOWN = 2
@@ -55,7 +56,7 @@ PROBE_STEP = (1 << 16) - 1
 
 
 @dataclass(frozen=True)
-class TesterConfig:
+class ConformanceConfig:
     cycle: str = "hwfet"
     deadline_ms: float = 10.0
     realtime: bool = False
@@ -67,12 +68,12 @@ class TesterConfig:
     give_up_steps: int = 20
 
 
-class Tester:
+class ConformanceSession:
     def __init__(
         self,
         bus: can.BusABC,
         label: str,
-        cfg: TesterConfig,
+        cfg: ConformanceConfig,
         *,
         plant_config: PlantConfig | None = None,
         schedule: tuple[Episode, ...] | None = None,
@@ -128,15 +129,16 @@ class Tester:
     # -- the session -------------------------------------------------------------------
     def run(self) -> Trace:
         tr = self.trace
-        self._probe()
-        if self._handshake():
-            self._steps()
+        # the first hello also proves the controller is on the bus before it is probed
+        if self._handshake(tr.hello_rx):
+            self._probe()
+            if self._handshake(tr.rehello_rx):
+                self._steps()
         self._shutdown()
         return tr
 
     def _probe(self) -> None:
         tr = self.trace
-        self._listen(self._clock() + 0.05, tr.probe_rx)  # whatever was queued (e.g. a hello)
         for _ in range(2):
             self._bench(BENCH_START, tr.wrong_hash)
             self._listen(self._clock() + 0.1, tr.probe_rx)
@@ -147,22 +149,20 @@ class Tester:
         tr.probe_sent = True
         self._listen(self._clock() + self._cfg.probe_s, tr.probe_rx)
 
-    def _handshake(self) -> bool:
+    def _handshake(self, sink: list[Rx]) -> bool:
         tr = self.trace
         t_end = self._clock() + self._cfg.hello_timeout_s
-
-        def hello(rx: list[Rx]) -> bool:
-            return any(r.name == "CTRL_HELLO" and r.decoded is not None for r in rx)
-
-        while not hello(tr.hello_rx) and self._clock() < t_end:
+        while first_hello(sink) is None and self._clock() < t_end:
             self._bench(BENCH_START, tr.bench_dbc_hash)
-            self._listen(min(t_end, self._clock() + 0.25), tr.hello_rx, hello)
-        h = tr.hello()
+            self._listen(min(t_end, self._clock() + 0.25), sink,
+                         lambda rx: first_hello(rx) is not None)
+        h = first_hello(sink)
         if h is None:
-            tr.aborted = (f"no CTRL_HELLO within {self._cfg.hello_timeout_s:g} s on {tr.bus}")
+            tr.aborted = (f"no CTRL_HELLO within {self._cfg.hello_timeout_s:g} s of "
+                          f"BENCH_CONTROL start on {tr.bus}")
             return False
         # hellos answering START repeats that crossed the first one
-        self._listen(self._clock() + 0.1, tr.hello_rx)
+        self._listen(self._clock() + 0.1, sink)
         if int(h.signal("HelloDbcHash")) != tr.bench_dbc_hash:
             tr.aborted = "the controller's hello names another DBC"
             return False

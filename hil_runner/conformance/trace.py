@@ -55,9 +55,10 @@ class Trace:
     deadline_ms: float
     realtime: bool
     wrong_hash: int = 0
+    hello_rx: list[Rx] = field(default_factory=list)  #: after the first good start
     probe_rx: list[Rx] = field(default_factory=list)  #: after the wrong-hash start
     probe_sent: bool = False  #: plant frames were sent during the probe
-    hello_rx: list[Rx] = field(default_factory=list)  #: after the good start
+    rehello_rx: list[Rx] = field(default_factory=list)  #: after the good start that follows
     hello_timeout_s: float = 0.0
     windows: list[Window] = field(default_factory=list)
     shutdown_sent: bool = False
@@ -69,13 +70,18 @@ class Trace:
 
     def all_rx(self) -> list[Rx]:
         """Every frame from the controller, in arrival order."""
-        out = list(self.probe_rx) + list(self.hello_rx)
+        out = list(self.hello_rx) + list(self.probe_rx) + list(self.rehello_rx)
         for w in self.windows:
             out += w.rx
         return out + list(self.shutdown_rx)
 
     def hello(self) -> Rx | None:
-        for r in self.hello_rx:
-            if r.name == "CTRL_HELLO" and r.decoded is not None:
-                return r
-        return None
+        """The answer to the first good start."""
+        return first_hello(self.hello_rx)
+
+
+def first_hello(rx: list[Rx]) -> Rx | None:
+    for r in rx:
+        if r.name == "CTRL_HELLO" and r.decoded is not None:
+            return r
+    return None

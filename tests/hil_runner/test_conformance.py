@@ -1,0 +1,90 @@
+"""hil-run conformance against real processes on the loopback hub: the Python controller
+passes every case, and each misbehaviour of the broken double fails its own case."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from dbc.codec import Codec
+from hil_runner.buses import LoopbackHub, open_bus
+from hil_runner.conformance.cases import CASE_NAMES, CaseResult, Contract, judge
+from hil_runner.conformance.tester import ConformanceConfig, ConformanceSession
+
+DOUBLE = Path(__file__).resolve().parents[1] / "doubles" / "broken_controller.py"
+
+
+def _double() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("broken_controller", DOUBLE)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+MISBEHAVIOURS: dict[str, str] = _double().MISBEHAVIOURS
+#: What else fails, and why: content is only trusted with a good CRC and inside the DBC
+#: ranges, so those two leave nothing to judge the answers by; a controller that never
+#: sees stale data fails every stale-data reaction.
+ALSO_FAILS = {
+    "wrong-crc": {"e2e.counter", "step_echo", "deadline", "command_ranges",
+                  "reaction.stale_frame", "reaction.corrupted_frame",
+                  "reaction.missing_frame", "recovery"},
+    "out-of-range": {"step_echo", "deadline", "reaction.stale_frame",
+                     "reaction.corrupted_frame", "reaction.missing_frame", "recovery"},
+    "ignore-stale": {"reaction.corrupted_frame", "reaction.missing_frame"},
+}
+
+
+@pytest.fixture()
+def hub() -> Iterator[LoopbackHub]:
+    h = LoopbackHub()
+    yield h
+    h.close()
+
+
+def _conformance(hub: LoopbackHub, cmd: list[str], tmp_path: Path) -> list[CaseResult]:
+    log = open(tmp_path / "controller.log", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen([*cmd, "--bus", f"{hub.spec.interface}:{hub.spec.channel}"],
+                            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    bus = open_bus(hub.spec)
+    try:
+        tester = ConformanceSession(bus, "loopback", ConformanceConfig(), exit_code=proc.poll)
+        trace = tester.run()
+        return judge(trace, Contract.from_codec(Codec(), 10.0), tester.schedule)
+    finally:
+        bus.shutdown()
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait(timeout=10)
+        log.close()
+
+
+@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+def test_python_controller_passes_every_case(
+    hub: LoopbackHub, tmp_path: Path, strategy: str
+) -> None:
+    results = _conformance(hub, [sys.executable, "-m", "controller", "--strategy", strategy],
+                           tmp_path)
+    assert [r.name for r in results] == list(CASE_NAMES)
+    failed = [r.text() for r in results if not r.passed]
+    assert not failed, failed
+    assert all("\n" not in r.line for r in results)
+
+
+@pytest.mark.parametrize("how", sorted(MISBEHAVIOURS))
+def test_each_misbehaviour_fails_its_own_case(hub: LoopbackHub, tmp_path: Path, how: str) -> None:
+    results = _conformance(
+        hub, [sys.executable, str(DOUBLE), "--misbehave", how, "--strategy", "rb"], tmp_path)
+    failed = {r.name for r in results if not r.passed}
+    assert failed == {MISBEHAVIOURS[how]} | ALSO_FAILS.get(how, set()), [
+        r.text() for r in results if not r.passed]
+    # the session itself worked, so the verdicts are about the misbehaviour
+    by_name = {r.name: r for r in results}
+    assert by_name["handshake.hello"].passed and by_name["shutdown"].passed
