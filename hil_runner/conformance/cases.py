@@ -39,21 +39,37 @@ STEP_MODULO = 1 << 16
 LATE_SHARE_MAX = 0.01
 #: The safe strategy's command (docs/ecu.md), as the plant's own safe command.
 SAFE_COMMAND = {"EngineOnReq": 0, "ModeReq": 1, "EngSpeedReq": 0.0, "EngTorqueReq": 0.0}
-CASE_NAMES = (
-    "handshake.hello",
-    "handshake.wrong_dbc_refused",
-    "e2e.crc",
-    "e2e.counter",
-    "step_echo",
-    "deadline",
-    "command_ranges",
-    "reaction.stale_frame",
-    "reaction.corrupted_frame",
-    "reaction.missing_frame",
-    "reaction.silent_plant",
-    "recovery",
-    "shutdown",
-)
+#: Every case, in order, with what it requires (docs/ecu.md generates its table from this).
+CASE_TEXT = {
+    "handshake.hello": "BENCH_CONTROL start with the bench's DBC hash is answered by a "
+    "CTRL_HELLO naming the same DBC hash and a strategy id the DBC lists",
+    "handshake.wrong_dbc_refused": "after a start with a wrong DBC hash the ECU answers no "
+    "plant frame and its hello never claims that hash; the next good start is accepted",
+    "e2e.crc": "every frame the ECU sends carries the Profile 2 CRC over bytes 1..7 and "
+    "the message's Data ID",
+    "e2e.counter": "each message's alive counter goes +1 mod 16 per transmission (no "
+    "repeat, no jump)",
+    "step_echo": "every intact step is answered by exactly one CTRL_COMMAND (CmdStep = Step) "
+    "and then one CTRL_DIAG (DiagStep = Step), and nothing echoes another step",
+    "deadline": "round trip PLANT_DEMAND -> CTRL_COMMAND within the deadline for at least "
+    "99 % of the answered steps (p50, p99, max reported)",
+    "command_ranges": "every CRC-valid frame the ECU sends decodes inside the DBC "
+    "[min|max] of each signal, 8 bytes, standard id",
+    "reaction.stale_frame": "a state message repeating its last frame (old counter): held "
+    "with FaultFlags stale + counter errors, then the safe strategy by the 4th step",
+    "reaction.corrupted_frame": "a state message with a bad CRC: held with FaultFlags stale "
+    "+ CRC errors, then the safe strategy by the 4th step; a PLANT_DEMAND with a bad CRC "
+    "gets no command",
+    "reaction.missing_frame": "a state message not sent: held with FaultFlags stale, then "
+    "the safe strategy by the 4th step",
+    "reaction.silent_plant": "no plant frame for 1 s: no command without a demand (or only "
+    "the flagged safe command)",
+    "recovery": "after each fault the ECU is back on its strategy with the stale and "
+    "fallback flags clear within 2 steps, and stays there",
+    "shutdown": "after BENCH_CONTROL shutdown no plant frame is answered (a spawned "
+    "controller also exits with code 0)",
+}
+CASE_NAMES = tuple(CASE_TEXT)
 
 
 @dataclass(frozen=True)
