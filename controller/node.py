@@ -79,19 +79,23 @@ class ControllerNode:
         self._dbc_hash = dbc_hash
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
-        self._state = CarState()
-        timeouts = {
-            n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
-        }
-        self.rx = RxMonitor(codec, STATE_MESSAGES, timeout_s=timeouts)
-        self.in_fallback = False
         self._cc = CarController(codec)
-        self._memory = Memory.initial()
+        self._new_session()
         self.stats = NodeStats()
         self.shutdown_requested = False
         #: why the last session start was refused (one line), None while in a session or idle;
         #: plant frames are ignored while it is set
         self.refusal: str | None = None
+
+    def _new_session(self) -> None:
+        """Fresh receive state: a new session's step 0 is not an old demand of the last one."""
+        self._state = CarState()
+        timeouts = {
+            n: (HOLD_STEPS + 0.5) * (self._codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
+        }
+        self.rx = RxMonitor(self._codec, STATE_MESSAGES, timeout_s=timeouts)
+        self.in_fallback = False
+        self._memory = Memory.initial()
 
     def hello(self) -> can.Message:
         return self._cc.hello(self.strategy, self._dbc_hash, self.calibration.hash)
@@ -159,7 +163,7 @@ class ControllerNode:
             "fallback_steps": s.fallback_steps,
             "fallback_entries": s.fallback_entries,
             "refused_starts": s.refused_starts,
-            "old_demands": self._state.old_demands,
+            "old_demands": self._state.old_demands,  # this session's
             "bench_rx_errors": dict(s.rx_errors),
             "rx": self.rx.counters(),
         }
@@ -193,6 +197,7 @@ class ControllerNode:
                 )
             else:
                 self.refusal = None
+                self._new_session()
             return [self.hello()]
         return []
 

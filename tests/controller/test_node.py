@@ -116,3 +116,14 @@ def test_wrong_dbc_hash_is_refused_without_exiting_and_a_good_start_is_accepted(
     (hello,) = node.on_message(_start(codec, dbc_hash()), 0.05)
     assert node.refusal is None
     assert len(step(node, codec, 0)) == 2
+
+
+def test_a_good_start_begins_a_new_session(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    for k in range(20):
+        step(node, codec, k)
+    # without a new session step 0 would be an old demand (and counter 0 a wrong sequence)
+    node.on_message(_start(codec, dbc_hash()), 2.0)
+    assert len(step(node, codec, 0, dt=0.0)) == 2
+    assert node.report()["old_demands"] == 0
