@@ -344,6 +344,9 @@ def _reaction(trace: Trace, c: Contract, schedule: tuple[Episode, ...], kind: st
         need = c.bit_stale | extra_bit
         if flags & need != need:
             problems.append(f"step {w.step}: FaultFlags 0x{flags:02x} lacks 0x{need:02x}")
+        if w.step == ep.start and sid != normal:
+            problems.append(f"step {w.step}: strategy {sid} on the first stale step, "
+                            f"expected the hold ({normal})")
         if sid == c.safe_id:
             first_safe = w.step if first_safe is None else first_safe
             if not flags & c.bit_fallback or not _is_safe_command(cmd):
@@ -351,9 +354,6 @@ def _reaction(trace: Trace, c: Contract, schedule: tuple[Episode, ...], kind: st
                                 "the safe command (engine off, mode 1, zero set-points)")
         elif first_safe is not None:
             problems.append(f"step {w.step}: left the safe strategy while data still stale")
-        elif w.step == ep.start and sid != normal:
-            problems.append(f"step {w.step}: strategy {sid} on the first stale step, "
-                            f"expected the hold ({normal})")
     latest = ep.start + c.hold_steps
     if first_safe is None or first_safe > latest:
         problems.append(f"no safe strategy (StrategyId {c.safe_id}) by step {latest} "

@@ -1,0 +1,101 @@
+"""The conformance verdicts on hand-made records: evidence needed, limits where they are."""
+
+from __future__ import annotations
+
+import pytest
+
+from dbc import dbc_hash
+from dbc.codec import Codec
+from hil_runner.conformance.cases import (
+    CASE_NAMES,
+    Contract,
+    deadline,
+    e2e_counter,
+    judge,
+    reaction_missing,
+    recovery,
+    step_echo,
+)
+from hil_runner.conformance.schedule import MISSING, Episode
+from hil_runner.conformance.trace import Rx, Trace, Window
+
+CODEC = Codec()
+C = Contract.from_codec(CODEC, 10.0)
+SAFE = {"EngineOnReq": 0, "ModeReq": 1, "EngSpeedReq": 0.0, "EngTorqueReq": 0.0}
+RUN = {"EngineOnReq": 1, "ModeReq": 1, "EngSpeedReq": 1500.0, "EngTorqueReq": 80.0}
+
+
+def rx(name: str, signals: dict, t: float, counter: int) -> Rx:
+    msg = CODEC.encode(name, signals, counter=counter)
+    return Rx(t, name, bytes(msg.data), CODEC.decode(msg))
+
+
+def window(k: int, *, rtt_ms: float = 1.0, sid: int = 1, flags: int = 0,
+           echo: int | None = None) -> Window:
+    t0 = float(k)
+    cmd = SAFE if sid == C.safe_id else RUN
+    w = Window(k, "clean", True, t0)
+    w.rx.append(rx("CTRL_COMMAND", {**cmd, "CmdStep": k if echo is None else echo},
+                   t0 + rtt_ms / 1000, k))
+    w.rx.append(rx("CTRL_DIAG", {"StrategyId": sid, "DiagStep": k if echo is None else echo,
+                                 "ExecTime": 500, "OverrunCount": 0, "FaultFlags": flags},
+                   t0 + rtt_ms / 1000 + 1e-4, k))
+    return w
+
+
+def trace(windows: list[Window]) -> Trace:
+    tr = Trace("test", dbc_hash(), 10.0, False, windows=windows)
+    tr.hello_rx.append(rx("CTRL_HELLO", {"HelloStrategyId": 1, "HelloDbcHash": dbc_hash(),
+                                         "HelloCalibrationHash": 1}, 0.0, 0))
+    return tr
+
+
+def test_nothing_recorded_passes_nothing() -> None:
+    results = judge(Trace("test", dbc_hash(), 10.0, False), C, ())
+    assert [r.name for r in results] == list(CASE_NAMES)
+    assert not any(r.passed for r in results)
+
+
+def test_deadline_allows_one_percent_late_rounded_up() -> None:
+    ws = [window(k, rtt_ms=12.0 if k == 5 else 1.0) for k in range(99)]
+    assert deadline(trace(ws), C, ()).passed
+    ws[6] = window(6, rtt_ms=30.0)
+    res = deadline(trace(ws), C, ())
+    assert not res.passed and "2 over the 10 ms deadline (at most 1 allowed)" in res.line
+
+
+def test_echo_and_counter_judge_their_own_property() -> None:
+    ws = [window(k) for k in range(10)]
+    ws[4] = window(4, echo=3)
+    assert not step_echo(trace(ws), C, ()).passed
+    assert e2e_counter(trace(ws), C, ()).passed  # counters still +1
+    ws[4] = window(4)
+    ws[5].rx[0] = rx("CTRL_COMMAND", {**RUN, "CmdStep": 5}, 5.001, 4)  # repeated counter 4
+    res = e2e_counter(trace(ws), C, ())
+    assert not res.passed and "CTRL_COMMAND counter 4 -> 4 (repeated)" in res.line
+    assert step_echo(trace(ws), C, ()).passed
+
+
+@pytest.mark.parametrize(("first_safe", "ok"), [(10, True), (11, True), (13, True), (14, False)])
+def test_missing_frame_needs_the_safe_strategy_by_the_fourth_step(first_safe: int, ok: bool
+                                                                    ) -> None:
+    sched = (Episode(MISSING, 10, 6, "PLANT_MG"),)
+    ws = [window(k) for k in range(10)]
+    for k in range(10, 16):
+        safe = k >= first_safe
+        ws.append(window(k, sid=C.safe_id if safe else 1,
+                         flags=C.bit_stale | (C.bit_fallback if safe else 0)))
+    res = reaction_missing(trace(ws), C, sched)
+    # the first stale step must be a hold, so falling back at once is not conformant either
+    assert res.passed is (ok and first_safe > 10), res.line
+
+
+def test_recovery_allows_two_degraded_steps_then_needs_the_normal_strategy() -> None:
+    sched = (Episode(MISSING, 10, 6, "PLANT_MG"),)
+    degraded = {"sid": C.safe_id, "flags": C.bit_stale | C.bit_fallback}
+    ws = [window(k) for k in range(16)] + [window(16, **degraded), window(17, **degraded)]
+    ws += [window(k) for k in range(18, 24)]
+    assert recovery(trace(ws), C, sched).passed
+    ws[18] = window(18, **degraded)
+    res = recovery(trace(ws), C, sched)
+    assert not res.passed and "step 18" in res.line
