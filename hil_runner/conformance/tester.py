@@ -32,6 +32,7 @@ from plant.errors import PlantError
 from plant.model import Command, Plant
 from plant.node import PlantNode
 
+from ..handshake import BENCH_SHUTDOWN, BENCH_START, START_REPEAT_S, send_bench
 from .schedule import (
     CORRUPTED,
     CORRUPTED_DEMAND,
@@ -45,9 +46,6 @@ from .schedule import (
 )
 from .trace import Rx, Trace, Window, first_hello
 
-BENCH_START = 1
-BENCH_SHUTDOWN = 2
-PROTOCOL_VERSION = 1
 #: XOR applied to the bench's DBC hash for the refusal probe (any other value would do).
 WRONG_HASH_XOR = 0x5A5A5A5A
 #: The probe's plant frames carry the step before step 0 (counter 15), so a controller that
@@ -122,9 +120,7 @@ class ConformanceSession:
                     sink.append(r)
 
     def _bench(self, command: int, dbc: int) -> None:
-        self._bus.send(self._codec.encode("BENCH_CONTROL", {
-            "BenchCommand": command, "BenchDbcHash": dbc,
-            "BenchProtocolVersion": PROTOCOL_VERSION}))
+        send_bench(self._bus, self._codec, command, dbc)
 
     # -- the session -------------------------------------------------------------------
     def run(self) -> Trace:
@@ -154,7 +150,7 @@ class ConformanceSession:
         t_end = self._clock() + self._cfg.hello_timeout_s
         while first_hello(sink) is None and self._clock() < t_end:
             self._bench(BENCH_START, tr.bench_dbc_hash)
-            self._listen(min(t_end, self._clock() + 0.25), sink,
+            self._listen(min(t_end, self._clock() + START_REPEAT_S), sink,
                          lambda rx: first_hello(rx) is not None)
         h = first_hello(sink)
         if h is None:
