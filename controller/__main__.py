@@ -74,6 +74,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "controller can be started before the runner (default 60)",
     )
     p.add_argument(
+        "--serve",
+        action="store_true",
+        help="stay up after a BENCH_CONTROL shutdown and wait for the next start, as an ECU "
+        "does (default: exit, so a spawned controller ends with its run)",
+    )
+    p.add_argument(
         "--idle-exit-s",
         type=float,
         default=0.0,
@@ -156,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus.send(node.hello())
         last_rx = time.monotonic()
-        while not stop and not node.shutdown_requested:
+        while not stop and not (node.shutdown_requested and not args.serve):
             msg = bus.recv(timeout=0.2)
             now = time.monotonic()
             if msg is None:

@@ -115,6 +115,8 @@ class ControllerNode:
             return []  # our own frames echoed back, or traffic that is not ours
         if self.refusal is not None:
             return []  # no session with a bench on another DBC: its frames mean something else
+        if self.shutdown_requested:
+            return []  # the session is over until the next start
         decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
         if decoded is None:
             return []
@@ -185,6 +187,7 @@ class ControllerNode:
             self.shutdown_requested = True
             return []
         if command == BENCH_START:
+            self.shutdown_requested = False
             bench_hash = int(signals["BenchDbcHash"])
             if bench_hash != self._dbc_hash:
                 # Refuse the session but stay up, as an ECU does: the hello names our DBC so

@@ -127,3 +127,15 @@ def test_a_good_start_begins_a_new_session(cal: Calibration) -> None:
     node.on_message(_start(codec, dbc_hash()), 2.0)
     assert len(step(node, codec, 0, dt=0.0)) == 2
     assert node.report()["old_demands"] == 0
+
+
+def test_after_shutdown_nothing_is_answered_until_the_next_start(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    assert len(step(node, codec, 0)) == 2
+    shutdown = codec.encode("BENCH_CONTROL", {"BenchCommand": 2, "BenchDbcHash": dbc_hash(),
+                                              "BenchProtocolVersion": 1})
+    assert node.on_message(shutdown, 0.1) == [] and node.shutdown_requested
+    assert step(node, codec, 1) == []
+    node.on_message(_start(codec, dbc_hash()), 0.2)
+    assert not node.shutdown_requested and len(step(node, codec, 0, dt=0.3)) == 2
