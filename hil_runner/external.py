@@ -1,0 +1,94 @@
+"""A controller the runner did not start: a real ECU, a firmware build, a hand-started process.
+
+The runner opens the bus, announces the session and waits a bounded time for the hello
+(:func:`~hil_runner.handshake.start_session`); from then on a run is the same as with a
+spawned controller. What differs is what the runner can know: no process to watch, kill
+or measure (faults ``kill``/``freeze``, peak RSS and controller.log are absent), and the
+calibration is the ECU's own.
+
+Calibration rule: a real ECU carries its own calibration, so by default a
+HelloCalibrationHash other than the bench's is recorded (``controller.calibration_match:
+false`` in the summary) and printed, not refused; ``expect_calibration_hash`` (the CLI's
+``--expect-calibration-hash HEX``) makes anything else an error, e.g. for an ECU flashed
+with the output of ``hil-run calibrate``. The strategy is the one the hello announces; a
+run that names another strategy is refused (its offline twin would be a different run).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from controller.carcontroller import STRATEGY_IDS
+from dbc.codec import Codec
+
+from .errors import ControllerStartError
+from .handshake import Hello, send_shutdown, start_session
+
+STRATEGY_NAMES = {v: k for k, v in STRATEGY_IDS.items()}
+
+
+def strategy_of(hello: Hello) -> str | None:
+    """The runner's name of the strategy a hello announces (None: not one the bench knows)."""
+    name = STRATEGY_NAMES.get(hello.strategy_id)
+    return None if name in (None, "safe") else name
+
+
+@dataclass
+class ExternalController:
+    hello_timeout_s: float = 10.0
+    expect_calibration_hash: int | None = None  #: low 16 bits that must match (None: record)
+    hellos: list[Hello] = field(default_factory=list)
+
+    def begin(self, bus: can.BusABC, codec: Codec, dbc_hash: int, *, label: str,
+              strategy: str | None, calibration_hash: int) -> Hello:
+        """Start a session; refuse a hello whose strategy or (if asked) calibration differ."""
+        hello = start_session(bus, codec, dbc_hash, label=label, timeout_s=self.hello_timeout_s)
+        runs = strategy_of(hello)
+        if runs is None:
+            raise ControllerStartError(
+                f"the external controller on {label} announces strategy id {hello.strategy_id}, "
+                f"which the bench does not know ({dict(STRATEGY_NAMES)})"
+            )
+        if strategy is not None and strategy != runs:
+            raise ControllerStartError(
+                f"the external controller on {label} runs {runs} (CTRL_HELLO strategy id "
+                f"{hello.strategy_id}), the run asks for {strategy}"
+            )
+        want = self.expect_calibration_hash
+        if want is not None and hello.calibration_hash != want & 0xFFFF:
+            raise ControllerStartError(
+                f"the external controller on {label} carries calibration "
+                f"{hello.calibration_hash:04x}, expected {want & 0xFFFF:04x} "
+                "(--expect-calibration-hash)"
+            )
+        self.hellos.append(hello)
+        return hello
+
+    def end(self, bus: can.BusABC, codec: Codec, dbc_hash: int) -> None:
+        """The session is over (the ECU stays up; ``python -m controller`` exits unless --serve)."""
+        send_shutdown(bus, codec, dbc_hash)
+
+    def summary(self, bench_calibration_hash: int) -> dict[str, Any]:
+        """The summary's ``controller`` section: what the ECU said, what the runner cannot see."""
+        h = self.hellos[-1] if self.hellos else None
+        out: dict[str, Any] = {
+            "kind": "external",
+            "started_by_runner": False,
+            "peak_rss_mb": None,
+            "log": None,
+            "absent": "peak RSS and controller.log: the runner did not start this controller",
+            "calibration_rule": "the ECU's own; recorded, refused only with "
+            "--expect-calibration-hash",
+        }
+        if h is not None:
+            out.update({
+                "strategy_id": h.strategy_id,
+                "strategy": strategy_of(h),
+                "dbc_hash": f"{h.dbc_hash:08x}",
+                "calibration_hash": f"{h.calibration_hash:04x}",
+                "calibration_match": h.calibration_hash == bench_calibration_hash & 0xFFFF,
+            })
+        return out
