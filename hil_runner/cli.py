@@ -30,12 +30,13 @@ EPILOG = """\
 buses (--bus):
   auto        vcan0 when it is up, else loopback (default)
   loopback    embedded python-can-remote hub on 127.0.0.1, no root, no kernel CAN
+  loopback:PORT  the same hub on a port another terminal names (--controller external)
   offline     one process, every frame still through DBC encode/decode
   vcan0       Linux SocketCAN (socketcan:CHANNEL for others)
   IFACE:CH    any python-can interface, e.g. pcan:PCAN_USBBUS1 for a real ECU
 
 Every run folder holds summary.json / run.json, timeseries.csv, can.blf + can.log
-(replayable) and controller.log. Figures in summary.json name their cycle, SOC
+(replayable) and controller.log (spawned controllers). Figures in summary.json name their cycle, SOC
 start/end, charge balance, and what was timed on which bus.
 """
 
@@ -79,6 +80,28 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress line; errors only")
     p.add_argument(
+        "--controller",
+        choices=("spawned", "external"),
+        default="spawned",
+        help="spawned: the runner starts python -m controller per run (default); external: a "
+        "controller already on the bus (a real ECU, a firmware build, one started by hand; "
+        "docs/ecu.md): no process is started, the strategy is the one its CTRL_HELLO announces",
+    )
+    p.add_argument(
+        "--hello-timeout-s",
+        type=float,
+        default=30.0,
+        help="--controller external: how long to wait for its CTRL_HELLO (default 30 s)",
+    )
+    p.add_argument(
+        "--expect-calibration-hash",
+        type=lambda text: int(text, 16),
+        default=None,
+        metavar="HEX",
+        help="--controller external: refuse a controller whose HelloCalibrationHash (low 16 "
+        "bits) differs (default: the ECU's own calibration is recorded, not refused)",
+    )
+    p.add_argument(
         "--no-balance",
         action="store_true",
         help="skip the offline SOC iteration that finds each run's charge-balanced start "
@@ -117,7 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     _add_run_options(p)
-
+    p.add_argument(
+        "--strategy",
+        choices=("rb", "ecms"),
+        default=None,
+        help="only this strategy's runs (an external ECU runs one strategy: default the one "
+        "its hello announces)",
+    )
     p.add_argument(
         "--dp",
         action="store_true",
@@ -134,7 +163,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
     )
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument(
+        "--strategy",
+        choices=("rb", "ecms"),
+        default=None,
+        help="required unless --controller external (then taken from its hello, or checked "
+        "against it)",
+    )
     _add_run_options(p)
 
     p = sub.add_parser(
@@ -168,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("busload", help="bus load of the message set on a 500 kbit/s classic CAN bus")
 
+    from .commands.conformance.command import add_conformance_parser
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
     from .commands.tune import add_tune_parser
@@ -175,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_dp_parser(sub)
     add_tune_parser(sub)
     add_sweep_parser(sub)
+    add_conformance_parser(sub)
     return parser
 
 

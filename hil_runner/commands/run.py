@@ -12,11 +12,15 @@ from typing import Any
 
 from tqdm import tqdm
 
+from dbc import dbc_hash
+from dbc.codec import Codec
 from plant.config import PlantConfig
 from plant.cycles import load_cycle
 
 from ..calibrate import build_calibration
-from ..loop.buses import bus_endpoint, resolve_bus_name
+from ..errors import RunnerError
+from ..loop.buses import BusEndpoint, bus_endpoint, open_bus, resolve_bus_name
+from ..loop.external import ExternalController, strategy_of
 from ..loop.session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
 from ..optimum.balance import Balance, find_balances
 from ..report.write import write_report
@@ -26,7 +30,8 @@ from ..results.paper import comparison, dp_text, tables_text
 PAPER_RUNS = (("ftp75", "rb"), ("ftp75", "ecms"), ("hwfet", "rb"), ("hwfet", "ecms"))
 
 
-def _specs(args: argparse.Namespace) -> list[RunSpec]:
+def _specs(args: argparse.Namespace, strategy: str | None = None) -> list[RunSpec]:
+    """The job's runs; ``strategy`` (an external controller's) restricts them to it."""
     common: dict[str, Any] = dict(
         control_period_s=args.period_ms / 1000.0,
         deadline_ms=args.deadline_ms,
@@ -37,19 +42,62 @@ def _specs(args: argparse.Namespace) -> list[RunSpec]:
         faults=tuple(getattr(args, "fault", None) or ()),
         seed=getattr(args, "seed", 0),
     )
+    want = strategy or getattr(args, "strategy", None)
     if args.command == "paper":
-        specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in PAPER_RUNS]
+        runs = [(c, s) for c, s in PAPER_RUNS if want is None or s == want]
     else:
-        specs = [RunSpec(cycle=args.cycle, strategy=args.strategy, **common)]
+        runs = [(args.cycle, want or "rb")]  # without a strategy: only checked (below)
+    specs = [RunSpec(cycle=c, strategy=s, **common) for c, s in runs]
     for spec in specs:  # a bad cycle file is a one-line error before anything runs
         load_cycle(spec.cycle, dt_s=spec.control_period_s)
     offline = resolve_bus_name(args.bus) == "offline"
     for spec in specs:  # a bad --fault is a one-line error before anything runs
-        fault_plan(spec, bus_run=not offline)
+        fault_plan(spec, bus_run=not offline, controller_process=not _external(args))
     return specs
 
 
+def _external(args: argparse.Namespace) -> bool:
+    return getattr(args, "controller", "spawned") == "external"
+
+
+def _check_controller_args(args: argparse.Namespace) -> None:
+    """One-line errors for a controller choice that cannot work, before anything runs."""
+    bus = resolve_bus_name(args.bus)
+    if not _external(args):
+        if args.command == "cycle" and args.strategy is None:
+            raise RunnerError("hil-run cycle: --strategy rb|ecms is required (it is taken "
+                              "from the controller's hello only with --controller external)")
+        return
+    if bus == "offline":
+        raise RunnerError("--controller external needs a bus (it cannot run offline)")
+    if bus == "loopback":
+        raise RunnerError("--controller external cannot find an ephemeral hub: name its port "
+                          "on both sides, e.g. --bus loopback:47100 and python -m controller "
+                          "--bus loopback:47100")
+
+
+def _external_strategy(
+    args: argparse.Namespace, endpoint: BusEndpoint, ext: ExternalController, cal_hash: int
+) -> str:
+    """Ask the external controller what it runs (its hello), before the runs are named."""
+    bus = open_bus(endpoint.spec)
+    try:
+        hello = ext.begin(bus, Codec(), dbc_hash(), label=endpoint.label,
+                          strategy=getattr(args, "strategy", None), calibration_hash=cal_hash)
+    finally:
+        bus.shutdown()
+    strategy = strategy_of(hello)
+    assert strategy is not None  # begin() refuses a strategy the bench does not know
+    if not args.quiet:
+        same = "the bench's" if hello.calibration_hash == cal_hash & 0xFFFF else (
+            f"not the bench's {cal_hash & 0xFFFF:04x}: its own")
+        print(f"external controller on {endpoint.label}: {strategy}, DBC {hello.dbc_hash:08x}, "
+              f"calibration {hello.calibration_hash:04x} ({same})")
+    return strategy
+
+
 def run_job(args: argparse.Namespace, out: Path) -> int:
+    _check_controller_args(args)
     specs = _specs(args)
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
     out.mkdir(parents=True, exist_ok=True)
@@ -76,19 +124,36 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     failed: str | None = None
     balances: list[Balance | None] = [None] * len(specs)
     try:
-        if args.soc_init is None and not args.no_balance:
-            balances = list(_balance(args, specs, cfg, cal_path))
-            specs = [
-                dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
-                for spec, b in zip(specs, balances, strict=True)
-            ]
-            summary["balance"] = [b.as_dict() if b else None for b in balances]
+        with bus_endpoint(bus_name) as endpoint:
+            ext = None
+            if _external(args):
+                assert endpoint is not None  # _check_controller_args
+                ext = ExternalController(args.hello_timeout_s, args.expect_calibration_hash)
+                specs = _specs(args, _external_strategy(args, endpoint, ext, calibration.hash))
+                balances = [None] * len(specs)
+                summary["controller"] = "external"
+                summary["balance"] = (
+                    "skipped: an external controller cannot be run offline, so there is no SOC "
+                    "iteration; runs start at --soc-init or the plant's default SOC"
+                )
+            elif args.soc_init is None and not args.no_balance:
+                balances = list(_balance(args, specs, cfg, cal_path))
+                specs = [
+                    dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
+                    for spec, b in zip(specs, balances, strict=True)
+                ]
+                summary["balance"] = [b.as_dict() if b else None for b in balances]
             write_json_atomic(out / "summary.json", summary)
-        failed = _run_all(
-            args, out, specs, bus_name, cfg, calibration, cal_path, summary, results, balances
-        )
+            failed = _run_all(
+                args, out, specs, endpoint, cfg, calibration, cal_path, summary, results,
+                balances, ext,
+            )
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
+    except RunnerError as exc:  # before any run (no external controller answered, no hub)
+        summary.update(complete=False, reason=str(exc))
+        write_json_atomic(out / "summary.json", summary)
+        raise
     if failed is None and getattr(args, "dp", False):
         summary["dp"] = _dp_runs(args, out, cfg)
     summary.update(comparison(summary))
@@ -182,66 +247,67 @@ def _run_all(
     args: argparse.Namespace,
     out: Path,
     specs: list[RunSpec],
-    bus_name: str,
+    endpoint: BusEndpoint | None,
     cfg: PlantConfig,
     calibration: Any,
     cal_path: Path,
     summary: dict[str, Any],
     results: list[RunResult],
     balances: list[Balance | None],
+    external: ExternalController | None,
 ) -> str | None:
     failed: str | None = None
-    with bus_endpoint(bus_name) as endpoint:
-        for spec, balance in zip(specs, balances, strict=True):
-            bar = (
-                None
-                if args.quiet
-                else tqdm(
-                    total=1,
-                    file=sys.stdout,
-                    unit="step",
-                    leave=True,
-                    dynamic_ncols=True,
-                    desc=f"{spec.cycle} {spec.strategy}",
-                    bar_format="{percentage:3.0f}%|{bar:24}| {desc}",
-                )
+    for spec, balance in zip(specs, balances, strict=True):
+        bar = (
+            None
+            if args.quiet
+            else tqdm(
+                total=1,
+                file=sys.stdout,
+                unit="step",
+                leave=True,
+                dynamic_ncols=True,
+                desc=f"{spec.cycle} {spec.strategy}",
+                bar_format="{percentage:3.0f}%|{bar:24}| {desc}",
+            )
+        )
+
+        def progress(
+            k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec
+        ) -> None:
+            if bar is None:
+                return
+            bar.total = n
+            bar.n = k
+            bar.set_description_str(
+                f"{spec.cycle} {spec.strategy}: step {k}/{n}, "
+                f"sim {k * spec.control_period_s:.0f} s, "
+                f"wall {wall_s:.1f} s",
+                refresh=True,
             )
 
-            def progress(
-                k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec
-            ) -> None:
-                if bar is None:
-                    return
-                bar.total = n
-                bar.n = k
-                bar.set_description_str(
-                    f"{spec.cycle} {spec.strategy}: step {k}/{n}, "
-                    f"sim {k * spec.control_period_s:.0f} s, "
-                    f"wall {wall_s:.1f} s",
-                    refresh=True,
-                )
-
-            res = run_cycle(
-                spec,
-                endpoint,
-                plant_config=cfg,
-                calibration=calibration,
-                calibration_path=cal_path,
-                out_dir=out / run_name(spec),
-                progress=progress,
-            )
-            if bar is not None:
-                bar.close()
-            if balance is not None and not spec.faults:
-                # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
-                # iteration's (same numbers offline and on the bus).
-                res.summary["mpg_balanced"] = balance.mpg_at_zero_nec
-                res.summary["balance_method"] = balance.method
-                res.summary["balance_extrapolated"] = balance.extrapolated
-            results.append(res)
-            summary["runs"].append(res.summary)
-            write_json_atomic(out / "summary.json", summary)
-            if not res.complete:
-                failed = f"{run_name(spec)}: {res.error}"
-                break
+        res = run_cycle(
+            spec,
+            endpoint,
+            plant_config=cfg,
+            calibration=calibration,
+            calibration_path=cal_path,
+            out_dir=out / run_name(spec),
+            progress=progress,
+            external=external,
+        )
+        if bar is not None:
+            bar.close()
+        if balance is not None and not spec.faults:
+            # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
+            # iteration's (same numbers offline and on the bus).
+            res.summary["mpg_balanced"] = balance.mpg_at_zero_nec
+            res.summary["balance_method"] = balance.method
+            res.summary["balance_extrapolated"] = balance.extrapolated
+        results.append(res)
+        summary["runs"].append(res.summary)
+        write_json_atomic(out / "summary.json", summary)
+        if not res.complete:
+            failed = f"{run_name(spec)}: {res.error}"
+            break
     return failed

@@ -19,13 +19,12 @@ from pathlib import Path
 
 import can
 
-from controller.busspec import BusSpec, BusSpecError, parse_bus_spec
+from controller.busspec import LOOPBACK_HOST, BusSpec, BusSpecError, parse_bus_spec
 
 from ..errors import BusOpenError
 
 log = logging.getLogger(__name__)
 
-LOOPBACK_HOST = "127.0.0.1"
 
 
 def vcan0_is_up(sys_net: Path = Path("/sys/class/net")) -> bool:
@@ -66,13 +65,19 @@ def open_bus(spec: BusSpec) -> can.BusABC:
 class LoopbackHub:
     """A python-can-remote server on 127.0.0.1, hosting one private virtual channel."""
 
-    def __init__(self) -> None:
+    def __init__(self, port: int = 0) -> None:
+        """``port`` 0: an ephemeral one; else the port both terminals name (``loopback:PORT``)."""
         from can_remote.server import RemoteServer
 
         self._channel = f"ahs2-bench-{uuid.uuid4().hex[:12]}"
-        self._server = RemoteServer(
-            host=LOOPBACK_HOST, port=0, interface="virtual", channel=self._channel
-        )
+        try:
+            self._server = RemoteServer(
+                host=LOOPBACK_HOST, port=port, interface="virtual", channel=self._channel
+            )
+        except OSError as exc:
+            raise BusOpenError(
+                f"cannot host the loopback hub on {LOOPBACK_HOST}:{port}: {exc}"
+            ) from exc
         self.port: int = self._server.server_port
         self._thread = threading.Thread(
             target=self._server.serve_forever, name="loopback-hub", daemon=True
@@ -107,6 +112,14 @@ def bus_endpoint(name: str) -> Iterator[BusEndpoint | None]:
         spec = parse_bus_spec(resolved)
     except BusSpecError as exc:
         raise BusOpenError(str(exc)) from exc
+    if spec.hub_port is not None:
+        # loopback:PORT: this side hosts the hub; the controller (another terminal) connects
+        hub = LoopbackHub(spec.hub_port)
+        try:
+            yield BusEndpoint(spec, spec.label)
+        finally:
+            hub.close()
+        return
     if spec.leaves_machine:
         log.warning("bus %s sends frames off this machine (you asked for it by name)", spec.label)
     yield BusEndpoint(spec, spec.label)

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -16,13 +14,10 @@ from typing import Any
 import can
 
 from controller.busspec import BusSpec
-from dbc.codec import Codec, DecodeError
+from dbc.codec import Codec
 
 from ..errors import ControllerStartError
-
-BENCH_START = 1
-BENCH_SHUTDOWN = 2
-PROTOCOL_VERSION = 1
+from .handshake import send_shutdown, start_session
 
 
 class ControllerProcess:
@@ -40,6 +35,7 @@ class ControllerProcess:
         python: str = sys.executable,
     ) -> None:
         self.log_path = log_path
+        self._label = f"{spec.label} (controller process)"
         self.last_peak_rss_mb: float | None = None
         self.frozen = False
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -119,53 +115,16 @@ class ControllerProcess:
         timeout_s: float = 30.0,
     ) -> None:
         """Send START until the controller says hello with the same DBC and calibration."""
-        deadline = time.monotonic() + timeout_s
-        next_start = 0.0
-        while time.monotonic() < deadline:
-            why = self.exit_reason()
-            if why:
-                raise ControllerStartError(f"{why} (log: {self.log_path})")
-            now = time.monotonic()
-            if now >= next_start:
-                bus.send(
-                    codec.encode(
-                        "BENCH_CONTROL",
-                        {
-                            "BenchCommand": BENCH_START,
-                            "BenchDbcHash": dbc_hash,
-                            "BenchProtocolVersion": PROTOCOL_VERSION,
-                        },
-                    )
-                )
-                next_start = now + 0.25
-            msg = bus.recv(timeout=0.05)
-            if msg is None:
-                continue
-            try:
-                dec = codec.decode(msg)
-            except DecodeError:
-                continue
-            if dec.name != "CTRL_HELLO":
-                continue
-            if int(dec.signals["HelloDbcHash"]) != dbc_hash:
-                raise ControllerStartError(
-                    f"controller runs DBC {int(dec.signals['HelloDbcHash']):08x}, "
-                    f"bench {dbc_hash:08x}: "
-                    "refusing to run with mismatched DBCs"
-                )
-            if int(dec.signals["HelloCalibrationHash"]) != calibration_hash & 0xFFFF:
-                raise ControllerStartError(
-                    "controller loaded a different calibration than the runner built "
-                    f"(hash {int(dec.signals['HelloCalibrationHash']):04x} != "
-                    f"{calibration_hash & 0xFFFF:04x})"
-                )
-            # Let the START repeats that crossed the hello drain away before stepping.
-            while bus.recv(timeout=0.05) is not None:
-                pass
-            return
-        raise ControllerStartError(
-            f"controller did not say hello within {timeout_s:.0f} s (log: {self.log_path})"
-        )
+        try:
+            hello = start_session(bus, codec, dbc_hash, label=self._label, timeout_s=timeout_s,
+                                  alive=self.exit_reason)
+        except ControllerStartError as exc:
+            raise ControllerStartError(f"{exc} (log: {self.log_path})") from None
+        if hello.calibration_hash != calibration_hash & 0xFFFF:
+            raise ControllerStartError(
+                "controller loaded a different calibration than the runner built "
+                f"(hash {hello.calibration_hash:04x} != {calibration_hash & 0xFFFF:04x})"
+            )
 
     def kill(self) -> None:
         """Fault injection: end the controller abruptly, as a crashed ECU would."""
@@ -198,17 +157,7 @@ class ControllerProcess:
         self.last_peak_rss_mb = self.peak_rss_mb()
         self.resume()  # a stopped process cannot hear the shutdown (nor SIGTERM)
         if bus is not None and self.proc.poll() is None:
-            with contextlib.suppress(can.CanError):
-                bus.send(
-                    codec.encode(
-                        "BENCH_CONTROL",
-                        {
-                            "BenchCommand": BENCH_SHUTDOWN,
-                            "BenchDbcHash": dbc_hash,
-                            "BenchProtocolVersion": PROTOCOL_VERSION,
-                        },
-                    )
-                )
+            send_shutdown(bus, codec, dbc_hash)
         self.close()
 
     def close(self, grace_s: float = 5.0) -> None:

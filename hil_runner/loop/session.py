@@ -41,6 +41,7 @@ from ..results.atomic import json_safe, write_csv_atomic, write_json_atomic, wri
 from .buses import BusEndpoint, open_bus
 from .canlog import CanLog
 from .controller_proc import ControllerProcess
+from .external import ExternalController
 from .faults import FaultInjector
 from .spec import RunResult, RunSpec, fault_plan, run_name
 from .summary import build_run_summary, fault_summary, faults_line
@@ -77,8 +78,12 @@ def run_cycle(
     calibration_path: Path,
     out_dir: Path | None,
     progress: Callable[[int, int, float], None] | None = None,
+    external: ExternalController | None = None,
 ) -> RunResult:
-    """Drive one cycle; always leave the results so far in ``out_dir`` (incomplete on error)."""
+    """Drive one cycle; always leave the results so far in ``out_dir`` (incomplete on error).
+
+    ``external``: the controller on ``endpoint`` is not the runner's to start (a real ECU).
+    """
     run = CycleRun(
         spec,
         endpoint,
@@ -87,6 +92,7 @@ def run_cycle(
         calibration_path=calibration_path,
         out_dir=out_dir,
         progress=progress,
+        external=external,
     )
     run.drive()
     return run.finish()
@@ -135,10 +141,14 @@ class CycleRun:
         calibration_path: Path,
         out_dir: Path | None,
         progress: Callable[[int, int, float], None] | None = None,
+        external: ExternalController | None = None,
     ) -> None:
         self.spec, self.endpoint, self.out_dir, self.progress = spec, endpoint, out_dir, progress
         self.calibration, self.calibration_path = calibration, calibration_path
-        self.plan = fault_plan(spec, bus_run=endpoint is not None)
+        self.external = external
+        self.plan = fault_plan(
+            spec, bus_run=endpoint is not None, controller_process=external is None
+        )
         cycle = load_cycle(spec.cycle, dt_s=spec.control_period_s)
         if spec.duration_s is not None:
             cycle = cycle.truncated(spec.duration_s)
@@ -223,6 +233,9 @@ class CycleRun:
             return
         self.bus_label = self.endpoint.label
         self.bus = open_bus(self.endpoint.spec)
+        if self.external is not None:
+            self._connect_external(self.external, self.bus)
+            return
         log_dir = self.out_dir or Path(tempfile.mkdtemp(prefix="hil-run-"))
         self.proc = ControllerProcess(
             strategy=spec.strategy,
@@ -244,6 +257,15 @@ class CycleRun:
             alive=self.proc.exit_reason,
         )
 
+    def _connect_external(self, external: ExternalController, bus: can.BusABC) -> None:
+        """A controller already on the bus: announce the session, no process to start or watch."""
+        external.begin(bus, self.codec, self.the_hash, label=self.bus_label,
+                       strategy=self.spec.strategy, calibration_hash=self.calibration.hash)
+        self.transport = BusTransport(
+            bus, self.codec, self.log, self.bus_label, response_timeout_s=self.timeout_s,
+            dt_s=self.dt, injector=self.injector, receiver=self.receiver,
+        )
+
     def _tear_down(self, switch_interval: float) -> None:
         gc.enable()
         gc.unfreeze()
@@ -251,6 +273,8 @@ class CycleRun:
         with contextlib.suppress(Exception):
             if self.proc is not None:
                 self.proc.shutdown(self.bus, self.codec, self.the_hash)
+            if self.external is not None and self.bus is not None:
+                self.external.end(self.bus, self.codec, self.the_hash)
         with contextlib.suppress(Exception):
             if self.bus is not None:
                 self.bus.shutdown()
@@ -387,6 +411,9 @@ class CycleRun:
         )
         if self.proc is not None:
             summary["controller_peak_rss_mb"] = self.proc.last_peak_rss_mb
+        if self.external is not None:
+            summary["controller"] = self.external.summary(self.calibration.hash)
+            summary["controller_peak_rss_mb"] = None  # not our process: absent, not invented
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             write_csv_atomic(out_dir / "timeseries.csv", ts)

@@ -50,8 +50,13 @@ def run_name(spec: RunSpec) -> str:
     return f"{cyc}_{spec.strategy}"
 
 
-def fault_plan(spec: RunSpec, *, bus_run: bool | None = None) -> FaultPlan:
-    """The spec's faults, parsed and checked (``FaultSpecError``: one line)."""
+def fault_plan(
+    spec: RunSpec, *, bus_run: bool | None = None, controller_process: bool = True
+) -> FaultPlan:
+    """The spec's faults, parsed and checked (``FaultSpecError``: one line).
+
+    ``controller_process`` False: the controller is external (no process to kill or freeze).
+    """
     specs = list(spec.faults)
     if spec.kill_controller_at_step is not None:
         specs.append(f"kill@{spec.kill_controller_at_step}")
@@ -61,5 +66,11 @@ def fault_plan(spec: RunSpec, *, bus_run: bool | None = None) -> FaultPlan:
         raise FaultSpecError(
             f"--fault {'/'.join(kinds)} needs a controller process: use a bus run "
             "(--bus loopback or vcan0), not --bus offline"
+        )
+    if not controller_process and plan.process_faults:
+        kinds = sorted({p.kind for p in plan.process_faults})
+        raise FaultSpecError(
+            f"--fault {'/'.join(kinds)} needs a controller process the runner started, "
+            "not --controller external"
         )
     return plan

@@ -6,7 +6,7 @@ import pytest
 
 from dbc import dbc_hash
 from dbc.codec import Codec
-from hil_runner.conformance.cases import (
+from hil_runner.commands.conformance.cases import (
     CASE_NAMES,
     Contract,
     deadline,
@@ -16,8 +16,8 @@ from hil_runner.conformance.cases import (
     recovery,
     step_echo,
 )
-from hil_runner.conformance.schedule import MISSING, Episode
-from hil_runner.conformance.trace import Rx, Trace, Window
+from hil_runner.commands.conformance.schedule import MISSING, Episode
+from hil_runner.commands.conformance.trace import Rx, Trace, Window
 
 CODEC = Codec()
 C = Contract.from_codec(CODEC, 10.0)

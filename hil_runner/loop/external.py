@@ -1,7 +1,7 @@
 """A controller the runner did not start: a real ECU, a firmware build, a hand-started process.
 
 The runner opens the bus, announces the session and waits a bounded time for the hello
-(:func:`~hil_runner.handshake.start_session`); from then on a run is the same as with a
+(:func:`~hil_runner.loop.handshake.start_session`); from then on a run is the same as with a
 spawned controller. What differs is what the runner can know: no process to watch, kill
 or measure (faults ``kill``/``freeze``, peak RSS and controller.log are absent), and the
 calibration is the ECU's own.
@@ -24,7 +24,7 @@ import can
 from controller.carcontroller import STRATEGY_IDS
 from dbc.codec import Codec
 
-from .errors import ControllerStartError
+from ..errors import ControllerStartError
 from .handshake import Hello, send_shutdown, start_session
 
 STRATEGY_NAMES = {v: k for k, v in STRATEGY_IDS.items()}

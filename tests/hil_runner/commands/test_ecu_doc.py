@@ -8,8 +8,8 @@ import can
 import pytest
 
 from dbc.codec import Codec
-from hil_runner.conformance import ecu_doc
-from hil_runner.conformance.cases import CASE_NAMES
+from hil_runner.commands.conformance import ecu_doc
+from hil_runner.commands.conformance.cases import CASE_NAMES
 
 CODEC = Codec()
 
@@ -17,7 +17,7 @@ CODEC = Codec()
 def test_generated_blocks_are_in_sync() -> None:
     text = ecu_doc.PAGE.read_text()
     assert ecu_doc.render(text, CODEC) == text, (
-        "docs/ecu.md is stale: run python -m hil_runner.conformance.ecu_doc")
+        "docs/ecu.md is stale: run python -m hil_runner.commands.conformance.ecu_doc")
     assert sorted(ecu_doc.block_names(text)) == sorted(ecu_doc.BLOCKS)
 
 

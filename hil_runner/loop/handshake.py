@@ -18,7 +18,7 @@ import can
 from dbc.codec import Codec
 from dbc.errors import DecodeError, E2ECrcError, UnknownFrameError
 
-from .errors import ControllerStartError
+from ..errors import ControllerStartError
 
 BENCH_START = 1
 BENCH_SHUTDOWN = 2

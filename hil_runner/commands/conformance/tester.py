@@ -32,7 +32,7 @@ from plant.errors import PlantError
 from plant.model import Command, Plant
 from plant.node import PlantNode
 
-from ..handshake import BENCH_SHUTDOWN, BENCH_START, START_REPEAT_S, send_bench
+from ...loop.handshake import BENCH_SHUTDOWN, BENCH_START, START_REPEAT_S, send_bench
 from .schedule import (
     CORRUPTED,
     CORRUPTED_DEMAND,

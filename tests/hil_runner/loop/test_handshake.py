@@ -11,7 +11,7 @@ import pytest
 from dbc import dbc_hash
 from dbc.codec import Codec
 from hil_runner.errors import ControllerStartError
-from hil_runner.handshake import Hello, start_session
+from hil_runner.loop.handshake import Hello, start_session
 
 CODEC = Codec()
 

@@ -1,9 +1,9 @@
 """The generated parts of docs/ecu.md: from the DBC, the node constants and the suite itself.
 
-``python -m hil_runner.conformance.ecu_doc`` rewrites every block between
+``python -m hil_runner.commands.conformance.ecu_doc`` rewrites every block between
 ``<!-- BEGIN GENERATED: name -->`` and ``<!-- END GENERATED -->`` in docs/ecu.md and
 leaves the hand-written text around them alone; ``--check`` only says whether the page
-is in sync (tests/hil_runner/test_ecu_doc.py runs the same check).
+is in sync (tests/hil_runner/commands/test_ecu_doc.py runs the same check).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from .cases import CASE_TEXT, LATE_SHARE_MAX, SAFE_COMMAND
 from .schedule import RECOVERY_STEPS, default_schedule, total_steps
 from .tester import ConformanceConfig
 
-PAGE = Path(__file__).resolve().parents[2] / "docs" / "ecu.md"
+PAGE = Path(__file__).resolve().parents[3] / "docs" / "ecu.md"
 _BLOCK = re.compile(
     r"(<!-- BEGIN GENERATED: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- END GENERATED -->)",
     re.DOTALL,
@@ -148,7 +148,7 @@ def block_names(text: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil_runner.conformance.ecu_doc")
+    p = argparse.ArgumentParser(prog="python -m hil_runner.commands.conformance.ecu_doc")
     p.add_argument("--check", action="store_true", help="only report whether it is in sync")
     p.add_argument("--page", type=Path, default=PAGE)
     a = p.parse_args(argv)
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.check:
         if new != text:
             print(f"{a.page}: generated blocks are stale; run python -m "
-                  "hil_runner.conformance.ecu_doc", file=sys.stderr)
+                  "hil_runner.commands.conformance.ecu_doc", file=sys.stderr)
             return 1
         return 0
     if new != text:

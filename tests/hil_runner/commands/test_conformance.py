@@ -13,11 +13,11 @@ from types import ModuleType
 import pytest
 
 from dbc.codec import Codec
-from hil_runner.buses import LoopbackHub, open_bus
-from hil_runner.conformance.cases import CASE_NAMES, CaseResult, Contract, judge
-from hil_runner.conformance.tester import ConformanceConfig, ConformanceSession
+from hil_runner.commands.conformance.cases import CASE_NAMES, CaseResult, Contract, judge
+from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
+from hil_runner.loop.buses import LoopbackHub, open_bus
 
-DOUBLE = Path(__file__).resolve().parents[1] / "doubles" / "broken_controller.py"
+DOUBLE = Path(__file__).resolve().parents[2] / "doubles" / "broken_controller.py"
 
 
 def _double() -> ModuleType:

@@ -1,0 +1,87 @@
+"""--controller external: the controller started first in its own process (as in the README's
+two terminals), the runner hosting the loopback hub on the port both name; same results as
+offline; clear errors when nothing answers or the request cannot work."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hil_runner.cli import main
+
+COLS = ["engine_on", "mode", "engine_speed_rpm", "engine_torque_nm", "fuel_g", "soc"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _run(out: Path) -> tuple[dict, pd.DataFrame]:
+    summary = json.loads((out / "summary.json").read_text())
+    return summary, pd.read_csv(out / "ftp75_ecms" / "timeseries.csv")
+
+
+def test_two_terminals_on_loopback_port_equal_offline(tmp_path: Path) -> None:
+    port = _free_port()
+    log = open(tmp_path / "terminal1.log", "wb")  # noqa: SIM115 - closed below
+    ctl = subprocess.Popen(
+        [sys.executable, "-m", "controller", "--strategy", "ecms", "--bus", f"loopback:{port}"],
+        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        time.sleep(0.5)  # terminal 1 first: the controller waits for the hub
+        common = ["--duration-s", "40", "--quiet", "--response-timeout-ms", "2000"]
+        code = main(["cycle", "ftp75", "--controller", "external", "--bus", f"loopback:{port}",
+                     "--out", str(tmp_path / "ext"), *common])
+        assert code == 0
+        assert ctl.wait(timeout=10) == 0  # the run's shutdown ended it
+    finally:
+        if ctl.poll() is None:
+            ctl.kill()
+        log.close()
+    assert main(["cycle", "ftp75", "--strategy", "ecms", "--bus", "offline", "--no-balance",
+                 "--out", str(tmp_path / "off"), *common]) == 0
+    (se, te), (so, to) = _run(tmp_path / "ext"), _run(tmp_path / "off")
+    re, ro = se["runs"][0], so["runs"][0]
+    assert te[COLS].equals(to[COLS])
+    assert (re["fuel_kg"], re["soc_end"]) == (ro["fuel_kg"], ro["soc_end"])
+    assert re["strategy"] == "ecms" and re["bus"].startswith(f"loopback:{port} ")
+    assert re["controller"]["kind"] == "external" and re["controller"]["strategy"] == "ecms"
+    assert re["controller_peak_rss_mb"] is None and re["controller"]["log"] is None
+    assert not (tmp_path / "ext" / "ftp75_ecms" / "controller.log").exists()
+    assert "skipped" in se["balance"]
+
+
+def test_nobody_answering_is_one_line_naming_the_bus(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = _free_port()
+    code = main(["cycle", "ftp75", "--controller", "external", "--bus", f"loopback:{port}",
+                 "--hello-timeout-s", "0.5", "--duration-s", "5", "--quiet",
+                 "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1, err
+    assert f"loopback:{port}" in err[0] and "no CTRL_HELLO within 0.5 s" in err[0]
+    assert "heard nothing" in err[0]
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    (["--bus", "loopback"], "name its port"),
+    (["--bus", "offline"], "cannot run offline"),
+    (["--bus", "loopback:1", "--fault", "kill@10"], "not --controller external"),
+])
+def test_impossible_requests_are_refused_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], words: str
+) -> None:
+    code = main(["cycle", "ftp75", "--controller", "external", "--quiet",
+                 "--out", str(tmp_path / "x"), *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
