@@ -33,12 +33,12 @@ MISBEHAVIOURS = {
     "stuck-counter": "e2e.counter",  # CTRL_COMMAND / CTRL_DIAG alive counter always 0
     "wrong-crc": "e2e.crc",  # CRC over bytes 1..7 without the Data ID
     "previous-step": "step_echo",  # CmdStep / DiagStep one behind the demand they answer
-    "late": "deadline",  # every answer 30 ms after the demand (deadline 10 ms)
+    "late": "deadline",  # every 10th answer --late-ms after its demand
     "ignore-stale": "reaction.stale_frame",  # uses held data forever, never flags it
     "ignore-dbc-hash": "handshake.wrong_dbc_refused",  # accepts a start with any DBC hash
     "out-of-range": "command_ranges",  # EngSpeedReq raw 0xFFFF (16384 rpm > 8000), good CRC
 }
-LATE_S = 0.030
+LATE_EVERY = 10
 ANSWERS = ("CTRL_COMMAND", "CTRL_DIAG")
 
 
@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strategy", choices=("rb", "ecms"), default="rb")
     p.add_argument("--bus", required=True)
     p.add_argument("--idle-exit-s", type=float, default=30.0)
+    p.add_argument("--late-ms", type=float, default=250.0, help="late: the delay")
     a = p.parse_args(argv)
     if a.misbehave == "ignore-stale":
         node_module.HOLD_STEPS = 1 << 30  # the node and its monitor never judge data too old
@@ -120,10 +121,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             last = now
             answers = node.on_message(bender.incoming(msg, own), now)
-            if answers and a.misbehave == "late" and any(
-                codec.name_of(m.arbitration_id) in ANSWERS for m in answers
-            ):
-                time.sleep(LATE_S)
+            if answers and a.misbehave == "late" and node.stats.steps % LATE_EVERY == 0:
+                time.sleep(a.late_ms / 1000.0)
             for out in answers:
                 bus.send(bender.outgoing(out))
     finally:

@@ -43,8 +43,8 @@ def add_conformance_parser(sub: Any) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="steps at 100 ms on the wall clock (for an ECU that judges "
                    "freshness on its own clock)")
-    p.add_argument("--hello-timeout-s", type=float, default=10.0,
-                   help="how long to wait for CTRL_HELLO (default 10 s)")
+    p.add_argument("--hello-timeout-s", type=float, default=30.0,
+                   help="how long to wait for CTRL_HELLO (default 30 s)")
     p.add_argument("--junit", type=Path, default=None, help="write the cases as JUnit XML")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for conformance.json and controller.log")

@@ -51,6 +51,9 @@ WRONG_HASH_XOR = 0x5A5A5A5A
 #: The probe's plant frames carry the step before step 0 (counter 15), so a controller that
 #: wrongly takes them sees the run's step 0 as their normal successor.
 PROBE_STEP = (1 << 16) - 1
+STEP_MODULO = 1 << 16
+#: How many steps back a late answer is still filed under its own step.
+OWED_STEPS = 5
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,9 @@ class ConformanceConfig:
     deadline_ms: float = 10.0
     realtime: bool = False
     control_period_s: float = 0.1
-    window_s: float = 0.1  #: lock-step: longest wait for a step's answer
+    #: lock-step: longest wait for a step's answer (the plant's liveness timeout: a late
+    #: answer is still an answer, judged by the deadline case)
+    window_s: float = 1.0
     hello_timeout_s: float = 10.0
     probe_s: float = 0.5  #: listening time after the wrong-hash start and after shutdown
     #: stop the schedule when this many steps in a row got no frame at all
@@ -90,6 +95,7 @@ class ConformanceSession:
             for n in self._codec.message_names
             if "ECU" in self._codec.db.get_message_by_name(n).senders
         }
+        self._owed: dict[int, Window] = {}  #: steps whose window ended without their answer
         h = dbc_hash()
         self.trace = Trace(label, h, cfg.deadline_ms, cfg.realtime, wrong_hash=h ^ WRONG_HASH_XOR,
                            hello_timeout_s=cfg.hello_timeout_s)
@@ -116,8 +122,27 @@ class ConformanceSession:
             msg = self._bus.recv(timeout=left)
             if msg is not None:
                 r = self._rx(msg, self._clock())
-                if r is not None:
+                if r is not None and not self._late(r):
                     sink.append(r)
+
+    def _late(self, r: Rx) -> bool:
+        """File a late answer under the step it echoes, if that step's window ended without it.
+
+        Without this one answer later than the window would land in the next step's window
+        and shift every later answer by one step; with it a late answer counts as late (its
+        round trip is from its own step's demand) and nothing else moves. An answer echoing
+        a step that was answered in time stays where it came, for the echo case to judge.
+        """
+        if r.decoded is None or r.name not in ("CTRL_COMMAND", "CTRL_DIAG"):
+            return False
+        key = "CmdStep" if r.name == "CTRL_COMMAND" else "DiagStep"
+        w = self._owed.get(int(r.signal(key)))
+        if w is None:
+            return False
+        w.rx.append(r)
+        if w.command() is not None and w.diag() is not None:
+            del self._owed[w.step % STEP_MODULO]
+        return True
 
     def _bench(self, command: int, dbc: int) -> None:
         send_bench(self._bus, self._codec, command, dbc)
@@ -214,6 +239,10 @@ class ConformanceSession:
                 self._listen(t0 + (k + 1) * dt, w.rx)
             else:
                 self._listen(self._clock() + cfg.window_s, w.rx, _answered)
+            if w.demand_intact and (w.command() is None or w.diag() is None):
+                self._owed[k % STEP_MODULO] = w
+                for old in [s for s in self._owed if (k - s) % STEP_MODULO > OWED_STEPS]:
+                    del self._owed[old]
             cmd = w.command()
             command = Plant.safe_command()
             if cmd is not None and cmd.decoded is not None:

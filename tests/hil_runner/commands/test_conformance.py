@@ -17,6 +17,9 @@ from hil_runner.commands.conformance.cases import CASE_NAMES, CaseResult, Contra
 from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
 from hil_runner.loop.buses import LoopbackHub, open_bus
 
+#: Timing is judged in benchmarks, not in tests on a shared machine: a deadline far above
+#: scheduling noise, and far below the late double's 250 ms.
+DEADLINE_MS = 100.0
 DOUBLE = Path(__file__).resolve().parents[2] / "doubles" / "broken_controller.py"
 
 
@@ -55,9 +58,10 @@ def _conformance(hub: LoopbackHub, cmd: list[str], tmp_path: Path) -> list[CaseR
                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     bus = open_bus(hub.spec)
     try:
-        tester = ConformanceSession(bus, "loopback", ConformanceConfig(), exit_code=proc.poll)
+        cfg = ConformanceConfig(deadline_ms=DEADLINE_MS)
+        tester = ConformanceSession(bus, "loopback", cfg, exit_code=proc.poll)
         trace = tester.run()
-        return judge(trace, Contract.from_codec(Codec(), 10.0), tester.schedule)
+        return judge(trace, Contract.from_codec(Codec(), DEADLINE_MS), tester.schedule)
     finally:
         bus.shutdown()
         if proc.poll() is None:
