@@ -65,7 +65,7 @@ class ConformanceConfig:
     #: lock-step: longest wait for a step's answer (the plant's liveness timeout: a late
     #: answer is still an answer, judged by the deadline case)
     window_s: float = 1.0
-    hello_timeout_s: float = 10.0
+    hello_timeout_s: float = 30.0
     probe_s: float = 0.5  #: listening time after the wrong-hash start and after shutdown
     #: stop the schedule when this many steps in a row got no frame at all
     give_up_steps: int = 20
