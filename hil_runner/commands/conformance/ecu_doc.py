@@ -95,6 +95,8 @@ def timing_block(codec: Codec) -> str:
         f"| E2E receiver MaxDeltaCounter | {DEFAULT_MAX_DELTA_COUNTER} | `dbc.e2e` |",
         f"| steps after a fault in which the ECU may still be degraded | {RECOVERY_STEPS} | "
         "`recovery` case |",
+        f"| conformance: longest wait for a step's answer (lock-step) | {cfg.window_s:g} s "
+        "(a later answer is a missing one) | `ConformanceConfig.window_s` |",
         f"| bench wait for CTRL_HELLO | {cfg.hello_timeout_s:g} s, START repeated every "
         "0.25 s | conformance, `--controller external` |",
     ]
