@@ -85,3 +85,13 @@ def test_impossible_requests_are_refused_before_anything_runs(
                  "--out", str(tmp_path / "x"), *argv])
     err = capsys.readouterr().err
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_paper_for_an_ecu_runs_its_strategy_only() -> None:
+    from hil_runner.cli import build_parser
+    from hil_runner.commands.run import _specs
+
+    args = build_parser().parse_args(["paper", "--bus", "offline"])
+    assert [(s.cycle, s.strategy) for s in _specs(args, "ecms")] == [
+        ("ftp75", "ecms"), ("hwfet", "ecms")]
+    assert len(_specs(args)) == 4
