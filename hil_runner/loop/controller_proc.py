@@ -112,9 +112,13 @@ class ControllerProcess:
         codec: Codec,
         dbc_hash: int,
         calibration_hash: int,
-        timeout_s: float = 30.0,
+        timeout_s: float = 120.0,
     ) -> None:
-        """Send START until the controller says hello with the same DBC and calibration."""
+        """Send START until the controller says hello with the same DBC and calibration.
+
+        The wait is long because the process is ours and watched (an exit ends it at once):
+        under software emulation (the CI VM) its start-up alone can take half a minute.
+        """
         try:
             hello = start_session(bus, codec, dbc_hash, label=self._label, timeout_s=timeout_s,
                                   alive=self.exit_reason)

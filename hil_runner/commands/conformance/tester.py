@@ -274,7 +274,7 @@ class ConformanceSession:
             self._bus.send(f)
         self._listen(self._clock() + self._cfg.probe_s, tr.shutdown_rx)
         if self._exit_code is not None:
-            t_end = self._clock() + 5.0
+            t_end = self._clock() + 15.0  # generous: a slow (emulated) machine still exits
             while self._exit_code() is None and self._clock() < t_end:
                 time.sleep(0.05)
             tr.exit_known = True
