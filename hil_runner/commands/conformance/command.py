@@ -17,8 +17,9 @@ from ...loop.buses import bus_endpoint, open_bus, resolve_bus_name
 from ...loop.controller_proc import ControllerProcess
 from ...results.atomic import json_safe, write_json_atomic
 from ...results.junit import Case, Suite, write_junit
-from .cases import CASE_NAMES, CaseResult, Contract, judge
+from .cases import judge
 from .tester import ConformanceConfig, ConformanceSession
+from .verdict import CASE_NAMES, CaseResult, Contract
 
 
 def add_conformance_parser(sub: Any) -> None:

@@ -21,9 +21,9 @@ from dbc.e2e import DEFAULT_MAX_DELTA_COUNTER
 from dbc.meanings import bit_meanings, value_meanings
 from plant.node import COMMAND_HOLD_STEPS
 
-from .cases import CASE_TEXT, LATE_SHARE_MAX, SAFE_COMMAND
 from .schedule import RECOVERY_STEPS, default_schedule, total_steps
 from .tester import ConformanceConfig
+from .verdict import CASE_TEXT, LATE_SHARE_MAX, SAFE_COMMAND
 
 PAGE = Path(__file__).resolve().parents[3] / "docs" / "ecu.md"
 _BLOCK = re.compile(

@@ -13,8 +13,9 @@ from types import ModuleType
 import pytest
 
 from dbc.codec import Codec
-from hil_runner.commands.conformance.cases import CASE_NAMES, CaseResult, Contract, judge
+from hil_runner.commands.conformance.cases import judge
 from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
+from hil_runner.commands.conformance.verdict import CASE_NAMES, CaseResult, Contract
 from hil_runner.loop.buses import LoopbackHub, open_bus
 
 #: Timing is judged in benchmarks, not in tests on a shared machine: a deadline far above

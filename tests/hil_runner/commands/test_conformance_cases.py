@@ -6,18 +6,11 @@ import pytest
 
 from dbc import dbc_hash
 from dbc.codec import Codec
-from hil_runner.commands.conformance.cases import (
-    CASE_NAMES,
-    Contract,
-    deadline,
-    e2e_counter,
-    judge,
-    reaction_missing,
-    recovery,
-    step_echo,
-)
+from hil_runner.commands.conformance.cases import deadline, e2e_counter, judge, step_echo
+from hil_runner.commands.conformance.reactions import reaction_missing, recovery
 from hil_runner.commands.conformance.schedule import MISSING, Episode
 from hil_runner.commands.conformance.trace import Rx, Trace, Window
+from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 
 CODEC = Codec()
 C = Contract.from_codec(CODEC, 10.0)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from hil_runner.cli import main
-from hil_runner.commands.conformance.cases import CASE_NAMES
+from hil_runner.commands.conformance.verdict import CASE_NAMES
 
 DOUBLE = Path(__file__).resolve().parents[2] / "doubles" / "broken_controller.py"
 

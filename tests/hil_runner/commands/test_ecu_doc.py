@@ -9,7 +9,7 @@ import pytest
 
 from dbc.codec import Codec
 from hil_runner.commands.conformance import ecu_doc
-from hil_runner.commands.conformance.cases import CASE_NAMES
+from hil_runner.commands.conformance.verdict import CASE_NAMES
 
 CODEC = Codec()
 
