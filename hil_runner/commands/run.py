@@ -125,24 +125,9 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     balances: list[Balance | None] = [None] * len(specs)
     try:
         with bus_endpoint(bus_name) as endpoint:
-            ext = None
-            if _external(args):
-                assert endpoint is not None  # _check_controller_args
-                ext = ExternalController(args.hello_timeout_s, args.expect_calibration_hash)
-                specs = _specs(args, _external_strategy(args, endpoint, ext, calibration.hash))
-                balances = [None] * len(specs)
-                summary["controller"] = "external"
-                summary["balance"] = (
-                    "skipped: an external controller cannot be run offline, so there is no SOC "
-                    "iteration; runs start at --soc-init or the plant's default SOC"
-                )
-            elif args.soc_init is None and not args.no_balance:
-                balances = list(_balance(args, specs, cfg, cal_path))
-                specs = [
-                    dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
-                    for spec, b in zip(specs, balances, strict=True)
-                ]
-                summary["balance"] = [b.as_dict() if b else None for b in balances]
+            specs, balances, ext = _prepare(
+                args, specs, endpoint, cfg, calibration.hash, cal_path, summary
+            )
             write_json_atomic(out / "summary.json", summary)
             failed = _run_all(
                 args, out, specs, endpoint, cfg, calibration, cal_path, summary, results,
@@ -200,6 +185,37 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
                 print(f"  {line}")
         print(f"\nresults: {out / 'summary.json'}\nreport:  {report_md.with_suffix('.html')}")
     return 0
+
+
+def _prepare(
+    args: argparse.Namespace,
+    specs: list[RunSpec],
+    endpoint: BusEndpoint | None,
+    cfg: PlantConfig,
+    cal_hash: int,
+    cal_path: Path,
+    summary: dict[str, Any],
+) -> tuple[list[RunSpec], list[Balance | None], ExternalController | None]:
+    """The runs as they will run: an external controller's strategy, or balanced start SOCs."""
+    balances: list[Balance | None] = [None] * len(specs)
+    if _external(args):
+        assert endpoint is not None  # _check_controller_args
+        ext = ExternalController(args.hello_timeout_s, args.expect_calibration_hash)
+        specs = _specs(args, _external_strategy(args, endpoint, ext, cal_hash))
+        summary["controller"] = "external"
+        summary["balance"] = (
+            "skipped: an external controller cannot be run offline, so there is no SOC "
+            "iteration; runs start at --soc-init or the plant's default SOC"
+        )
+        return specs, [None] * len(specs), ext
+    if args.soc_init is None and not args.no_balance:
+        balances = list(_balance(args, specs, cfg, cal_path))
+        specs = [
+            dataclasses.replace(spec, soc_init=b.soc_start) if b else spec
+            for spec, b in zip(specs, balances, strict=True)
+        ]
+        summary["balance"] = [b.as_dict() if b else None for b in balances]
+    return specs, balances, None
 
 
 def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict[str, Any]]:
