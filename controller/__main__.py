@@ -24,6 +24,7 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from .busspec import BusSpec, BusSpecError, parse_bus_spec
+from .interface import STRATEGIES
 
 if TYPE_CHECKING:
     import can
@@ -43,9 +44,10 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--strategy",
-        choices=("rb", "ecms"),
+        choices=STRATEGIES,
         required=True,
-        help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation",
+        help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation; "
+        "aecms = ECMS with the equivalence factor from a PI on SOC",
     )
     p.add_argument(
         "--calibration",

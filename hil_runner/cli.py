@@ -21,6 +21,7 @@ from pathlib import Path
 from types import FrameType
 
 from controller.calibration import CalibrationError
+from controller.interface import STRATEGIES
 from dbc.errors import DbcError
 from plant.errors import PlantError
 
@@ -142,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.add_argument(
         "--strategy",
-        choices=("rb", "ecms"),
+        choices=STRATEGIES,
         default=None,
         help="only this strategy's runs (an external ECU runs one strategy: default the one "
         "its hello announces)",
@@ -161,11 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     p.add_argument(
-        "cycle", help="ftp75 | udds | hwfet | path to a CSV with time_s,speed_mps[,grade]"
+        "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
     )
     p.add_argument(
         "--strategy",
-        choices=("rb", "ecms"),
+        choices=STRATEGIES,
         default=None,
         help="required unless --controller external (then taken from its hello, or checked "
         "against it)",
@@ -176,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         "replay", help="re-feed a log's plant frames to a controller and check its answers"
     )
     p.add_argument("log", type=Path, help="can.blf or can.log of an earlier run")
-    p.add_argument("--strategy", choices=("rb", "ecms"), required=True)
+    p.add_argument("--strategy", choices=STRATEGIES, required=True)
     p.add_argument(
         "--calibration",
         type=Path,

@@ -23,6 +23,7 @@ from e2e.crc import calculate_crc8_h2f
 import controller.node as node_module
 from controller.busspec import parse_bus_spec
 from controller.calibration import Calibration
+from controller.interface import STRATEGIES
 from controller.node import BENCH_START, ControllerNode
 from dbc import dbc_hash
 from dbc.codec import Codec
@@ -89,7 +90,7 @@ class Bender:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="broken_controller.py", description=__doc__)
     p.add_argument("--misbehave", choices=sorted(MISBEHAVIOURS), required=True)
-    p.add_argument("--strategy", choices=("rb", "ecms"), default="rb")
+    p.add_argument("--strategy", choices=STRATEGIES, default="rb")
     p.add_argument("--bus", required=True)
     p.add_argument("--idle-exit-s", type=float, default=30.0)
     p.add_argument("--late-ms", type=float, default=250.0, help="late: the delay")

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from controller.interface import STRATEGIES
 from dbc.codec import Codec
 
 from ...errors import BusOpenError
@@ -35,7 +36,7 @@ def add_conformance_parser(sub: Any) -> None:
     p.add_argument("--controller", choices=("spawned", "external"), default="spawned",
                    help="spawned: start python -m controller (default); external: a "
                    "controller already on the bus (a real ECU, a firmware build)")
-    p.add_argument("--strategy", choices=("rb", "ecms"), default=None,
+    p.add_argument("--strategy", choices=STRATEGIES, default=None,
                    help="spawned only: the strategy to start (required there)")
     p.add_argument("--bus", default="auto",
                    help="auto | loopback (spawned) | loopback:PORT | vcan0 | IFACE:CHANNEL")
