@@ -12,6 +12,7 @@ from types import ModuleType
 
 import pytest
 
+from controller.interface import STRATEGIES
 from dbc.codec import Codec
 from hil_runner.commands.conformance.cases import judge
 from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
@@ -71,7 +72,7 @@ def _conformance(hub: LoopbackHub, cmd: list[str], tmp_path: Path) -> list[CaseR
         log.close()
 
 
-@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+@pytest.mark.parametrize("strategy", STRATEGIES)
 def test_python_controller_passes_every_case(
     hub: LoopbackHub, tmp_path: Path, strategy: str
 ) -> None:
