@@ -14,11 +14,13 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
@@ -79,7 +81,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--serve",
         action="store_true",
         help="stay up after a BENCH_CONTROL shutdown and wait for the next start, as an ECU "
-        "does (default: exit, so a spawned controller ends with its run)",
+        "does; on loopback:PORT also rejoin the next runner's hub (default: exit, so a "
+        "spawned controller ends with its run)",
     )
     p.add_argument(
         "--idle-exit-s",
@@ -165,7 +168,15 @@ def run(args: argparse.Namespace) -> int:
         bus.send(node.hello())
         last_rx = time.monotonic()
         while not stop and not (node.shutdown_requested and not args.serve):
-            msg = bus.recv(timeout=0.2)
+            try:
+                msg = bus.recv(timeout=0.2)
+            except can.CanError:
+                raise
+            except Exception as exc:  # python-can-remote: the hub went away (WebsocketClosed)
+                if spec.hub_port is None or not args.serve:
+                    raise can.CanError(f"connection lost ({type(exc).__name__}: {exc})") from exc
+                bus = _rejoin(bus, spec, args.wait_for_bus_s, lambda: stop)
+                continue
             now = time.monotonic()
             if msg is None:
                 if args.idle_exit_s and now - last_rx > args.idle_exit_s:
@@ -185,8 +196,11 @@ def run(args: argparse.Namespace) -> int:
                 print(f"controller: {node.refusal}", file=sys.stderr)
     except can.CanError as exc:
         code = fail(f"CAN error on {spec.label}: {exc}")
+    except OSError as exc:  # --serve: no next hub came (or SIGTERM while waiting for it)
+        code = 0 if stop else fail(f"cannot rejoin {spec.label}: {exc}")
     finally:
-        bus.shutdown()
+        with contextlib.suppress(Exception):  # a lost hub connection may already be gone
+            bus.shutdown()
     s = node.stats
     # one machine-readable line first (the runner's summary reads it), the human line last
     print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
@@ -198,7 +212,21 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def _open_bus(spec: BusSpec, wait_s: float) -> can.BusABC:
+def _rejoin(
+    bus: can.BusABC, spec: BusSpec, wait_s: float, stopped: Callable[[], bool]
+) -> can.BusABC:
+    """--serve on loopback:PORT: the runner (and its hub) left; wait for the next one."""
+    print(f"controller: the hub on {spec.label} closed; waiting for the next runner",
+          file=sys.stderr)
+    with contextlib.suppress(Exception):  # the old connection is gone either way
+        bus.shutdown()
+    time.sleep(0.2)
+    return _open_bus(spec, wait_s, stopped)
+
+
+def _open_bus(
+    spec: BusSpec, wait_s: float, stopped: Callable[[], bool] = lambda: False
+) -> can.BusABC:
     """Open the bus; for the loopback hub retry until it is up (the runner hosts it)."""
     import can
 
@@ -208,7 +236,7 @@ def _open_bus(spec: BusSpec, wait_s: float) -> can.BusABC:
         try:
             return can.Bus(**spec.bus_kwargs())
         except OSError:
-            if time.monotonic() >= t_end:
+            if time.monotonic() >= t_end or stopped():
                 raise
             if not said:
                 print(f"controller: waiting up to {wait_s:.0f} s for the hub on {spec.label}",

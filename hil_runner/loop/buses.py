@@ -89,6 +89,11 @@ class LoopbackHub:
         return BusSpec("remote", f"ws://{LOOPBACK_HOST}:{self.port}/")
 
     def close(self) -> None:
+        # Close the clients' connections too, as the end of the process would: a controller
+        # in another process then sees the hub go (and may rejoin the next one).
+        for client in list(self._server.clients):
+            with contextlib.suppress(Exception):
+                client.close()
         self._server.shutdown()
         self._server.server_close()
         self._thread.join(timeout=2.0)

@@ -95,3 +95,25 @@ def test_paper_for_an_ecu_runs_its_strategy_only() -> None:
     assert [(s.cycle, s.strategy) for s in _specs(args, "ecms")] == [
         ("ftp75", "ecms"), ("hwfet", "ecms")]
     assert len(_specs(args)) == 4
+
+
+def test_one_serving_controller_answers_run_after_run(tmp_path: Path) -> None:
+    port = _free_port()
+    log = open(tmp_path / "terminal1.log", "wb")  # noqa: SIM115 - closed below
+    ctl = subprocess.Popen(
+        [sys.executable, "-m", "controller", "--strategy", "rb", "--serve",
+         "--bus", f"loopback:{port}"],
+        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        for i in range(2):  # each run is a session: start ... shutdown; the ECU stays up
+            assert main(["cycle", "hwfet", "--controller", "external", "--bus",
+                         f"loopback:{port}", "--duration-s", "5", "--quiet",
+                         "--response-timeout-ms", "2000", "--out", str(tmp_path / f"r{i}")]) == 0
+            assert ctl.poll() is None
+        runs = [json.loads((tmp_path / f"r{i}" / "summary.json").read_text())["runs"][0]
+                for i in range(2)]
+        assert runs[0]["fuel_kg"] == runs[1]["fuel_kg"] and runs[0]["steps_run"] == 50
+    finally:
+        ctl.terminate()
+        ctl.wait(timeout=10)
+        log.close()
