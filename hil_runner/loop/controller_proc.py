@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -33,6 +34,7 @@ class ControllerProcess:
         deadline_ms: float,
         dbc: Path | None = None,
         python: str = sys.executable,
+        step_clock_ms: float | None = None,
     ) -> None:
         self.log_path = log_path
         self._label = f"{spec.label} (controller process)"
@@ -57,6 +59,8 @@ class ControllerProcess:
         ]
         if dbc is not None:
             cmd += ["--dbc", str(dbc)]
+        if step_clock_ms is not None:  # lock-step: freshness on step time, not wall time
+            cmd += ["--step-clock-ms", str(step_clock_ms)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT, env=env
@@ -70,6 +74,10 @@ class ControllerProcess:
         tail = self._tail()
         how = f"(killed by {signal.Signals(-code).name})" if code < 0 else f"with code {code}"
         return f"controller process exited {how}" + (f": {tail}" if tail else "")
+
+    def exited(self) -> str | None:
+        """None while the process exists (running or stopped); else how it ended."""
+        return None if self.proc.poll() is None else self.exit_reason()
 
     def is_stopped(self) -> bool:
         """True while the process is stopped (state T in /proc, e.g. after SIGSTOP)."""
@@ -112,16 +120,19 @@ class ControllerProcess:
         codec: Codec,
         dbc_hash: int,
         calibration_hash: int,
+        # start-up, not step timing: inside CI's software-emulated VM on a loaded host the
+        # controller's imports took over 30 s in 3 of 4 tries (2026-12-15, load average 7);
+        # the process is ours and watched, so an exit ends the wait at once
         timeout_s: float = 120.0,
+        record: Callable[[can.Message], None] | None = None,
     ) -> None:
         """Send START until the controller says hello with the same DBC and calibration.
 
-        The wait is long because the process is ours and watched (an exit ends it at once):
-        under software emulation (the CI VM) its start-up alone can take half a minute.
+        ``record`` sees every frame sent and received (the run's CAN log keeps the handshake).
         """
         try:
             hello = start_session(bus, codec, dbc_hash, label=self._label, timeout_s=timeout_s,
-                                  alive=self.exit_reason)
+                                  alive=self.exit_reason, record=record)
         except ControllerStartError as exc:
             raise ControllerStartError(f"{exc} (log: {self.log_path})") from None
         if hello.calibration_hash != calibration_hash & 0xFFFF:
@@ -157,11 +168,17 @@ class ControllerProcess:
                 return int(line.split()[1]) / 1024.0
         return None
 
-    def shutdown(self, bus: can.BusABC | None, codec: Codec, dbc_hash: int) -> None:
+    def shutdown(
+        self,
+        bus: can.BusABC | None,
+        codec: Codec,
+        dbc_hash: int,
+        record: Callable[[can.Message], None] | None = None,
+    ) -> None:
         self.last_peak_rss_mb = self.peak_rss_mb()
         self.resume()  # a stopped process cannot hear the shutdown (nor SIGTERM)
         if bus is not None and self.proc.poll() is None:
-            send_shutdown(bus, codec, dbc_hash)
+            send_shutdown(bus, codec, dbc_hash, record)
         self.close()
 
     def close(self, grace_s: float = 5.0) -> None:

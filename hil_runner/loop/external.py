@@ -25,7 +25,7 @@ from controller.carcontroller import STRATEGY_IDS
 from dbc.codec import Codec
 
 from ..errors import ControllerStartError
-from .handshake import Hello, send_shutdown, start_session
+from .handshake import Hello, Record, send_shutdown, start_session
 
 STRATEGY_NAMES = {v: k for k, v in STRATEGY_IDS.items()}
 
@@ -43,9 +43,11 @@ class ExternalController:
     hellos: list[Hello] = field(default_factory=list)
 
     def begin(self, bus: can.BusABC, codec: Codec, dbc_hash: int, *, label: str,
-              strategy: str | None, calibration_hash: int) -> Hello:
+              strategy: str | None, calibration_hash: int, record: Record | None = None
+              ) -> Hello:
         """Start a session; refuse a hello whose strategy or (if asked) calibration differ."""
-        hello = start_session(bus, codec, dbc_hash, label=label, timeout_s=self.hello_timeout_s)
+        hello = start_session(bus, codec, dbc_hash, label=label, timeout_s=self.hello_timeout_s,
+                              record=record)
         runs = strategy_of(hello)
         if runs is None:
             raise ControllerStartError(
@@ -67,9 +69,10 @@ class ExternalController:
         self.hellos.append(hello)
         return hello
 
-    def end(self, bus: can.BusABC, codec: Codec, dbc_hash: int) -> None:
+    def end(self, bus: can.BusABC, codec: Codec, dbc_hash: int,
+            record: Record | None = None) -> None:
         """The session is over (the ECU stays up; ``python -m controller`` exits unless --serve)."""
-        send_shutdown(bus, codec, dbc_hash)
+        send_shutdown(bus, codec, dbc_hash, record)
 
     def summary(self, bench_calibration_hash: int) -> dict[str, Any]:
         """The summary's ``controller`` section: what the ECU said, what the runner cannot see."""

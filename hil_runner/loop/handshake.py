@@ -35,15 +35,35 @@ class Hello:
     calibration_hash: int  #: low 16 bits of the CRC-32 of the calibration it loaded
 
 
-def send_bench(bus: can.BusABC, codec: Codec, command: int, dbc_hash: int) -> None:
-    bus.send(codec.encode("BENCH_CONTROL", {
+def send_bench(bus: can.BusABC, codec: Codec, command: int, dbc_hash: int) -> can.Message:
+    msg = codec.encode("BENCH_CONTROL", {
         "BenchCommand": command, "BenchDbcHash": dbc_hash,
-        "BenchProtocolVersion": PROTOCOL_VERSION}))
+        "BenchProtocolVersion": PROTOCOL_VERSION})
+    bus.send(msg)
+    return msg
 
 
-def send_shutdown(bus: can.BusABC, codec: Codec, dbc_hash: int) -> None:
+def stamped(msg: can.Message) -> can.Message:
+    """A sent frame as the log shows it: with the wall time it went out."""
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        data=bytes(msg.data),
+        dlc=msg.dlc,
+        is_extended_id=msg.is_extended_id,
+        timestamp=time.time(),
+    )
+
+
+Record = Callable[[can.Message], None]
+
+
+def send_shutdown(
+    bus: can.BusABC, codec: Codec, dbc_hash: int, record: Record | None = None
+) -> None:
     with contextlib.suppress(can.CanError):
-        send_bench(bus, codec, BENCH_SHUTDOWN, dbc_hash)
+        msg = send_bench(bus, codec, BENCH_SHUTDOWN, dbc_hash)
+        if record is not None:
+            record(stamped(msg))
 
 
 def _heard(heard: Counter[str]) -> str:
@@ -61,11 +81,14 @@ def start_session(
     timeout_s: float,
     alive: Callable[[], str | None] | None = None,
     clock: Callable[[], float] = time.monotonic,
+    record: Record | None = None,
 ) -> Hello:
     """Send START until a CTRL_HELLO with our DBC hash comes; else one clear error line.
 
-    ``alive`` (spawned controllers) returns why the process is gone, None while it runs.
+    ``alive`` (spawned controllers) returns why the process is gone, None while it runs;
+    ``record`` sees every frame sent and received (the run's CAN log keeps the handshake).
     """
+    keep = record or (lambda m: None)
     deadline = clock() + timeout_s
     next_start = 0.0
     heard: Counter[str] = Counter()
@@ -75,11 +98,12 @@ def start_session(
             raise ControllerStartError(why)
         now = clock()
         if now >= next_start:
-            send_bench(bus, codec, BENCH_START, dbc_hash)
+            keep(stamped(send_bench(bus, codec, BENCH_START, dbc_hash)))
             next_start = now + START_REPEAT_S
         msg = bus.recv(timeout=0.05)
         if msg is None:
             continue
+        keep(msg)
         try:
             dec = codec.decode(msg)
         except UnknownFrameError:
@@ -102,8 +126,8 @@ def start_session(
                 "refusing to run with mismatched DBCs"
             )
         # Let the START repeats that crossed the hello drain away before stepping.
-        while bus.recv(timeout=0.05) is not None:
-            pass
+        while (late := bus.recv(timeout=0.05)) is not None:
+            keep(late)
         return hello
     raise ControllerStartError(
         f"no CTRL_HELLO within {timeout_s:g} s of BENCH_CONTROL start on {label}; "

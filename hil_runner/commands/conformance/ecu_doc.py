@@ -21,6 +21,7 @@ from dbc.e2e import DEFAULT_MAX_DELTA_COUNTER
 from dbc.meanings import bit_meanings, value_meanings
 from plant.node import COMMAND_HOLD_STEPS
 
+from ...loop.spec import RunSpec
 from .schedule import RECOVERY_STEPS, default_schedule, total_steps
 from .tester import ConformanceConfig
 from .verdict import CASE_TEXT, LATE_SHARE_MAX, SAFE_COMMAND
@@ -87,6 +88,8 @@ def timing_block(codec: Codec) -> str:
         "default | `--deadline-ms` |",
         f"| late answers the conformance suite tolerates | {LATE_SHARE_MAX:.0%} of the steps "
         "(rounded up) | `deadline` case |",
+        f"| lock-step: plant's wait for a command (liveness timeout) | "
+        f"{RunSpec.liveness_timeout_ms:g} ms default | `--liveness-timeout-ms` |",
         f"| ECU: longest hold of stale plant data | {HOLD_STEPS} steps | "
         "`controller.node.HOLD_STEPS` |",
         f"| ECU: safe command | {safe} | = the plant's safe command |",

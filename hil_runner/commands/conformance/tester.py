@@ -62,8 +62,8 @@ class ConformanceConfig:
     deadline_ms: float = 10.0
     realtime: bool = False
     control_period_s: float = 0.1
-    #: lock-step: longest wait for a step's answer (the plant's liveness timeout: a late
-    #: answer is still an answer, judged by the deadline case)
+    #: lock-step: longest wait for a step's answer, like the plant's liveness timeout: a late
+    #: answer is still an answer, judged by the deadline case (1 s: 10 periods)
     window_s: float = 1.0
     hello_timeout_s: float = 30.0
     probe_s: float = 0.5  #: listening time after the wrong-hash start and after shutdown

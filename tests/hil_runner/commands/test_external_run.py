@@ -38,7 +38,7 @@ def test_two_terminals_on_loopback_port_equal_offline(tmp_path: Path) -> None:
         stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     try:
         time.sleep(0.5)  # terminal 1 first: the controller waits for the hub
-        common = ["--duration-s", "40", "--quiet", "--response-timeout-ms", "2000"]
+        common = ["--duration-s", "40", "--quiet"]
         code = main(["cycle", "ftp75", "--controller", "external", "--bus", f"loopback:{port}",
                      "--out", str(tmp_path / "ext"), *common])
         assert code == 0
@@ -108,7 +108,7 @@ def test_one_serving_controller_answers_run_after_run(tmp_path: Path) -> None:
         for i in range(2):  # each run is a session: start ... shutdown; the ECU stays up
             assert main(["cycle", "hwfet", "--controller", "external", "--bus",
                          f"loopback:{port}", "--duration-s", "5", "--quiet",
-                         "--response-timeout-ms", "2000", "--out", str(tmp_path / f"r{i}")]) == 0
+                         "--out", str(tmp_path / f"r{i}")]) == 0
             assert ctl.poll() is None
         runs = [json.loads((tmp_path / f"r{i}" / "summary.json").read_text())["runs"][0]
                 for i in range(2)]
