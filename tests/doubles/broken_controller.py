@@ -94,12 +94,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus", required=True)
     p.add_argument("--idle-exit-s", type=float, default=30.0)
     p.add_argument("--late-ms", type=float, default=250.0, help="late: the delay")
+    p.add_argument("--step-clock-ms", type=float, default=None,
+                   help="judge freshness on step time, as python -m controller does")
     a = p.parse_args(argv)
     if a.misbehave == "ignore-stale":
         node_module.HOLD_STEPS = 1 << 30  # the node and its monitor never judge data too old
     codec = Codec()
     own = dbc_hash()
-    node = ControllerNode(Calibration.load_default(), a.strategy, codec, dbc_hash=own)
+    step_clock_s = None if a.step_clock_ms is None else a.step_clock_ms / 1000.0
+    node = ControllerNode(Calibration.load_default(), a.strategy, codec, dbc_hash=own,
+                          step_clock_s=step_clock_s)
     bender = Bender(a.misbehave, codec)
     spec = parse_bus_spec(a.bus)
     bus = _open(lambda: can.Bus(**spec.bus_kwargs()))

@@ -61,8 +61,11 @@ def _spawned(args: argparse.Namespace, spec: Any, out: Path) -> Iterator[Control
 
     cal_path = out / "calibration.toml"
     build_calibration(PlantConfig.default()).save(cal_path)
+    # lock-step: the controller judges freshness on step time, as in a run
+    step_clock_ms = None if args.realtime else ConformanceConfig().control_period_s * 1000.0
     with ControllerProcess(strategy=args.strategy, calibration=cal_path, spec=spec,
-                           log_path=out / "controller.log", deadline_ms=args.deadline_ms) as p:
+                           log_path=out / "controller.log", deadline_ms=args.deadline_ms,
+                           step_clock_ms=step_clock_ms) as p:
         yield p
 
 

@@ -56,7 +56,10 @@ def hub() -> Iterator[LoopbackHub]:
 
 def _conformance(hub: LoopbackHub, cmd: list[str], tmp_path: Path) -> list[CaseResult]:
     log = open(tmp_path / "controller.log", "wb")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen([*cmd, "--bus", f"{hub.spec.interface}:{hub.spec.channel}"],
+    # lock-step: freshness on step time (as runs do), so a stalled machine cannot make data
+    # stale that the schedule kept fresh
+    proc = subprocess.Popen([*cmd, "--bus", f"{hub.spec.interface}:{hub.spec.channel}",
+                             "--step-clock-ms", "100"],
                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     bus = open_bus(hub.spec)
     try:

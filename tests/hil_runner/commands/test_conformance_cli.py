@@ -26,7 +26,7 @@ def _free_port() -> int:
 def _external(tmp_path: Path, controller: list[str]) -> tuple[int, ET.Element]:
     port = _free_port()
     log = open(tmp_path / "controller.log", "wb")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen([*controller, "--bus", f"loopback:{port}"],
+    proc = subprocess.Popen([*controller, "--bus", f"loopback:{port}", "--step-clock-ms", "100"],
                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     try:
         code = main(["conformance", "--controller", "external", "--bus", f"loopback:{port}",
