@@ -34,7 +34,8 @@ def test_two_terminals_on_loopback_port_equal_offline(tmp_path: Path) -> None:
     port = _free_port()
     log = open(tmp_path / "terminal1.log", "wb")  # noqa: SIM115 - closed below
     ctl = subprocess.Popen(
-        [sys.executable, "-m", "controller", "--strategy", "ecms", "--bus", f"loopback:{port}"],
+        [sys.executable, "-m", "controller", "--strategy", "ecms", "--bus", f"loopback:{port}",
+         "--step-clock-ms", "100"],  # freshness on step time: a stalled host cannot matter
         stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     try:
         time.sleep(0.5)  # terminal 1 first: the controller waits for the hub
