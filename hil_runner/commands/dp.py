@@ -9,7 +9,19 @@ from typing import Any
 
 from plant.config import PlantConfig
 
+from ..calibrate import build_calibration
 from ..optimum.dp import DpGrid, run_dp
+from ..optimum.dp_rules import RULE_SETS, run_dp_rules
+
+RULES_HELP = (
+    "which rules the DP must obey. 'none' (default): the free optimum, the DP chooses engine "
+    "on/off, mode and engine point (-> OUT/<cycle>_dp). 'paper': engine on/off and mode follow "
+    "the paper's rules as RB and ECMS do (Figure 10 on/off with its SOC latch, zero demand, "
+    "EV-infeasible override; mode = natural mode of Table 2's speed), thresholds from the "
+    "calibration built for this plant; the DP chooses only the engine operating point "
+    "(-> OUT/<cycle>_dp_rules). free - paper = what the rules cost; paper - ECMS = what the "
+    "one-step optimisation costs (docs/optimum.md)"
+)
 
 
 def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -18,7 +30,10 @@ def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
         "dp", help="dynamic-programming optimum (charge-sustaining) on one cycle"
     )
     p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a cycle CSV")
-    p.add_argument("--out", type=Path, required=True, help="folder; the run goes to OUT/<cycle>_dp")
+    p.add_argument(
+        "--out", type=Path, required=True, help="folder; the run goes to OUT/<cycle>_dp[_rules]"
+    )
+    p.add_argument("--rules", choices=RULE_SETS, default="none", help=RULES_HELP)
     p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
     p.add_argument("--soc-init", type=float, default=None, help="initial (= final) SOC")
     p.add_argument("--plant-config", type=Path, default=None, help="plant TOML")
@@ -43,17 +58,26 @@ def dp_main(args: argparse.Namespace) -> int:
         speed_max_rpm=args.speed_max_rpm,
         stage_s=args.stage_s,
     )
-    s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=args.out)
+    if args.rules == "paper":
+        cal = build_calibration(cfg)
+        s = run_dp_rules(args.cycle, cfg, cal, grid, duration_s=args.duration_s, out_dir=args.out)
+        n_dec = s["dp"]["decisions"]
+    else:
+        s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=args.out)
+        n_dec = grid.decisions
     dp = s["dp"]
     print(
-        f"dp {args.cycle}: {s['mpg']:.2f} mpg, "
+        f"{s['strategy']} {args.cycle}: {s['mpg']:.2f} mpg, "
         f"SOC {s['soc_start']:.4f} -> {s['soc_end']:.4f}, NEC {s['nec_share'] * 100:+.3f} %, "
         f"trace misses {s['trace_misses']}, solve {dp['solve_s']:.1f} s, "
-        f"grid {grid.soc_points} SOC x {grid.decisions} decisions x {dp['stages']} stages"
+        f"grid {grid.soc_points} SOC x {n_dec} decisions x {dp['stages']} stages"
     )
+    if "rule_violations" in dp:
+        print("rule check on the re-simulated states: " + json.dumps(dp["rule_violations"]))
     print(f"wrote {s['out_dir']}")
     viol = {k: v for k, v in dp["limit_violations"].items() if v}
-    if viol:
-        print("limit problems: " + json.dumps(viol))
+    broken = {k: v for k, v in dp.get("rule_violations", {}).items() if v and k != "ev_override"}
+    if viol or broken:
+        print("limit problems: " + json.dumps(viol | broken))
         return 1
     return 0

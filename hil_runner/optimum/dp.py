@@ -143,23 +143,27 @@ class DpSolution:
     solve_s: float
 
 
-def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.ndarray, ...]:
+def engine_points(
+    comps: Components, cfg: PlantConfig, grid: DpGrid
+) -> tuple[np.ndarray, np.ndarray]:
+    """(speed rpm, torque Nm) of every engine operating point of the grid, speed-major."""
     eng = cfg.engine
     w_hi = min(grid.speed_max_rpm, eng.max_speed_rpm)
     speeds = np.linspace(eng.min_running_speed_rpm, w_hi, grid.speed_points)
     frac = np.arange(1, grid.torque_points + 1) / grid.torque_points
     tmax = comps.engine.max_torque_nm(speeds)
     torques = tmax[:, None] * frac[None, :]  # (speeds, torques)
-    on = [False, False]
-    mode = [1, 2]
-    spd = [0.0, 0.0]
-    trq = [0.0, 0.0]
-    for m in (1, 2):
-        on += [True] * speeds.size * frac.size
-        mode += [m] * speeds.size * frac.size
-        spd += list(np.repeat(speeds, frac.size))
-        trq += list(torques.ravel())
-    return (np.array(on), np.array(mode, dtype=np.int64), np.array(spd), np.array(trq))
+    return np.repeat(speeds, frac.size), torques.ravel()
+
+
+def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.ndarray, ...]:
+    spd_pts, trq_pts = engine_points(comps, cfg, grid)
+    k = spd_pts.size
+    on = np.concatenate([[False, False], np.ones(2 * k, dtype=bool)])
+    mode = np.concatenate([[1, 2], np.full(k, 1), np.full(k, 2)]).astype(np.int64)
+    spd = np.concatenate([[0.0, 0.0], spd_pts, spd_pts])
+    trq = np.concatenate([[0.0, 0.0], trq_pts, trq_pts])
+    return on, mode, spd, trq
 
 
 @dataclass(frozen=True)
@@ -522,6 +526,11 @@ def simulate(
                 break
             plant.step(cmd)
         st += 1
+    return plant, run_timeseries(plant), chosen
+
+
+def run_timeseries(plant: Plant) -> pd.DataFrame:
+    """The plant's time series with the controller columns of a run (no controller: NaN/0)."""
     ts = plant.results()
     n = len(ts)
     ts["exec_us"] = np.full(n, np.nan)
@@ -529,7 +538,7 @@ def simulate(
     ts["strategy_id"] = np.full(n, 3, dtype=np.int8)
     ts["command_held"] = np.zeros(n, dtype=bool)
     ts["deadline_miss"] = np.zeros(n, dtype=bool)
-    return plant, ts, chosen
+    return ts
 
 
 LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
@@ -550,6 +559,59 @@ def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
     return out
 
 
+def load_dp_cycle(cycle_name: str, cfg: PlantConfig, duration_s: float | None) -> Cycle:
+    cycle = load_cycle(cycle_name, dt_s=cfg.control_period_s)
+    return cycle.truncated(duration_s) if duration_s is not None else cycle
+
+
+def dp_summary(
+    strategy: str, cycle_name: str, cycle: Cycle, cfg: PlantConfig, plant: Plant,
+    ts: pd.DataFrame, wall_s: float, dp_info: dict[str, Any],
+) -> dict[str, Any]:
+    """A DP run's summary in the format of every run (figures, audit), ``dp_info`` as ``dp``."""
+    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
+    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
+    summary: dict[str, Any] = {
+        "strategy": strategy,
+        "cycle": cycle_name,
+        "bus": "offline",
+        "complete": True,
+        "error": None,
+        **figs,
+        "steps_run": int(len(ts)),
+        "steps_total": int(plant.n_steps),
+        "wall_s": round(wall_s, 3),
+        "timing": {
+            "control_period_ms": cycle.dt_s * 1000.0,
+            "mode": "dp (no controller)",
+            "steps": int(len(ts)),
+            "commands_held": 0,
+            "bus": "offline",
+        },
+        "audit": plant.audit().as_dict(),
+        "component_files": cfg.component_files(),
+        "dp": {
+            **dp_info,
+            "fuel_plant_g": float(ts["fuel_g"].sum()),
+            "limit_violations": limit_violations(ts, cfg),
+        },
+    }
+    return json_safe(summary)
+
+
+def write_dp_run(
+    out_dir: Path | None, cycle_name: str, ts: pd.DataFrame, summary: dict[str, Any]
+) -> dict[str, Any]:
+    """With ``out_dir``: write ``<out_dir>/<cycle>_<strategy>/`` and note it in the summary."""
+    if out_dir is not None:
+        run_dir = out_dir / f"{_cycle_stem(cycle_name)}_{summary['strategy']}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_csv_atomic(run_dir / "timeseries.csv", ts)
+        write_json_atomic(run_dir / "run.json", summary)
+        summary["out_dir"] = str(run_dir)
+    return summary
+
+
 def run_dp(
     cycle_name: str,
     cfg: PlantConfig,
@@ -568,56 +630,22 @@ def run_dp(
     """
     grid = grid or DpGrid()
     t0 = time.perf_counter()
-    if cycle is None:
-        cycle = load_cycle(cycle_name, dt_s=cfg.control_period_s)
-        if duration_s is not None:
-            cycle = cycle.truncated(duration_s)
+    cycle = cycle or load_dp_cycle(cycle_name, cfg, duration_s)
     comps = load_components(cfg)
     sol = solve(cycle, cfg, grid, comps, soc_target=soc_target)
     t_solve = time.perf_counter() - t0
     plant, ts, _ = simulate(sol, cycle, cfg, comps)
-    wall = time.perf_counter() - t0
-    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
-    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
-    summary: dict[str, Any] = {
-        "strategy": "dp",
-        "cycle": cycle_name,
-        "bus": "offline",
-        "complete": True,
-        "error": None,
-        **figs,
-        "steps_run": int(len(ts)),
-        "steps_total": int(plant.n_steps),
-        "wall_s": round(wall, 3),
-        "timing": {
-            "control_period_ms": cycle.dt_s * 1000.0,
-            "mode": "dp (no controller)",
-            "steps": int(len(ts)),
-            "commands_held": 0,
-            "bus": "offline",
-        },
-        "audit": plant.audit().as_dict(),
-        "component_files": cfg.component_files(),
-        "dp": {
-            "grid": asdict(grid),
-            "decisions": grid.decisions,
-            "stages": int(sol.tables.fuel_g.shape[0]),
-            "soc_target": sol.soc_target,
-            "fuel_predicted_g": sol.fuel_predicted_g,
-            "fuel_plant_g": float(ts["fuel_g"].sum()),
-            "solve_s": round(t_solve, 3),
-            "limit_violations": limit_violations(ts, cfg),
-            "duration_s": duration_s,
-        },
+    info = {
+        "grid": asdict(grid),
+        "decisions": grid.decisions,
+        "stages": int(sol.tables.fuel_g.shape[0]),
+        "soc_target": sol.soc_target,
+        "fuel_predicted_g": sol.fuel_predicted_g,
+        "solve_s": round(t_solve, 3),
+        "duration_s": duration_s,
     }
-    summary = json_safe(summary)
-    if out_dir is not None:
-        run_dir = out_dir / f"{_cycle_stem(cycle_name)}_dp"
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_csv_atomic(run_dir / "timeseries.csv", ts)
-        write_json_atomic(run_dir / "run.json", summary)
-        summary["out_dir"] = str(run_dir)
-    return summary
+    summary = dp_summary("dp", cycle_name, cycle, cfg, plant, ts, time.perf_counter() - t0, info)
+    return write_dp_run(out_dir, cycle_name, ts, summary)
 
 
 def _cycle_stem(cycle: str) -> str:
