@@ -90,7 +90,7 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
     if failed is None and getattr(args, "dp", False):
-        summary["dp"] = _dp_runs(args, out, cfg)
+        summary["dp"] = _dp_runs(args, out, cfg, calibration)
     summary.update(comparison(summary))
     summary["complete"] = failed is None
     summary["reason"] = failed or "done"
@@ -137,17 +137,29 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     return 0
 
 
-def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict[str, Any]]:
-    """The DP optimum of each paper cycle, written beside the runs (OUT/<cycle>_dp/)."""
+def _dp_runs(
+    args: argparse.Namespace, out: Path, cfg: PlantConfig, calibration: Any
+) -> list[dict[str, Any]]:
+    """Each paper cycle's free DP optimum and rule DP, written beside the runs (OUT/<cycle>_dp/,
+    OUT/<cycle>_dp_rules/); the rule DP obeys the rules of the runs' own calibration."""
     from ..optimum.dp import DpGrid, run_dp
+    from ..optimum.dp_rules import run_dp_rules
 
     keep = ("cycle", "mpg", "mpg_balanced", "soc_start", "soc_end", "nec_share", "trace_misses")
     runs = []
     for cycle in ("ftp75", "hwfet"):
         if not args.quiet:
-            print(f"dynamic programming optimum on {cycle} ...", flush=True)
+            print(f"dynamic programming optimum on {cycle}: free, then under the rules ...",
+                  flush=True)
         s = run_dp(cycle, cfg, DpGrid(), duration_s=args.duration_s, out_dir=out)
-        runs.append({k: s.get(k) for k in keep} | {"cycle": cycle, "solve_s": s["dp"]["solve_s"]})
+        r = run_dp_rules(cycle, cfg, calibration, DpGrid(), duration_s=args.duration_s,
+                         out_dir=out)
+        rules = {k: r.get(k) for k in keep if k != "cycle"}
+        rules |= {"solve_s": r["dp"]["solve_s"], "rule_violations": r["dp"]["rule_violations"]}
+        runs.append(
+            {k: s.get(k) for k in keep}
+            | {"cycle": cycle, "solve_s": s["dp"]["solve_s"], "rules": rules}
+        )
     return runs
 
 

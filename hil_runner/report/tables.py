@@ -18,6 +18,7 @@ from typing import Any
 from ..results.metrics import CHARGE_BALANCE_LIMIT, LOW_EFF_THRESHOLD, composite_mpg
 from ..results.paper import (
     CYCLE_ROLE,
+    DP_COLUMNS,
     OFFICIAL_MPG,
     PAPER_ECMS_MPG,
     PAPER_IMPROVEMENT,
@@ -632,22 +633,20 @@ def audit_table(folder: RunFolder) -> Table | None:
 
 
 def dp_table(folder: RunFolder) -> Table | None:
-    """DP optimum beside the charge-balanced ECMS and RB (when the run folder has DP runs)."""
+    """Free DP and rule DP beside the charge-balanced ECMS and RB (when the folder has DP runs)."""
     rows = dp_rows(folder.summary)
     if not rows:
         return None
-
-    def gap(x: float | None, dp: float | None) -> str:
-        return NA if x is None or not dp else f"{(x / dp - 1) * 100:+.1f} %"
-
     return Table(
         "dp",
-        "Global optimum (dynamic programming) vs ECMS vs RB (charge-balanced MPG)",
-        ["cycle", "DP", "ECMS", "RB", "ECMS gap to optimum", "RB gap to optimum"],
-        [[cyc, fmt(dp), fmt(ec), fmt(rb), gap(ec, dp), gap(rb, dp)] for cyc, dp, ec, rb in rows],
+        "Global optimum (dynamic programming), rule DP, ECMS and RB (charge-balanced MPG)",
+        DP_COLUMNS,
+        [[r.cycle, fmt(r.dp), fmt(r.dp_rules), fmt(r.ecms), fmt(r.rb), *r.gaps()] for r in rows],
         [
             "DP: same plant, SOC grid x (engine on/off, mode, operating point) per 0.5 s stage, "
-            "charge-sustaining, re-simulated through the plant (docs/optimum.md)."
+            "charge-sustaining, re-simulated through the plant. Rule DP: the same, but engine "
+            "on/off and mode follow the paper's rules on every step (as RB and ECMS do); only "
+            "the engine operating point is optimised (docs/optimum.md)."
         ],
     )
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from .metrics import composite_mpg
@@ -168,14 +169,46 @@ def tables_text(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def dp_rows(summary: dict[str, Any]) -> list[tuple[str, float | None, float | None, float | None]]:
-    """(cycle, DP MPG, ECMS balanced MPG, RB balanced MPG) for each cycle the DP was run on."""
+@dataclass(frozen=True)
+class DpRow:
+    """One cycle's free DP, rule DP and the charge-balanced strategies (MPG, None if absent)."""
+
+    cycle: str
+    dp: float | None
+    dp_rules: float | None
+    ecms: float | None
+    rb: float | None
+
+    @staticmethod
+    def gap(x: float | None, ref: float | None) -> str:
+        """``x / ref - 1`` in percent ("n/a" when either is missing)."""
+        return "n/a" if x is None or not ref else f"{(x / ref - 1) * 100:+.1f} %"
+
+    def gaps(self) -> list[str]:
+        """The rules (rule DP vs DP), the one-step optimisation (ECMS vs rule DP), ECMS and RB
+        vs the optimum."""
+        return [
+            self.gap(self.dp_rules, self.dp),
+            self.gap(self.ecms, self.dp_rules),
+            self.gap(self.ecms, self.dp),
+            self.gap(self.rb, self.dp),
+        ]
+
+
+DP_COLUMNS = [
+    "cycle", "DP", "rule DP", "ECMS", "RB", "the rules (rule DP / DP)",
+    "one-step optimisation (ECMS / rule DP)", "ECMS gap to optimum", "RB gap to optimum",
+]  # fmt: skip
+
+
+def dp_rows(summary: dict[str, Any]) -> list[DpRow]:
+    """A :class:`DpRow` for each cycle the DP was run on."""
     by = {(r["strategy"], r["cycle"]): r for r in summary.get("runs", [])}
     rows = []
     for d in summary.get("dp") or []:
         ecms = by.get(("ecms", d["cycle"]), {}).get("mpg_balanced")
         rb = by.get(("rb", d["cycle"]), {}).get("mpg_balanced")
-        rows.append((d["cycle"], d.get("mpg"), ecms, rb))
+        rows.append(DpRow(d["cycle"], d.get("mpg"), (d.get("rules") or {}).get("mpg"), ecms, rb))
     return rows
 
 
@@ -184,14 +217,12 @@ def dp_text(summary: dict[str, Any]) -> str:
     if not rows:
         return ""
     lines = [
-        "DP optimum vs ECMS vs RB (charge-balanced MPG; gap = strategy / DP - 1)",
-        "| cycle | DP | ECMS | RB | ECMS gap to optimum | RB gap to optimum |",
-        "|---|---|---|---|---|---|",
+        "DP optimum, rule DP (the paper's engine on/off and mode rules), ECMS, RB "
+        "(charge-balanced MPG; gaps = row / reference - 1)",
+        "| " + " | ".join(DP_COLUMNS) + " |",
+        "|" + "---|" * len(DP_COLUMNS),
     ]
-    for cyc, dp, ec, rb in rows:
-
-        def gap(x: float | None, dp: float | None = dp) -> str:
-            return "n/a" if x is None or not dp else f"{(x / dp - 1) * 100:+.1f} %"
-
-        lines.append(f"| {cyc} | {_f(dp)} | {_f(ec)} | {_f(rb)} | {gap(ec)} | {gap(rb)} |")
+    for r in rows:
+        cells = [r.cycle, _f(r.dp), _f(r.dp_rules), _f(r.ecms), _f(r.rb), *r.gaps()]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

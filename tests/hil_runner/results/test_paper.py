@@ -3,7 +3,7 @@ from __future__ import annotations
 import pytest
 
 from hil_runner.results.metrics import composite_mpg
-from hil_runner.results.paper import comparison, dp_rows, dp_text, tables_text
+from hil_runner.results.paper import DpRow, comparison, dp_rows, dp_text, tables_text
 
 
 def _run(strategy: str, cycle: str, mpg: float, bal: float | None) -> dict:
@@ -52,8 +52,11 @@ def test_comparison_skips_missing_balanced_figures(summary: dict) -> None:
 
 
 def test_dp_table_shows_the_gap_to_the_optimum(summary: dict) -> None:
-    summary["dp"] = [{"cycle": "ftp75", "mpg": 42.0}]
-    assert dp_rows(summary) == [("ftp75", 42.0, 38.5, 34.0)]
+    summary["dp"] = [{"cycle": "ftp75", "mpg": 42.0, "rules": {"mpg": 40.0}}]
+    assert dp_rows(summary) == [DpRow("ftp75", 42.0, 40.0, 38.5, 34.0)]
     text = dp_text(summary)
-    assert "| ftp75 | 42.0 | 38.5 | 34.0 | -8.3 % | -19.0 % |" in text
+    # the rules cost 40/42, the one-step optimisation 38.5/40; ECMS and RB against the optimum
+    assert "| ftp75 | 42.0 | 40.0 | 38.5 | 34.0 | -4.8 % | -3.7 % | -8.3 % | -19.0 % |" in text
+    summary["dp"] = [{"cycle": "ftp75", "mpg": 42.0}]  # a summary from before the rule DP
+    assert "| ftp75 | 42.0 | n/a | 38.5 | 34.0 | n/a | n/a | -8.3 % | -19.0 % |" in dp_text(summary)
     assert dp_text({"runs": []}) == ""
