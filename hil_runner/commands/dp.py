@@ -73,7 +73,10 @@ def dp_main(args: argparse.Namespace) -> int:
         f"grid {grid.soc_points} SOC x {n_dec} decisions x {dp['stages']} stages"
     )
     if "rule_violations" in dp:
-        print("rule check on the re-simulated states: " + json.dumps(dp["rule_violations"]))
+        print(
+            "rule check on the re-simulated states: " + json.dumps(dp["rule_violations"])
+            + f"; mode shifts off the synchronous point {dp['mode_shifts_off_sync']}"
+        )
     print(f"wrote {s['out_dir']}")
     viol = {k: v for k, v in dp["limit_violations"].items() if v}
     broken = {k: v for k, v in dp.get("rule_violations", {}).items() if v and k != "ev_override"}

@@ -554,6 +554,10 @@ def run_dp_rules(
         "duration_s": duration_s,
         "rule_violations": rule_violations(ts, cycle, cal, tab, cfg.soc_init),
         "mode2_share_engine_on": _mode2_share(ts),
+        # the rule's shifts are not held for the synchronous point (docs/optimum.md)
+        "mode_shifts_off_sync": int(
+            ts["events"].fillna("").astype(str).str.contains("mode_shift_off_sync").sum()
+        ),
     }
     summary = dp_summary(
         "dp_rules", cycle_name, cycle, cfg, plant, ts, time.perf_counter() - t0, info
