@@ -462,19 +462,39 @@ def solve(
     )
 
 
-def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
-    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
+def _decision_costs(sol: DpSolution, stage: int, soc: float) -> tuple[np.ndarray, np.ndarray]:
+    """(feasible decisions, their stage fuel + cost-to-go from ``soc``)."""
     tab = sol.tables
-    mask = tab.feasible[stage] & ~tab.dec_on if engine_off_only else tab.feasible[stage]
-    d = np.flatnonzero(mask)
-    if d.size == 0:
-        return 0
+    d = np.flatnonzero(tab.feasible[stage])
     w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
     ds = tab.dsoc[stage, d, :].astype(float) @ w
     s0 = float(sol.soc_axis[0])
     h = float(sol.soc_axis[1] - sol.soc_axis[0])
-    cost = tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+    return d, tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+
+
+def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
+    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
+    d, cost = _decision_costs(sol, stage, soc)
+    if engine_off_only:
+        cost = np.where(sol.tables.dec_on[d], np.inf, cost)
+    if d.size == 0 or not np.isfinite(cost).any():
+        return 0
     return int(d[int(np.argmin(cost))])
+
+
+def best_of_each_kind(sol: DpSolution, stage: int, soc: float) -> list[int]:
+    """The cheapest decision of each kind (engine off/on x mode 1/2), cheapest kind first."""
+    tab = sol.tables
+    d, cost = _decision_costs(sol, stage, soc)
+    best: list[tuple[float, int]] = []
+    for on in (False, True):
+        for m in (1, 2):
+            sel = (tab.dec_on[d] == on) & (tab.dec_mode[d] == m)
+            if sel.any():
+                i = int(np.argmin(np.where(sel, cost, np.inf)))
+                best.append((float(cost[i]), int(d[i])))
+    return [k for _, k in sorted(best)] or [0]
 
 
 def _command(tab: DpTables, d: int) -> Command:
@@ -486,19 +506,51 @@ def _command(tab: DpTables, d: int) -> Command:
     )
 
 
-def _trial_misses(plant: Plant, cmd: Command, n: int) -> bool:
-    """Would ``n`` steps of ``cmd`` miss the trace? (run on a copy of the plant's state)"""
+LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
+
+#: an engine stop is tried (on a copy of the plant) until the engine has run down, at most this
+#: long: at speed, MG1 reacts the run-down inertia and may need more than the battery gives
+STOP_TRIAL_S = 3.0
+
+
+def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
+    """Would ``n`` steps of ``cmd`` miss the trace or hit a limit? (on a copy of the plant)
+
+    An engine stop (``n_stop`` > ``n``) is held until the engine stands still, at most
+    ``n_stop`` steps."""
     memo: dict[int, Any] = {id(plant.components): plant.components, id(plant.cycle): plant.cycle}
     records = getattr(plant, "_records", None)
     if isinstance(records, list):
         memo[id(records)] = []
     trial = copy.deepcopy(plant, memo)
-    for _ in range(n):
+    for i in range(max(n, n_stop)):
         if trial.done:
             break
-        if trial.step(cmd).trace_miss:
+        rec = trial.step(cmd)
+        if rec.trace_miss or any(e in rec.events for e in LIMIT_EVENTS):
             return True
+        if i >= n - 1 and trial.measured().eng_speed_rpm <= 0.0:
+            break
     return False
+
+
+def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int) -> int:
+    """The DP's decision ``d`` if the plant can carry its engine start or stop, else the
+    cheapest other kind (engine off/on x mode) it can carry (``d`` when none can).
+
+    The DP's model starts and stops the engine at once; the plant cranks it first (no
+    torque) and runs it down at its speed-rate limit, MG1 reacting the inertia. At speed
+    (MG1 near -7500 rpm at 85 km/h in mode 1) that can need more than the battery gives."""
+    tab = sol.tables
+    running = plant.measured().engine_on
+    if bool(tab.dec_on[d]) == running:
+        return d
+    n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
+    for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc) if k != d]:
+        stop = running and not bool(tab.dec_on[k])
+        if not _trial_misses(plant, _command(tab, k), n_sub, n_stop if stop else 0):
+            return k
+    return d
 
 
 def simulate(
@@ -511,14 +563,7 @@ def simulate(
     st = 0
     while not plant.done:
         n_sub = int(tab.stage_steps[st])
-        d = best_decision(sol, st, plant.soc)
-        # engine start: the plant cranks first (no torque); if the electric path cannot
-        # carry the stage meanwhile, start one stage later (best engine-off decision)
-        starting = bool(tab.dec_on[d]) and not plant.measured().engine_on
-        if starting and _trial_misses(plant, _command(tab, d), n_sub):
-            d_off = best_decision(sol, st, plant.soc, engine_off_only=True)
-            if not _trial_misses(plant, _command(tab, d_off), n_sub):
-                d = d_off
+        d = _carried(sol, plant, st, best_decision(sol, st, plant.soc), n_sub)
         chosen.append(d)
         cmd = _command(tab, d)
         for _ in range(n_sub):
@@ -539,9 +584,6 @@ def run_timeseries(plant: Plant) -> pd.DataFrame:
     ts["command_held"] = np.zeros(n, dtype=bool)
     ts["deadline_miss"] = np.zeros(n, dtype=bool)
     return ts
-
-
-LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
 
 
 def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
