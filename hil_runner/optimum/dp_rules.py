@@ -63,6 +63,7 @@ from plant.model import Command, Plant
 from ..errors import RunnerError
 from .dp import (
     BIG,
+    STOP_TRIAL_S,
     DpGrid,
     _battery_nodes,
     _battery_power,
@@ -73,6 +74,7 @@ from .dp import (
     _Stages,
     _stages,
     _store_dsoc,
+    _trial_misses,
     dp_summary,
     engine_points,
     load_dp_cycle,
@@ -446,6 +448,28 @@ def _step_command(
     return Command(True, mode, float(tab.speed_rpm[d]), float(tab.torque_nm[d])), latch
 
 
+def _ev_command(plant: Plant, cmd: Command, run_down: int | None) -> tuple[Command, int | None]:
+    """The EV mode for an engine that stops now or is still running down.
+
+    The tables assume the engine stands still in EV; the plant runs it down at its rate
+    limit with MG1 reacting the inertia, which at speed can overrun a limit in one of the
+    modes. So a stop is tried (on a copy of the plant, until the engine stands still) in the
+    planned EV mode, then in the other, and the mode is held until the engine stands still."""
+    m = plant.measured()
+    if m.engine_on:
+        n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
+        run_down = cmd.mode
+        for mode in (cmd.mode, 3 - cmd.mode):
+            if not _trial_misses(plant, dataclasses.replace(cmd, mode=mode), 1, n_stop):
+                run_down = mode
+                break
+    elif m.eng_speed_rpm <= 0.0:
+        run_down = None
+    if run_down is None:
+        return cmd, None
+    return dataclasses.replace(cmd, mode=run_down), run_down
+
+
 def simulate_rules(
     sol: RuleSolution,
     cycle: Cycle,
@@ -460,6 +484,7 @@ def simulate_rules(
     cmd_on: list[bool] = []
     cmd_mode: list[int] = []
     latch = False  # the controller's power-up memory
+    run_down: int | None = None  # EV mode held while the stopped engine runs down
     k = 0
     while not plant.done:
         cost = decision_costs(sol, cal, k, plant.soc, latch)
@@ -469,6 +494,8 @@ def simulate_rules(
             if plant.done:
                 break
             cmd, latch = _step_command(sol, cal, plant, k, j, d, cost, latch)
+            if not cmd.engine_on:
+                cmd, run_down = _ev_command(plant, cmd, run_down)
             cmd_on.append(cmd.engine_on)
             cmd_mode.append(cmd.mode)
             plant.step(cmd)
