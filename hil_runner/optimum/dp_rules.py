@@ -51,10 +51,11 @@ import numpy as np
 import pandas as pd
 
 from controller.calibration import Calibration
-from controller.interface import STEPS_SATURATED
-from controller.mode import dwell_ok, natural_mode
+from controller.interface import STEPS_SATURATED, Inputs, Memory
+from controller.kinematics import RPM_PER_RADPS, mg_speeds
+from controller.mode import dwell_ok, ev_mode, natural_mode
 from controller.rules import rb_setpoint
-from controller.switch import paper_rule, update_latch
+from controller.switch import engine_switch, paper_rule, update_latch
 from plant.components import Components, load_components
 from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle
@@ -76,7 +77,6 @@ from .dp import (
     _store_dsoc,
     _trial_misses,
     dp_summary,
-    engine_points,
     load_dp_cycle,
     run_timeseries,
     write_dp_run,
@@ -107,9 +107,13 @@ class SocClasses:
         return int(self.reps.size)
 
     @property
-    def latched(self) -> int:
-        """Pattern index of "latch set" (after the SOC classes)."""
-        return self.n
+    def n_patterns(self) -> int:
+        """(SOC classes + "latched") x engaged mode 1/2."""
+        return 2 * (self.n + 1)
+
+    def pattern(self, cls: Any, latched: Any, mode: Any) -> Any:
+        """Index of the rule pattern of SOC class x latch x engaged mode (arrays or scalars)."""
+        return 2 * np.where(latched, self.n, cls) + (np.asarray(mode) - 1)
 
     def class_of(self, cal: Calibration, soc: float, soc_axis: np.ndarray) -> int:
         key = _rule_key(cal, soc)
@@ -139,7 +143,7 @@ def soc_classes(cal: Calibration, soc_axis: np.ndarray) -> SocClasses:
 
 
 def rule_modes(cal: Calibration, t_req: np.ndarray, w_out: np.ndarray) -> np.ndarray:
-    """The mode of every step: Table 2 speed's natural mode, hysteresis and dwell (RB's rule)."""
+    """The wanted mode of every step: Table 2 speed's natural mode, hysteresis, dwell."""
     speeds = cal.rb.engine_speed_rpm
     if any(len(set(row)) > 1 for row in speeds):
         raise RuleDpError(
@@ -165,14 +169,30 @@ def rule_on(
     soc: float,
     latch: bool,
     v_start: np.ndarray,
-    mode: np.ndarray,
+    engaged: int,
     t_req: np.ndarray,
 ) -> np.ndarray:
-    """Figure 10 + zero demand on each step at one SOC and (updated) latch, before EV override."""
+    """Figure 10 + zero demand on each step at one SOC, latch and engaged mode (no override)."""
     zero = cal.switch.zero_demand_torque_nm
-    pairs = zip(v_start, mode, strict=True)
-    out = np.array([paper_rule(cal, soc, float(v), int(m), latch)[0] for v, m in pairs])
+    out = np.array([paper_rule(cal, soc, float(v), engaged, latch)[0] for v in v_start])
     return out & (t_req > zero)
+
+
+def ev_modes(
+    engaged: np.ndarray, p_ev: np.ndarray, ok_ev: np.ndarray, synchronous: np.ndarray,
+    gain_w: float,
+) -> np.ndarray:
+    """:func:`controller.mode.ev_mode`, vectorised, with the dwell time taken as over.
+
+    ``p_ev`` / ``ok_ev``: (..., 2) battery power and feasibility of EV in mode 1 / 2."""
+    cur = engaged - 1
+    other = 1 - cur
+    p_cur = np.take_along_axis(p_ev, cur[..., None], -1)[..., 0]
+    p_oth = np.take_along_axis(p_ev, other[..., None], -1)[..., 0]
+    ok_cur = np.take_along_axis(ok_ev, cur[..., None], -1)[..., 0]
+    ok_oth = np.take_along_axis(ok_ev, other[..., None], -1)[..., 0]
+    margin = np.where(synchronous, 1.0, gain_w)
+    return np.where(ok_oth & (~ok_cur | (p_oth < p_cur - margin)), other + 1, engaged)
 
 
 # ------------------------------------------------------------------------- tables
@@ -183,10 +203,13 @@ class RuleTables:
     fuel_g: np.ndarray  #: (stages, patterns, points), BIG where infeasible
     dsoc: np.ndarray  #: (stages, patterns, points, soc_nodes) float32
     feasible: np.ndarray  #: (stages, patterns, points)
+    mode_end: np.ndarray  #: (stages, patterns) engaged mode after the stage
     step_ok: np.ndarray  #: (stages, sub, points) the point is feasible on that step (rule mode)
     on: np.ndarray  #: (patterns, stages, sub) engine on (rules + EV override), False on padding
-    mode: np.ndarray  #: (stages, sub) the rule's mode
-    ev_mode: np.ndarray  #: (stages, sub) the engine-off mode
+    mode: np.ndarray  #: (stages, sub) the rule's (wanted) mode when the engine runs
+    p_ev: np.ndarray  #: (stages, sub, 2) EV battery power in mode 1 / 2
+    ok_ev: np.ndarray  #: (stages, sub, 2)
+    synchronous: np.ndarray  #: (stages, sub, 2) an engine-off shift out of mode 1 / 2 is sync
     force_on: np.ndarray  #: (stages, sub) EV cannot carry the positive demand
     speed_rpm: np.ndarray  #: (points,)
     torque_nm: np.ndarray  #: (points,)
@@ -198,125 +221,177 @@ def _flat(st: _Stages, a: np.ndarray) -> np.ndarray:
     return a.reshape(st.n_stage, st.sub)
 
 
-def _cycle_rules(
-    cal: Calibration, cycle: Cycle, st: _Stages, classes: SocClasses
-) -> tuple[np.ndarray, np.ndarray]:
-    """(rule mode (stages, sub), rule on (patterns, stages, sub)) of the whole cycle."""
-    n_pad = st.n_stage * st.sub
-    t_req, w_out = st.t_req.ravel(), st.w_out.ravel()
-    v_start = np.zeros(n_pad)
-    n = min(n_pad, cycle.speed_mps.size)
-    v_start[:n] = cycle.speed_mps[:n]
-    mode = rule_modes(cal, t_req, w_out)
-    pats = [rule_on(cal, float(s), False, v_start, mode, t_req) for s in classes.reps]
-    pats.append(rule_on(cal, float(classes.reps[0]), True, v_start, mode, t_req))
-    on = np.stack([_flat(st, p) for p in pats]) & st.valid[None]
-    return _flat(st, mode), on
+def _v_start(cycle: Cycle, st: _Stages) -> np.ndarray:
+    """Vehicle speed at each step's start (the trace), (stages, sub)."""
+    v = np.zeros(st.n_stage * st.sub)
+    n = min(v.size, cycle.speed_mps.size)
+    v[:n] = cycle.speed_mps[:n]
+    return _flat(st, v)
 
 
-def _ev_best(
-    cfg: PlantConfig, comps: Components, st: _Stages, sl: slice, bn: _BatteryNodes
+def _ev_all(
+    cfg: PlantConfig, cal: Calibration, comps: Components, st: _Stages, bn: _BatteryNodes,
+    v_start: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Engine off: battery power, feasibility and mode of each step (the cheaper EV mode)."""
+    """Engine off, every step: battery power, feasibility (both (stages, sub, 2)), and
+    whether a shift out of each mode would be synchronous (engine still, |w_MG1| small)."""
     motor = comps.motor
     zero = np.zeros(1)
-    res = []
-    for m in (1, 2):
-        mach = _machines(cfg, motor, m, st, sl, zero, zero)
-        p, ok = _battery_power(
-            mach, st.t_req[sl, :, None], np.array([False]), motor.max_speed_radps, bn
+    p = np.zeros((st.n_stage, st.sub, 2))
+    ok = np.zeros((st.n_stage, st.sub, 2), dtype=bool)
+    chunk = max(1, int(1_000_000 // max(1, st.sub)))
+    for c0 in range(0, st.n_stage, chunk):
+        sl = slice(c0, min(st.n_stage, c0 + chunk))
+        for m in (1, 2):
+            mach = _machines(cfg, motor, m, st, sl, zero, zero)
+            pm, okm = _battery_power(
+                mach, st.t_req[sl, :, None], np.array([False]), motor.max_speed_radps, bn
+            )
+            p[sl, :, m - 1], ok[sl, :, m - 1] = pm[..., 0], okm[..., 0]
+    pt = cal.powertrain
+    w_out0 = v_start * pt.final_drive / pt.tire_radius_m
+    sync = np.stack(
+        [np.abs(mg_speeds(m, 0.0, w_out0, pt.i1, pt.i2)[0]) * RPM_PER_RADPS
+         <= cal.mode.sync_tolerance_rpm for m in (1, 2)],
+        axis=-1,
+    )  # fmt: skip
+    return p, ok, sync
+
+
+def _evolve(
+    cal: Calibration, on_rule: np.ndarray, force: np.ndarray, st: _Stages, mode: np.ndarray,
+    ev: tuple[np.ndarray, ...], m0: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step through every stage at once from engaged mode ``m0``, as
+    :func:`controller.switch.engine_switch` does: the rule with the engaged mode
+    (``on_rule``: (2 engaged modes, stages, sub), zero demand included), the minimum on/off
+    time counted from the stage start (timers taken as run out there), the EV override; then
+    the mode after each step (the rule's mode when on, the EV mode rule when off).
+    Returns (on, EV mode, engaged mode at the end) per stage."""
+    p_ev, ok_ev, sync = ev
+    sw, dt = cal.switch, cal.control_period_s
+    traction = st.t_req > sw.zero_demand_torque_nm
+    n_stage, sub = st.valid.shape
+    engaged = np.full(n_stage, m0)
+    on = np.zeros((n_stage, sub), dtype=bool)
+    evm = np.ones((n_stage, sub), dtype=np.int64)
+    rows = np.arange(n_stage)
+    steps = np.full(n_stage, STEPS_SATURATED)
+    for j in range(sub):
+        r = on_rule[engaged - 1, rows, j]
+        if j:
+            prev = on[:, j - 1]
+            held_s = np.where(prev, sw.min_on_time_s, sw.min_off_time_s)
+            hold = (r != prev) & ~(~traction[:, j] & ~r) & (steps * dt < held_s - 1e-9)
+            r = np.where(hold, prev, r)
+        r = (r | force[:, j]) & st.valid[:, j]
+        if j:
+            steps = np.where(r != on[:, j - 1], 1, np.minimum(steps + 1, STEPS_SATURATED))
+        e = ev_modes(engaged, p_ev[:, j], ok_ev[:, j], sync[rows, j, engaged - 1],
+                     cal.mode.ev_shift_gain_w)
+        on[:, j], evm[:, j] = r, e
+        engaged = np.where(st.valid[:, j], np.where(r, mode[:, j], e), engaged)
+    return on, evm, engaged
+
+
+def _patterns(
+    cal: Calibration, cycle: Cycle, st: _Stages, classes: SocClasses, ev: tuple[np.ndarray, ...],
+    force: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rule's steps for every pattern: (rule mode, on, EV mode, engaged mode at the end)."""
+    t_req, w_out = st.t_req.ravel(), st.w_out.ravel()
+    v0 = _v_start(cycle, st)
+    mode = _flat(st, rule_modes(cal, t_req, w_out))
+    n_pat = classes.n_patterns
+    on = np.zeros((n_pat, st.n_stage, st.sub), dtype=bool)
+    ev_m = np.ones((n_pat, st.n_stage, st.sub), dtype=np.int64)
+    mode_end = np.ones((st.n_stage, n_pat), dtype=np.int64)
+    for c in range(classes.n + 1):
+        latched = c == classes.n
+        soc = float(classes.reps[min(c, classes.n - 1)])
+        on_rule = np.stack(
+            [_flat(st, rule_on(cal, soc, latched, v0.ravel(), m, t_req)) for m in (1, 2)]
         )
-        res.append((p[..., 0], ok[..., 0]))
-    (p1, ok1), (p2, ok2) = res
-    take2 = ok2 & (~ok1 | (p2 < p1))
-    return np.where(take2, p2, p1), ok1 | ok2, np.where(take2, 2, 1)
+        for m0 in (1, 2):
+            q = int(classes.pattern(c, latched, m0))
+            on[q], ev_m[q], mode_end[:, q] = _evolve(cal, on_rule, force, st, mode, ev, m0)
+    return mode, on, ev_m, mode_end
 
 
 def _points_in_mode(
-    cfg: PlantConfig,
-    comps: Components,
-    st: _Stages,
-    sl: slice,
-    bn: _BatteryNodes,
-    spd: np.ndarray,
-    trq: np.ndarray,
-    mode: np.ndarray,
+    cfg: PlantConfig, comps: Components, st: _Stages, sl: slice, bn: _BatteryNodes,
+    spd: np.ndarray, trq: np.ndarray, mode: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Engine on at each point, in each step's rule mode: battery power and feasibility."""
     motor = comps.motor
     out = []
     for m in (1, 2):
         mach = _machines(cfg, motor, m, st, sl, spd * RPM_TO_RADPS, trq)
-        out.append(
-            _battery_power(
-                mach,
-                st.t_req[sl, :, None],
-                np.ones(spd.size, dtype=bool),
-                motor.max_speed_radps,
-                bn,
-            )
-        )
+        on = np.ones(spd.size, dtype=bool)
+        out.append(_battery_power(mach, st.t_req[sl, :, None], on, motor.max_speed_radps, bn))
     in1 = (mode[sl] == 1)[..., None]
     return np.where(in1, out[0][0], out[1][0]), np.where(in1, out[0][1], out[1][1])
 
 
+def ecms_points(cal: Calibration, comps: Components) -> tuple[np.ndarray, np.ndarray]:
+    """(speed rpm, torque Nm) of ECMS's candidate grid (calibration ``[ecms]``) that the
+    engine can run: within its speed window, torque curve and power limit (eq 29).
+
+    The rule DP chooses among the points ECMS chooses among, so rule DP - ECMS is the cost
+    of the one-step horizon alone, not of a coarser or finer grid."""
+    e, lim = cal.ecms, cal.limits
+    n = e.speed_start_rpm + e.speed_step_rpm * np.arange(e.speed_count)
+    t = e.torque_start_nm + e.torque_step_nm * np.arange(e.torque_count)
+    spd, trq = (a.ravel() for a in np.meshgrid(n, t, indexing="ij"))
+    ok = (spd >= lim.eng_speed_min_rpm) & (spd <= lim.eng_speed_max_rpm)
+    ok &= trq <= comps.engine.max_torque_nm(spd) + 1e-9
+    ok &= trq * spd * RPM_TO_RADPS <= lim.eng_power_max_w
+    return spd[ok], trq[ok]
+
+
 def build_rule_tables(
-    cycle: Cycle,
-    cfg: PlantConfig,
-    cal: Calibration,
-    grid: DpGrid,
-    comps: Components,
+    cycle: Cycle, cfg: PlantConfig, cal: Calibration, grid: DpGrid, comps: Components,
     classes: SocClasses,
 ) -> RuleTables:
     """Fuel and SOC change of every engine point under every rule pattern, every stage."""
     batt = comps.battery
     st = _stages(cycle, cfg, grid)
-    spd, trq = engine_points(comps, cfg, grid)
-    n_pts, n_pat = spd.size, classes.n + 1
+    spd, trq = ecms_points(cal, comps)
+    n_pts, n_pat = spd.size, classes.n_patterns
     bn = _battery_nodes(batt, grid)
-    mode, on_rule = _cycle_rules(cal, cycle, st, classes)
+    p_ev, ok_ev, sync = _ev_all(cfg, cal, comps, st, bn, _v_start(cycle, st))
+    margin = cal.switch.ev_power_margin * bn.p_hi
+    ev_ok_any = (ok_ev & (p_ev <= margin)).any(axis=-1)
+    force = st.valid & (st.t_req > cal.switch.zero_demand_torque_nm) & ~ev_ok_any
+    mode, on, ev_m, mode_end = _patterns(cal, cycle, st, classes, (p_ev, ok_ev, sync), force)
     fuel_rate = comps.engine.fuel_rate_gps(spd, trq)
     fuel = np.zeros((st.n_stage, n_pat, n_pts))
     dsoc = np.zeros((st.n_stage, n_pat, n_pts, grid.soc_nodes), dtype=np.float32)
     feas = np.zeros((st.n_stage, n_pat, n_pts), dtype=bool)
     step_ok = np.zeros((st.n_stage, st.sub, n_pts), dtype=bool)
-    on = np.zeros_like(on_rule)
-    ev_mode = np.ones((st.n_stage, st.sub), dtype=np.int64)
-    force = np.zeros((st.n_stage, st.sub), dtype=bool)
-    margin = cal.switch.ev_power_margin * bn.p_hi
     idx = np.arange(n_pts)
     chunk = max(1, int(1_000_000 // max(1, st.sub * n_pts * 2)))
     for c0 in range(0, st.n_stage, chunk):
         sl = slice(c0, min(st.n_stage, c0 + chunk))
-        valid = st.valid[sl]
-        p_ev, ok_ev, ev_mode[sl] = _ev_best(cfg, comps, st, sl, bn)
-        force[sl] = (
-            valid & (st.t_req[sl] > cal.switch.zero_demand_torque_nm) & ~(ok_ev & (p_ev <= margin))
-        )
+        valid = st.valid[sl][..., None]
         p_on, ok_on = _points_in_mode(cfg, comps, st, sl, bn, spd, trq, mode)
         step_ok[sl] = ok_on
         for q in range(n_pat):
-            on_q = (on_rule[q, sl] | force[sl]) & valid
-            on[q, sl] = on_q
-            p = np.where(on_q[..., None], p_on, p_ev[..., None])
-            ok = np.where(on_q[..., None], ok_on, ok_ev[..., None]) | ~valid[..., None]
+            on_q = on[q, sl][..., None]
+            e = ev_m[q, sl][..., None] - 1
+            p_off = np.take_along_axis(p_ev[sl], e, -1)
+            ok_off = np.take_along_axis(ok_ev[sl], e, -1)
+            ok = np.where(on_q, ok_on, ok_off) | ~valid
             feas[sl, q] = ok.all(axis=1)
-            fuel[sl, q] = on_q.sum(axis=1)[:, None] * fuel_rate[None, :] * st.dt
-            _store_dsoc(dsoc[:, q], sl, idx, np.where(valid[..., None], p, 0.0), bn, batt, st.dt)
+            fuel[sl, q] = on[q, sl].sum(axis=1)[:, None] * fuel_rate[None, :] * st.dt
+            p = np.where(valid, np.where(on_q, p_on, p_off), 0.0)
+            _store_dsoc(dsoc[:, q], sl, idx, p, bn, batt, st.dt)
     return RuleTables(
-        fuel_g=np.where(feas, fuel, BIG),
-        dsoc=dsoc,
-        feasible=feas,
-        step_ok=step_ok,
-        on=on,
-        mode=mode,
-        ev_mode=ev_mode,
-        force_on=force,
-        speed_rpm=spd,
-        torque_nm=trq,
-        soc_nodes=bn.nodes,
+        fuel_g=np.where(feas, fuel, BIG), dsoc=dsoc, feasible=feas, mode_end=mode_end,
+        step_ok=step_ok, on=on, mode=mode, p_ev=p_ev, ok_ev=ok_ev, synchronous=sync,
+        force_on=force, speed_rpm=spd, torque_nm=trq, soc_nodes=bn.nodes,
         stage_steps=st.stage_steps,
-    )
+    )  # fmt: skip
 
 
 # -------------------------------------------------------------------------- solve
@@ -326,27 +401,20 @@ class RuleSolution:
     tables: RuleTables
     classes: SocClasses
     soc_axis: np.ndarray
-    value: np.ndarray  #: (stages + 1, 2 latch states, soc_points) cost-to-go in g
+    value: np.ndarray  #: (stages + 1, latch 0/1, engaged mode 1/2, soc_points) cost-to-go, g
     soc_start: float
     soc_target: float
     fuel_predicted_g: float
     solve_s: float
 
-    def pattern(self, cal: Calibration, soc: float, latch_eff: bool) -> int:
-        if latch_eff:
-            return self.classes.latched
-        return self.classes.class_of(cal, soc, self.soc_axis)
+    def pattern(self, cal: Calibration, soc: float, latch_eff: bool, engaged: int) -> int:
+        cls = 0 if latch_eff else self.classes.class_of(cal, soc, self.soc_axis)
+        return int(self.classes.pattern(cls, latch_eff, engaged))
 
 
 def _stage_costs(
-    tab: RuleTables,
-    k: int,
-    q: int,
-    soc: np.ndarray,
-    w: np.ndarray,
-    v_next: np.ndarray,
-    s0: float,
-    h: float,
+    tab: RuleTables, k: int, q: int, soc: np.ndarray, w: np.ndarray, v_next: np.ndarray,
+    s0: float, h: float,
 ) -> np.ndarray:
     """(len(soc), points) stage fuel + cost-to-go of each engine point under pattern ``q``."""
     ds = w @ tab.dsoc[k, q].astype(float).T
@@ -354,98 +422,115 @@ def _stage_costs(
     return np.where(tab.feasible[k, q][None, :], tab.fuel_g[k, q][None, :] + nxt, BIG)
 
 
+def _backward(
+    tab: RuleTables, classes: SocClasses, pat: np.ndarray, soc: np.ndarray, value: np.ndarray,
+    wts: np.ndarray,
+) -> None:
+    """Value iteration over SOC x latch x engaged mode; ``pat`` (latch, mode, soc) patterns."""
+    s0, h = float(soc[0]), float(soc[1] - soc[0])
+    latched_from = 2 * classes.n
+    for k in range(tab.fuel_g.shape[0] - 1, -1, -1):
+        for q in np.unique(pat):
+            rows = np.flatnonzero((pat == q).any(axis=(0, 1)))
+            nxt = value[k + 1, int(q >= latched_from), int(tab.mode_end[k, q]) - 1]
+            best = _stage_costs(tab, k, int(q), soc[rows], wts[rows], nxt, s0, h).min(axis=1)
+            for b in (0, 1):
+                for m in (0, 1):
+                    hit = pat[b, m, rows] == q
+                    value[k, b, m, rows[hit]] = np.minimum(best[hit], BIG)
+
+
 def solve_rules(
-    cycle: Cycle,
-    cfg: PlantConfig,
-    cal: Calibration,
-    grid: DpGrid | None = None,
-    comps: Components | None = None,
-    soc_target: float | None = None,
+    cycle: Cycle, cfg: PlantConfig, cal: Calibration, grid: DpGrid | None = None,
+    comps: Components | None = None, soc_target: float | None = None,
 ) -> RuleSolution:
-    """Build the tables and run the backward value iteration over SOC x latch."""
+    """Build the tables and run the backward value iteration over SOC x latch x mode."""
     grid = grid or DpGrid()
     t0 = time.perf_counter()
     comps = comps if comps is not None else load_components(cfg)
     batt = comps.battery
     soc = np.linspace(batt.soc_min, batt.soc_max, grid.soc_points)
-    s0, h = float(soc[0]), float(soc[1] - soc[0])
     classes = soc_classes(cal, soc)
     tab = build_rule_tables(cycle, cfg, cal, grid, comps, classes)
     target = float(cfg.soc_init if soc_target is None else soc_target)
-    n_stage = tab.fuel_g.shape[0]
-    value = np.empty((n_stage + 1, 2, soc.size))
+    value = np.empty((tab.fuel_g.shape[0] + 1, 2, 2, soc.size))
     dev = np.abs(soc - target)
     beyond = np.maximum(dev - grid.soc_end_window, 0.0)
-    value[-1] = grid.terminal_weight_g * (dev + _BEYOND_WINDOW_WEIGHT * beyond)[None]
-    wts = _node_weights(soc, tab.soc_nodes)
-    # latch after the stage-start update, and the rule pattern it leaves, per latch state
+    value[-1] = grid.terminal_weight_g * (dev + _BEYOND_WINDOW_WEIGHT * beyond)
+    # latch after the stage-start update, and the rule pattern it leaves, per state
     l_eff = np.array([[update_latch(cal, float(s), bool(b)) for s in soc] for b in (0, 1)])
-    pat = np.where(l_eff, classes.latched, classes.ids[None, :])
-    for k in range(n_stage - 1, -1, -1):
-        for q in np.unique(pat):
-            rows = np.flatnonzero((pat == q).any(axis=0))
-            nxt_latch = int(q == classes.latched)
-            best = _stage_costs(
-                tab, k, int(q), soc[rows], wts[rows], value[k + 1, nxt_latch], s0, h
-            ).min(axis=1)
-            for b in (0, 1):
-                hit = pat[b, rows] == q
-                value[k, b, rows[hit]] = np.minimum(best[hit], BIG)
+    pat = np.stack([classes.pattern(classes.ids[None, :], l_eff, m) for m in (1, 2)], axis=1)
+    _backward(tab, classes, pat, soc, value, _node_weights(soc, tab.soc_nodes))
     l0 = update_latch(cal, float(cfg.soc_init), False)
-    pred = float(_interp_value(value[0, int(l0)], np.array([cfg.soc_init]), s0, h)[0])
+    s0, h = float(soc[0]), float(soc[1] - soc[0])
+    pred = float(_interp_value(value[0, int(l0), 0], np.array([cfg.soc_init]), s0, h)[0])
     return RuleSolution(
-        grid=grid,
-        tables=tab,
-        classes=classes,
-        soc_axis=soc,
-        value=value,
-        soc_start=float(cfg.soc_init),
-        soc_target=target,
-        fuel_predicted_g=pred,
+        grid=grid, tables=tab, classes=classes, soc_axis=soc, value=value,
+        soc_start=float(cfg.soc_init), soc_target=target, fuel_predicted_g=pred,
         solve_s=time.perf_counter() - t0,
-    )
+    )  # fmt: skip
 
 
 def decision_costs(
-    sol: RuleSolution, cal: Calibration, k: int, soc: float, latch: bool
+    sol: RuleSolution, cal: Calibration, k: int, soc: float, latch: bool, engaged: int
 ) -> np.ndarray:
     """Stage fuel + cost-to-go of each engine point from the plant's actual state."""
     l_eff = update_latch(cal, soc, latch)
-    q = sol.pattern(cal, soc, l_eff)
+    q = sol.pattern(cal, soc, l_eff, engaged)
     w = _node_weights(np.array([soc]), sol.tables.soc_nodes)
     s0, h = float(sol.soc_axis[0]), float(sol.soc_axis[1] - sol.soc_axis[0])
-    v_next = sol.value[k + 1, int(l_eff)]
+    v_next = sol.value[k + 1, int(l_eff), int(sol.tables.mode_end[k, q]) - 1]
     return _stage_costs(sol.tables, k, q, np.array([soc]), w, v_next, s0, h)[0]
 
 
 # ---------------------------------------------------------------- re-simulation
+def _inputs(plant: Plant, k: int) -> Inputs:
+    """What the controller would read at the coming step (the plant's measured state)."""
+    m, dem = plant.measured(), plant.demand()
+    return Inputs(
+        step=k, out_torque_req_nm=dem.out_torque_req_nm, out_speed_radps=dem.out_speed_radps,
+        veh_speed_mps=m.veh_speed_mps, soc=m.soc, batt_voltage_v=m.batt_voltage_v,
+        batt_current_a=m.batt_current_a, engine_on=m.engine_on, mode=m.mode,
+        eng_speed_rpm=m.eng_speed_rpm,
+    )  # fmt: skip
+
+
 def _step_command(
-    sol: RuleSolution,
-    cal: Calibration,
-    plant: Plant,
-    k: int,
-    j: int,
-    d: int,
-    cost: np.ndarray,
-    latch: bool,
+    sol: RuleSolution, cal: Calibration, inputs: Inputs, at: tuple[int, int, int],
+    cost: np.ndarray, memory: Memory,
 ) -> tuple[Command, bool]:
-    """The rules on the plant's actual state at step (k, j); the engine point ``d`` when on."""
+    """The controller's engine switch (:func:`controller.switch.engine_switch`: Figure 10,
+    zero demand, minimum on/off time, EV override) on the plant's state at step ``at`` =
+    (stage, step, engine point); the DP's engine point when on. Returns (command, latch)."""
     tab = sol.tables
-    m = plant.measured()
-    latch = update_latch(cal, m.soc, latch)
-    mode = int(tab.mode[k, j])
-    want = paper_rule(cal, m.soc, m.veh_speed_mps, mode, latch)[0]
-    if plant.demand().out_torque_req_nm <= cal.switch.zero_demand_torque_nm:
-        want = False
-    if not want and tab.force_on[k, j]:
-        want = True
-    if not want:
-        return Command(False, int(tab.ev_mode[k, j]), 0.0, 0.0), latch
+    k, j, d = at
+    sw = engine_switch(cal, inputs, memory, not bool(tab.force_on[k, j]))
+    if not sw.engine_on:
+        p, ok = tab.p_ev[k, j], tab.ok_ev[k, j]
+        mode = ev_mode(
+            (float(p[0]), float(p[1])), (0.0 if ok[0] else 1.0, 0.0 if ok[1] else 1.0),
+            memory.mode, bool(tab.synchronous[k, j, memory.mode - 1]), True,
+            cal.mode.ev_shift_gain_w,
+        )  # fmt: skip
+        return Command(False, mode, 0.0, 0.0), sw.soc_latch
     if not tab.step_ok[k, j, d] and tab.step_ok[k, j].any():
         # the stage was planned with the engine off here (SOC crossed a threshold): the
         # cheapest point that is feasible on this step
         d = int(np.argmin(np.where(tab.step_ok[k, j], cost, np.inf)))
-    return Command(True, mode, float(tab.speed_rpm[d]), float(tab.torque_nm[d])), latch
+    mode = int(tab.mode[k, j])
+    cmd = Command(True, mode, float(tab.speed_rpm[d]), float(tab.torque_nm[d]))
+    return cmd, sw.soc_latch
+
+
+def next_memory(memory: Memory, engine_on: bool, mode: int, latch: bool) -> Memory:
+    """The controller's memory after a command (timers as in :mod:`controller.strategy`)."""
+    sat = STEPS_SATURATED
+    eng = 1 if engine_on != memory.engine_on else min(memory.engine_steps + 1, sat)
+    mode_steps = 1 if mode != memory.mode else min(memory.mode_steps + 1, sat)
+    return dataclasses.replace(
+        memory, engine_on=engine_on, mode=mode, engine_steps=eng, mode_steps=mode_steps,
+        soc_latch=latch,
+    )  # fmt: skip
 
 
 def _ev_command(plant: Plant, cmd: Command, run_down: int | None) -> tuple[Command, int | None]:
@@ -471,78 +556,80 @@ def _ev_command(plant: Plant, cmd: Command, run_down: int | None) -> tuple[Comma
 
 
 def simulate_rules(
-    sol: RuleSolution,
-    cycle: Cycle,
-    cfg: PlantConfig,
-    cal: Calibration,
+    sol: RuleSolution, cycle: Cycle, cfg: PlantConfig, cal: Calibration,
     comps: Components | None = None,
 ) -> tuple[Plant, pd.DataFrame, list[int]]:
     """Closed loop through the real plant: the rules on every step, the DP's point per stage."""
     plant = Plant(cfg, cycle, comps)
     tab = sol.tables
     chosen: list[int] = []
-    cmd_on: list[bool] = []
-    cmd_mode: list[int] = []
-    latch = False  # the controller's power-up memory
+    cmds: list[Command] = []
+    memory = Memory.initial()  # the controller's power-up memory
     run_down: int | None = None  # EV mode held while the stopped engine runs down
     k = 0
     while not plant.done:
-        cost = decision_costs(sol, cal, k, plant.soc, latch)
+        cost = decision_costs(sol, cal, k, plant.soc, memory.soc_latch, memory.mode)
         d = int(np.argmin(cost))
         chosen.append(d)
         for j in range(int(tab.stage_steps[k])):
             if plant.done:
                 break
-            cmd, latch = _step_command(sol, cal, plant, k, j, d, cost, latch)
+            inputs = _inputs(plant, plant.step_index)
+            cmd, latch = _step_command(sol, cal, inputs, (k, j, d), cost, memory)
             if not cmd.engine_on:
                 cmd, run_down = _ev_command(plant, cmd, run_down)
-            cmd_on.append(cmd.engine_on)
-            cmd_mode.append(cmd.mode)
+            cmds.append(cmd)
+            memory = next_memory(memory, cmd.engine_on, cmd.mode, latch)
             plant.step(cmd)
         k += 1
     ts = run_timeseries(plant)
-    ts["cmd_engine_on"] = np.array(cmd_on, dtype=bool)
-    ts["cmd_mode"] = np.array(cmd_mode, dtype=np.int8)
+    ts["cmd_engine_on"] = np.array([c.engine_on for c in cmds], dtype=bool)
+    ts["cmd_mode"] = np.array([c.mode for c in cmds], dtype=np.int8)
     return plant, ts, chosen
 
 
 def rule_violations(
     ts: pd.DataFrame, cycle: Cycle, cal: Calibration, tab: RuleTables, soc_start: float
 ) -> dict[str, int]:
-    """Steps whose commanded engine state or mode the rules, on the run's own states, forbid.
+    """Steps whose commanded engine state or mode the controller's rules, replayed on the
+    run's own states, forbid.
 
-    The states are the time series' (SOC at the step start = the previous step's end, the
-    demand), the vehicle speed at the step start the trace's (equal to the car's without a
-    trace miss). ``ev_override`` counts the steps the engine ran only because electric
-    driving could not carry the demand (allowed, as in the controller).
-    """
+    :func:`controller.switch.engine_switch` is replayed step by step with the time series'
+    states (SOC at the step start = the previous step's end, the demand and output speed;
+    the vehicle speed at the step start is the trace's, equal to the car's without a trace
+    miss) and the memory the commands leave (engaged mode, engine timer, latch). With the
+    engine on, the mode must be the rule's. ``ev_override`` counts the steps the engine ran
+    only because electric driving could not carry the demand (allowed, as in the
+    controller)."""
     n = len(ts)
     soc0 = np.concatenate([[soc_start], ts["soc"].to_numpy()[:-1]])
     v0 = cycle.speed_mps[:n]
     demand = ts["out_torque_req_nm"].to_numpy()
+    w_out = ts["out_speed_radps"].to_numpy()
     on_cmd = ts["cmd_engine_on"].to_numpy().astype(bool)
-    mode_cmd = ts["cmd_mode"].to_numpy()
+    mode_cmd = ts["cmd_mode"].to_numpy().astype(int)
     mode_rule = tab.mode.ravel()[:n]
     force = tab.force_on.ravel()[:n]
-    out = {
-        "engine_on_against_rule": 0,
-        "engine_off_against_rule": 0,
-        "mode_against_rule": 0,
-        "ev_override": 0,
-    }
-    latch = False
-    zero = cal.switch.zero_demand_torque_nm
+    out = dict.fromkeys(
+        ("engine_on_against_rule", "engine_off_against_rule", "mode_against_rule", "ev_override"),
+        0,
+    )
+    memory = Memory.initial()
     for i in range(n):
-        latch = update_latch(cal, float(soc0[i]), latch)
-        want = paper_rule(cal, float(soc0[i]), float(v0[i]), int(mode_rule[i]), latch)[0]
-        want = want and demand[i] > zero
-        if on_cmd[i] and not want:
-            key = "ev_override" if force[i] else "engine_on_against_rule"
+        inputs = Inputs(
+            step=i, out_torque_req_nm=float(demand[i]), out_speed_radps=float(w_out[i]),
+            veh_speed_mps=float(v0[i]), soc=float(soc0[i]), batt_voltage_v=0.0,
+            batt_current_a=0.0, engine_on=memory.engine_on, mode=memory.mode, eng_speed_rpm=0.0,
+        )  # fmt: skip
+        sw = engine_switch(cal, inputs, memory, not bool(force[i]))
+        if on_cmd[i] != sw.engine_on:
+            key = "engine_on_against_rule" if on_cmd[i] else "engine_off_against_rule"
             out[key] += 1
-        elif want and not on_cmd[i]:
-            out["engine_off_against_rule"] += 1
+        elif on_cmd[i] and sw.reason == "ev_infeasible":
+            out["ev_override"] += 1
         if on_cmd[i] and mode_cmd[i] != mode_rule[i]:
             out["mode_against_rule"] += 1
+        memory = next_memory(memory, bool(on_cmd[i]), int(mode_cmd[i]), sw.soc_latch)
     return out
 
 
