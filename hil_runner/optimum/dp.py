@@ -535,19 +535,22 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
 
 
 def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int) -> int:
-    """The DP's decision ``d`` if the plant can carry its engine start or stop, else the
-    cheapest other kind (engine off/on x mode) it can carry (``d`` when none can).
+    """The DP's decision ``d`` if the plant can carry its engine start or stop (or its mode
+    shift while the engine turns), else the cheapest other kind (engine off/on x mode) it
+    can carry (``d`` when none can).
 
     The DP's model starts and stops the engine at once; the plant cranks it first (no
     torque) and runs it down at its speed-rate limit, MG1 reacting the inertia. At speed
     (MG1 near -7500 rpm at 85 km/h in mode 1) that can need more than the battery gives."""
     tab = sol.tables
-    running = plant.measured().engine_on
-    if bool(tab.dec_on[d]) == running:
+    m = plant.measured()
+    spinning = m.eng_speed_rpm > 0.0  # running, or stopped and still running down
+    same_mode = int(tab.dec_mode[d]) == m.mode
+    if bool(tab.dec_on[d]) == m.engine_on and (same_mode or not spinning):
         return d
     n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
     for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc) if k != d]:
-        stop = running and not bool(tab.dec_on[k])
+        stop = spinning and not bool(tab.dec_on[k])
         if not _trial_misses(plant, _command(tab, k), n_sub, n_stop if stop else 0):
             return k
     return d

@@ -16,15 +16,6 @@ from plant.config import PlantConfig
 
 DURATION_S = 300.0
 SOC0 = 0.5
-#: Known since the eq-18 motor model became the plant default (issue 15, phase 1): an
-#: unloaded machine now draws nothing, so the DP drives electrically up to higher speeds,
-#: then starts the engine where cranking it (MG1 at -7000..-8000 rpm, ~68 N m, ~55 kW)
-#: exceeds the battery's ~44 kW discharge limit: trace misses, and the forward run falls
-#: below ECMS. The DP (hil_runner/optimum/dp.py) is being reworked in phase 2 (rule-constrained DP
-#: after the hil_runner move); strict, so these turn red again the moment the DP is fixed.
-DP_CRANKING_AT_SPEED = pytest.mark.xfail(
-    strict=True, reason="DP starts the engine where cranking exceeds the battery limit "
-    "(eq-18 plant, issue 15 phase 2)")
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +49,6 @@ def baseline(cfg: PlantConfig, tmp_path_factory: pytest.TempPathFactory) -> dict
     return out
 
 
-@DP_CRANKING_AT_SPEED
 def test_dp_is_charge_sustaining_and_within_limits(dp_run: dict) -> None:
     assert abs(dp_run["soc_end"] - SOC0) <= 0.002
     assert dp_run["trace_misses"] == 0
@@ -76,8 +66,16 @@ def test_dp_writes_a_run_folder(dp_run: dict) -> None:
     assert {"soc", "fuel_g", "engine_speed_rpm", "batt_power_w", "exec_us"} <= set(ts.columns)
 
 
-@DP_CRANKING_AT_SPEED
-@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+#: RB itself misses the trace once at 192 s of FTP-75 from SOC 0.5 on the eq-18 plant: its
+#: engine runs down while the car accelerates in EV and the battery hits its discharge limit
+#: (controller/plant, not the DP; the DP's own runs have no miss). Strict: it turns red
+#: when RB's run is clean again.
+RB_MISSES_AT_192S = pytest.mark.xfail(
+    strict=True, reason="RB's own run misses the trace at 192 s (eq-18 plant, SOC 0.5)"
+)
+
+
+@pytest.mark.parametrize("strategy", [pytest.param("rb", marks=RB_MISSES_AT_192S), "ecms"])
 def test_dp_beats_strategy_at_equal_soc_start_and_end(
     cfg: PlantConfig, baseline: dict, strategy: str
 ) -> None:
@@ -92,7 +90,6 @@ def test_dp_beats_strategy_at_equal_soc_start_and_end(
     assert s["fuel_kg"] + short * 1.0 <= ref["fuel_kg"], (s["fuel_kg"], short, ref["fuel_kg"])
 
 
-@DP_CRANKING_AT_SPEED
 def test_dp_mpg_beats_both_charge_balanced(
     cfg: PlantConfig, dp_run: dict, tmp_path_factory: pytest.TempPathFactory
 ) -> None:

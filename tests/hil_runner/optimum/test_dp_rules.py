@@ -135,19 +135,25 @@ def test_the_latch_is_dp_state_and_is_obeyed(cfg: PlantConfig, cal: Calibration)
     assert abs(float(ts["soc"].iloc[-1]) - 0.51) <= DpGrid().soc_end_window
 
 
-def test_free_dp_beats_rule_dp_beats_rb_and_ecms_charge_balanced(
-    cfg: PlantConfig, cal: Calibration, rule_run: dict, tmp_path_factory: pytest.TempPathFactory
+@pytest.mark.parametrize("strategy", ["rb", "ecms"])
+def test_free_dp_beats_rule_dp_beats_the_strategy_charge_balanced_the_same_way(
+    cfg: PlantConfig, cal: Calibration, tmp_path_factory: pytest.TempPathFactory, strategy: str
 ) -> None:
-    """free DP >= rule DP >= ECMS, RB in charge-balanced MPG (SOC-iterated, NEC = 0)."""
+    """free DP >= rule DP >= RB / ECMS in MPG, all charge-balanced at the strategy's own
+    balanced start SOC: the strategy by SOC iteration (NEC -> 0), the DPs ending where
+    they start. The rules hold the engine on more below 0.55, so the SOC level matters."""
     d = tmp_path_factory.mktemp("bal")
     cal.save(d / "cal.toml")
-    mpg = {}
-    for strategy in ("rb", "ecms"):
-        b = find_balance(
-            RunSpec("ftp75", strategy, duration_s=DURATION_S), cfg, cal, d / "cal.toml"
-        )
-        assert b.mpg_at_zero_nec is not None, b
-        mpg[strategy] = b.mpg_at_zero_nec
-    free = run_dp("ftp75", cfg, DpGrid(), duration_s=DURATION_S)
-    assert free["mpg"] >= rule_run["mpg"], (free["mpg"], rule_run["mpg"])
-    assert rule_run["mpg"] >= max(mpg["ecms"], mpg["rb"]), (rule_run["mpg"], mpg)
+    b = find_balance(RunSpec("ftp75", strategy, duration_s=DURATION_S), cfg, cal, d / "cal.toml")
+    assert b.mpg_at_zero_nec is not None, b
+    at = cfg.with_soc_init(b.soc_start)
+    rules = run_dp_rules("ftp75", at, cal, DpGrid(), duration_s=DURATION_S)
+    free = run_dp("ftp75", at, DpGrid(), duration_s=DURATION_S)
+    for s in (rules, free):
+        assert s["trace_misses"] == 0 and abs(s["soc_end"] - b.soc_start) <= 0.002, s
+    assert free["mpg"] >= rules["mpg"] >= b.mpg_at_zero_nec, (
+        free["mpg"],
+        rules["mpg"],
+        b.mpg_at_zero_nec,
+        b.soc_start,
+    )
