@@ -90,7 +90,7 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
     except KeyboardInterrupt as exc:  # between runs (or in the hub): still mark the summary
         failed = f"interrupted ({exc or 'Ctrl-C'})"
     if failed is None and getattr(args, "dp", False):
-        summary["dp"] = _dp_runs(args, out, cfg, calibration)
+        summary["dp"] = _dp_runs(args, out, cfg, calibration, summary["runs"])
     summary.update(comparison(summary))
     summary["complete"] = failed is None
     summary["reason"] = failed or "done"
@@ -138,29 +138,39 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
 
 
 def _dp_runs(
-    args: argparse.Namespace, out: Path, cfg: PlantConfig, calibration: Any
+    args: argparse.Namespace, out: Path, cfg: PlantConfig, calibration: Any,
+    runs: list[dict[str, Any]],
 ) -> list[dict[str, Any]]:
     """Each paper cycle's free DP optimum and rule DP, written beside the runs (OUT/<cycle>_dp/,
-    OUT/<cycle>_dp_rules/); the rule DP obeys the rules of the runs' own calibration."""
+    OUT/<cycle>_dp_rules/); the rule DP obeys the rules of the runs' own calibration.
+
+    Both start and end at the SOC the cycle's ECMS run was balanced at (the config's SOC
+    without one): the rules depend on SOC (below 0.55 they hold the engine on at 20-40 km/h),
+    so the split of ECMS's gap is measured at ECMS's own SOC level."""
     from ..optimum.dp import DpGrid, run_dp
     from ..optimum.dp_rules import run_dp_rules
 
     keep = ("cycle", "mpg", "mpg_balanced", "soc_start", "soc_end", "nec_share", "trace_misses")
-    runs = []
+    out_rows = []
     for cycle in ("ftp75", "hwfet"):
+        soc = next(
+            (r["soc_start"] for r in runs if (r["cycle"], r["strategy"]) == (cycle, "ecms")),
+            cfg.soc_init,
+        )
+        at = cfg.with_soc_init(float(soc))
         if not args.quiet:
-            print(f"dynamic programming optimum on {cycle}: free, then under the rules ...",
-                  flush=True)
-        s = run_dp(cycle, cfg, DpGrid(), duration_s=args.duration_s, out_dir=out)
-        r = run_dp_rules(cycle, cfg, calibration, DpGrid(), duration_s=args.duration_s,
+            print(f"dynamic programming optimum on {cycle} at SOC {soc:.3f}: free, then under "
+                  "the rules ...", flush=True)
+        s = run_dp(cycle, at, DpGrid(), duration_s=args.duration_s, out_dir=out)
+        r = run_dp_rules(cycle, at, calibration, DpGrid(), duration_s=args.duration_s,
                          out_dir=out)
         rules = {k: r.get(k) for k in keep if k != "cycle"}
         rules |= {"solve_s": r["dp"]["solve_s"], "rule_violations": r["dp"]["rule_violations"]}
-        runs.append(
+        out_rows.append(
             {k: s.get(k) for k in keep}
             | {"cycle": cycle, "solve_s": s["dp"]["solve_s"], "rules": rules}
         )
-    return runs
+    return out_rows
 
 
 def _mpg(x: float | None) -> str:

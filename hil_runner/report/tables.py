@@ -646,7 +646,8 @@ def dp_table(folder: RunFolder) -> Table | None:
             "DP: same plant, SOC grid x (engine on/off, mode, operating point) per 0.5 s stage, "
             "charge-sustaining, re-simulated through the plant. Rule DP: the same, but engine "
             "on/off and mode follow the paper's rules on every step (as RB and ECMS do); only "
-            "the engine operating point is optimised (docs/optimum.md)."
+            "the engine operating point is optimised. Both DPs start and end at ECMS's balanced "
+            "start SOC (docs/optimum.md)."
         ],
     )
 

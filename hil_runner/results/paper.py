@@ -218,7 +218,8 @@ def dp_text(summary: dict[str, Any]) -> str:
         return ""
     lines = [
         "DP optimum, rule DP (the paper's engine on/off and mode rules), ECMS, RB "
-        "(charge-balanced MPG; gaps = row / reference - 1)",
+        "(charge-balanced MPG; both DPs start and end at ECMS's balanced start SOC; "
+        "gaps = row / reference - 1)",
         "| " + " | ".join(DP_COLUMNS) + " |",
         "|" + "---|" * len(DP_COLUMNS),
     ]
