@@ -11,16 +11,18 @@ from plant.config import PlantConfig
 
 from ..calibrate import build_calibration
 from ..optimum.dp import DpGrid, run_dp
-from ..optimum.dp_rules import RULE_SETS, run_dp_rules
+from ..optimum.dp_rules import RULE_SETS
+from ..optimum.dp_rules_sim import run_dp_rules
 
 RULES_HELP = (
     "which rules the DP must obey. 'none' (default): the free optimum, the DP chooses engine "
     "on/off, mode and engine point (-> OUT/<cycle>_dp). 'paper': engine on/off and mode follow "
-    "the paper's rules as RB and ECMS do (Figure 10 on/off with its SOC latch, zero demand, "
-    "EV-infeasible override; mode = natural mode of Table 2's speed), thresholds from the "
-    "calibration built for this plant; the DP chooses only the engine operating point "
-    "(-> OUT/<cycle>_dp_rules). free - paper = what the rules cost; paper - ECMS = what the "
-    "one-step optimisation costs (docs/optimum.md)"
+    "the controller's rules as RB and ECMS do (Figure 10 with the engaged mode and the SOC "
+    "latch, zero demand, minimum on/off time, EV-infeasible override; mode = natural mode of "
+    "Table 2's speed), from the calibration built for this plant; the DP chooses only the "
+    "engine operating point, among ECMS's candidates (--speed-points, --torque-points and "
+    "--speed-max-rpm are the free DP's) (-> OUT/<cycle>_dp_rules). free - paper = what the "
+    "rules cost; paper - ECMS = what the one-step optimisation costs (docs/optimum.md)"
 )
 
 

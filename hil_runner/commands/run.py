@@ -148,7 +148,7 @@ def _dp_runs(
     without one): the rules depend on SOC (below 0.55 they hold the engine on at 20-40 km/h),
     so the split of ECMS's gap is measured at ECMS's own SOC level."""
     from ..optimum.dp import DpGrid, run_dp
-    from ..optimum.dp_rules import run_dp_rules
+    from ..optimum.dp_rules_sim import run_dp_rules
 
     keep = ("cycle", "mpg", "mpg_balanced", "soc_start", "soc_end", "nec_share", "trace_misses")
     out_rows = []

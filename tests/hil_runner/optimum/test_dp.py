@@ -15,12 +15,7 @@ from hil_runner.optimum.dp import DpGrid, run_dp
 from plant.config import PlantConfig
 
 DURATION_S = 300.0
-SOC0 = 0.5
-
-
-@pytest.fixture(scope="module")
-def cfg() -> PlantConfig:
-    return PlantConfig.default().with_soc_init(SOC0)
+SOC0 = 0.5  # = conftest.DP_SOC0, the cfg fixture's start SOC
 
 
 @pytest.fixture(scope="module")
