@@ -16,7 +16,6 @@ from plant.config import PlantConfig
 from plant.vehicle import cycle_demand
 
 
-
 def test_soc_classes_split_at_the_rule_thresholds(cal: Calibration) -> None:
     soc = np.linspace(0.4, 0.6, 201)
     c = soc_classes(cal, soc)
