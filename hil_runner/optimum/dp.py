@@ -506,7 +506,21 @@ def _command(tab: DpTables, d: int) -> Command:
     )
 
 
-LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed", "eng_speed_held")
+#: the plant ran a step outside a component's envelope: the run's physics are not valid
+LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed")
+#: the plant's own valid reactions (it held the engine speed because the commanded change
+#: was infeasible for one step, as it clamps a torque): counted, not a violation
+ADJUSTMENT_EVENTS = ("eng_speed_held",)
+#: what makes a tried start or stop fail: a limit event, and an engine speed the plant had to
+#: hold (the DP's model assumes the commanded speed; the measured runs of docs/optimum.md
+#: were made with this rule)
+_TRIAL_REJECTS = LIMIT_EVENTS + ADJUSTMENT_EVENTS
+
+
+def adjustments(ts: pd.DataFrame) -> dict[str, int]:
+    """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
+    ev = ts["events"].fillna("").astype(str)
+    return {e: int(ev.str.contains(e, regex=False).sum()) for e in ADJUSTMENT_EVENTS}
 
 #: an engine stop is tried (on a copy of the plant) until the engine has run down, at most this
 #: long: at speed, MG1 reacts the run-down inertia and may need more than the battery gives
@@ -527,7 +541,7 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
         if trial.done:
             break
         rec = trial.step(cmd)
-        if rec.trace_miss or any(e in rec.events for e in LIMIT_EVENTS):
+        if rec.trace_miss or any(e in rec.events for e in _TRIAL_REJECTS):
             return True
         if i >= n - 1 and trial.measured().eng_speed_rpm <= 0.0:
             break
@@ -590,7 +604,7 @@ def run_timeseries(plant: Plant) -> pd.DataFrame:
 
 
 def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
-    """Counts of limit problems in a time series (all zero for a clean run)."""
+    """Counts of limit violations in a time series (all zero for a valid run)."""
     ev = ts["events"].fillna("").astype(str)
     out = {e: int(ev.str.contains(e, regex=False).sum()) for e in LIMIT_EVENTS}
     out["trace_miss"] = int(ts["trace_miss"].astype(bool).sum())
@@ -639,6 +653,7 @@ def dp_summary(
             **dp_info,
             "fuel_plant_g": float(ts["fuel_g"].sum()),
             "limit_violations": limit_violations(ts, cfg),
+            "adjustments": adjustments(ts),
         },
     }
     return json_safe(summary)

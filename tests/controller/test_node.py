@@ -95,3 +95,40 @@ def test_old_demand_is_not_answered(cal: Calibration) -> None:
                           counter=6)
     assert node2.on_message(sneaky, 0.6) == []
     assert node2.report()["old_demands"] == 1
+
+
+def test_step_clock_ignores_wall_time_between_steps(cal: Calibration) -> None:
+    """Lock-step: a bench that pauses seconds between steps must not change the answers."""
+    codec = Codec()
+    sim = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    lock = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash(), step_clock_s=0.1)
+    wall = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    got: dict[str, list] = {"sim": [], "lock": [], "wall": []}
+
+    def answers(node: ControllerNode, k: int, skip: tuple[str, ...], dt: float) -> list:
+        out = step(node, codec, k, skip, dt)  # [command, diag]; the diag's exec time varies
+        return [codec.decode(out[0]).signals, int(codec.decode(out[1]).signals["StrategyId"])]
+
+    for k in range(12):
+        skip = ("PLANT_BATTERY",) if k in (4, 5) else ()
+        got["sim"] += answers(sim, k, skip, 0.1)
+        # the stepped node is given a wall clock with a 2 s stall per step
+        got["lock"] += answers(lock, k, skip, 2.0)
+        got["wall"] += answers(wall, k, skip, 2.0)
+    assert got["lock"] == got["sim"]
+    assert got["wall"] != got["sim"]  # on the stalled wall clock the held data times out
+
+
+def test_step_clock_advances_over_a_silence_like_the_plant(cal: Calibration) -> None:
+    """Lock-step: 4 silent steps are 0.4 s of step time, past the 0.35 s timeout, so the
+    receivers resync and the first frames after the silence are used (as offline)."""
+    codec = Codec()
+    lock = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash(), step_clock_s=0.1)
+    sim = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    for node, dt in ((lock, 99.0), (sim, 0.1)):  # the stepped node sees a useless wall clock
+        for k in range(5):
+            assert len(step(node, codec, k, dt=dt)) == 2
+        out = step(node, codec, 9, dt=dt)  # steps 5..8 never sent
+        assert len(out) == 2, "the demand after the silence is answered"
+        assert int(codec.decode(out[1]).signals["StrategyId"]) == 1  # fresh data, rb
+        assert node.report()["rx"]["PLANT_BATTERY"]["timeouts"] == 1
