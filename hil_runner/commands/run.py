@@ -12,6 +12,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from controller.calibration import Calibration
 from plant.config import PlantConfig
 from plant.cycles import load_cycle
 
@@ -93,7 +94,7 @@ def run_job(args: argparse.Namespace, out: Path) -> int:
         write_json_atomic(out / "summary.json", summary)
         raise
     if failed is None and getattr(args, "dp", False):
-        summary["dp"] = _dp_runs(args, out, cfg)
+        summary["dp"] = _dp_runs(args, out, cfg, summary)
     verdicts = _judge(results, limits, out)
     summary.update(comparison(summary))
     summary["complete"] = failed is None
@@ -228,18 +229,42 @@ def _ms(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
-def _dp_runs(args: argparse.Namespace, out: Path, cfg: PlantConfig) -> list[dict[str, Any]]:
-    """The DP optimum of each paper cycle, written beside the runs (OUT/<cycle>_dp/)."""
+def _dp_runs(
+    args: argparse.Namespace, out: Path, cfg: PlantConfig, summary: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """Each paper cycle's free DP optimum and rule DP, written beside the runs (OUT/<cycle>_dp/,
+    OUT/<cycle>_dp_rules/); the rule DP obeys the rules of the runs' own calibration file.
+
+    Both start and end at the SOC the cycle's ECMS run was balanced at (the config's SOC
+    without one): the rules depend on SOC (below 0.55 they hold the engine on at 20-40 km/h),
+    so the split of ECMS's gap is measured at ECMS's own SOC level."""
     from ..optimum.dp import DpGrid, run_dp
+    from ..optimum.dp_rules_sim import run_dp_rules
+
+    calibration = Calibration.load(summary["calibration_file"])
+    runs = summary["runs"]
 
     keep = ("cycle", "mpg", "mpg_balanced", "soc_start", "soc_end", "nec_share", "trace_misses")
-    runs = []
+    out_rows = []
     for cycle in ("ftp75", "hwfet"):
+        soc = next(
+            (r["soc_start"] for r in runs if (r["cycle"], r["strategy"]) == (cycle, "ecms")),
+            cfg.soc_init,
+        )
+        at = cfg.with_soc_init(float(soc))
         if not args.quiet:
-            print(f"dynamic programming optimum on {cycle} ...", flush=True)
-        s = run_dp(cycle, cfg, DpGrid(), duration_s=args.duration_s, out_dir=out)
-        runs.append({k: s.get(k) for k in keep} | {"cycle": cycle, "solve_s": s["dp"]["solve_s"]})
-    return runs
+            print(f"dynamic programming optimum on {cycle} at SOC {soc:.3f}: free, then under "
+                  "the rules ...", flush=True)
+        s = run_dp(cycle, at, DpGrid(), duration_s=args.duration_s, out_dir=out)
+        r = run_dp_rules(cycle, at, calibration, DpGrid(), duration_s=args.duration_s,
+                         out_dir=out)
+        rules = {k: r.get(k) for k in keep if k != "cycle"}
+        rules |= {"solve_s": r["dp"]["solve_s"], "rule_violations": r["dp"]["rule_violations"]}
+        out_rows.append(
+            {k: s.get(k) for k in keep}
+            | {"cycle": cycle, "solve_s": s["dp"]["solve_s"], "rules": rules}
+        )
+    return out_rows
 
 
 def run_name_of(run: dict[str, Any]) -> str:
