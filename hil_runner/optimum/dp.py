@@ -143,23 +143,27 @@ class DpSolution:
     solve_s: float
 
 
-def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.ndarray, ...]:
+def engine_points(
+    comps: Components, cfg: PlantConfig, grid: DpGrid
+) -> tuple[np.ndarray, np.ndarray]:
+    """(speed rpm, torque Nm) of every engine operating point of the grid, speed-major."""
     eng = cfg.engine
     w_hi = min(grid.speed_max_rpm, eng.max_speed_rpm)
     speeds = np.linspace(eng.min_running_speed_rpm, w_hi, grid.speed_points)
     frac = np.arange(1, grid.torque_points + 1) / grid.torque_points
     tmax = comps.engine.max_torque_nm(speeds)
     torques = tmax[:, None] * frac[None, :]  # (speeds, torques)
-    on = [False, False]
-    mode = [1, 2]
-    spd = [0.0, 0.0]
-    trq = [0.0, 0.0]
-    for m in (1, 2):
-        on += [True] * speeds.size * frac.size
-        mode += [m] * speeds.size * frac.size
-        spd += list(np.repeat(speeds, frac.size))
-        trq += list(torques.ravel())
-    return (np.array(on), np.array(mode, dtype=np.int64), np.array(spd), np.array(trq))
+    return np.repeat(speeds, frac.size), torques.ravel()
+
+
+def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.ndarray, ...]:
+    spd_pts, trq_pts = engine_points(comps, cfg, grid)
+    k = spd_pts.size
+    on = np.concatenate([[False, False], np.ones(2 * k, dtype=bool)])
+    mode = np.concatenate([[1, 2], np.full(k, 1), np.full(k, 2)]).astype(np.int64)
+    spd = np.concatenate([[0.0, 0.0], spd_pts, spd_pts])
+    trq = np.concatenate([[0.0, 0.0], trq_pts, trq_pts])
+    return on, mode, spd, trq
 
 
 @dataclass(frozen=True)
@@ -458,19 +462,39 @@ def solve(
     )
 
 
-def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
-    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
+def _decision_costs(sol: DpSolution, stage: int, soc: float) -> tuple[np.ndarray, np.ndarray]:
+    """(feasible decisions, their stage fuel + cost-to-go from ``soc``)."""
     tab = sol.tables
-    mask = tab.feasible[stage] & ~tab.dec_on if engine_off_only else tab.feasible[stage]
-    d = np.flatnonzero(mask)
-    if d.size == 0:
-        return 0
+    d = np.flatnonzero(tab.feasible[stage])
     w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
     ds = tab.dsoc[stage, d, :].astype(float) @ w
     s0 = float(sol.soc_axis[0])
     h = float(sol.soc_axis[1] - sol.soc_axis[0])
-    cost = tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+    return d, tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+
+
+def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
+    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
+    d, cost = _decision_costs(sol, stage, soc)
+    if engine_off_only:
+        cost = np.where(sol.tables.dec_on[d], np.inf, cost)
+    if d.size == 0 or not np.isfinite(cost).any():
+        return 0
     return int(d[int(np.argmin(cost))])
+
+
+def best_of_each_kind(sol: DpSolution, stage: int, soc: float) -> list[int]:
+    """The cheapest decision of each kind (engine off/on x mode 1/2), cheapest kind first."""
+    tab = sol.tables
+    d, cost = _decision_costs(sol, stage, soc)
+    best: list[tuple[float, int]] = []
+    for on in (False, True):
+        for m in (1, 2):
+            sel = (tab.dec_on[d] == on) & (tab.dec_mode[d] == m)
+            if sel.any():
+                i = int(np.argmin(np.where(sel, cost, np.inf)))
+                best.append((float(cost[i]), int(d[i])))
+    return [k for _, k in sorted(best)] or [0]
 
 
 def _command(tab: DpTables, d: int) -> Command:
@@ -482,19 +506,68 @@ def _command(tab: DpTables, d: int) -> Command:
     )
 
 
-def _trial_misses(plant: Plant, cmd: Command, n: int) -> bool:
-    """Would ``n`` steps of ``cmd`` miss the trace? (run on a copy of the plant's state)"""
+#: the plant ran a step outside a component's envelope: the run's physics are not valid
+LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed")
+#: the plant's own valid reactions (it held the engine speed because the commanded change
+#: was infeasible for one step, as it clamps a torque): counted, not a violation
+ADJUSTMENT_EVENTS = ("eng_speed_held",)
+#: what makes a tried start or stop fail: a limit event, and an engine speed the plant had to
+#: hold (the DP's model assumes the commanded speed; the measured runs of docs/optimum.md
+#: were made with this rule)
+_TRIAL_REJECTS = LIMIT_EVENTS + ADJUSTMENT_EVENTS
+
+
+def adjustments(ts: pd.DataFrame) -> dict[str, int]:
+    """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
+    ev = ts["events"].fillna("").astype(str)
+    return {e: int(ev.str.contains(e, regex=False).sum()) for e in ADJUSTMENT_EVENTS}
+
+#: an engine stop is tried (on a copy of the plant) until the engine has run down, at most this
+#: long: at speed, MG1 reacts the run-down inertia and may need more than the battery gives
+STOP_TRIAL_S = 3.0
+
+
+def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
+    """Would ``n`` steps of ``cmd`` miss the trace or hit a limit? (on a copy of the plant)
+
+    An engine stop (``n_stop`` > ``n``) is held until the engine stands still, at most
+    ``n_stop`` steps."""
     memo: dict[int, Any] = {id(plant.components): plant.components, id(plant.cycle): plant.cycle}
     records = getattr(plant, "_records", None)
     if isinstance(records, list):
         memo[id(records)] = []
     trial = copy.deepcopy(plant, memo)
-    for _ in range(n):
+    for i in range(max(n, n_stop)):
         if trial.done:
             break
-        if trial.step(cmd).trace_miss:
+        rec = trial.step(cmd)
+        if rec.trace_miss or any(e in rec.events for e in _TRIAL_REJECTS):
             return True
+        if i >= n - 1 and trial.measured().eng_speed_rpm <= 0.0:
+            break
     return False
+
+
+def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int) -> int:
+    """The DP's decision ``d`` if the plant can carry its engine start or stop (or its mode
+    shift while the engine turns), else the cheapest other kind (engine off/on x mode) it
+    can carry (``d`` when none can).
+
+    The DP's model starts and stops the engine at once; the plant cranks it first (no
+    torque) and runs it down at its speed-rate limit, MG1 reacting the inertia. At speed
+    (MG1 near -7500 rpm at 85 km/h in mode 1) that can need more than the battery gives."""
+    tab = sol.tables
+    m = plant.measured()
+    spinning = m.eng_speed_rpm > 0.0  # running, or stopped and still running down
+    same_mode = int(tab.dec_mode[d]) == m.mode
+    if bool(tab.dec_on[d]) == m.engine_on and (same_mode or not spinning):
+        return d
+    n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
+    for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc) if k != d]:
+        stop = spinning and not bool(tab.dec_on[k])
+        if not _trial_misses(plant, _command(tab, k), n_sub, n_stop if stop else 0):
+            return k
+    return d
 
 
 def simulate(
@@ -507,14 +580,7 @@ def simulate(
     st = 0
     while not plant.done:
         n_sub = int(tab.stage_steps[st])
-        d = best_decision(sol, st, plant.soc)
-        # engine start: the plant cranks first (no torque); if the electric path cannot
-        # carry the stage meanwhile, start one stage later (best engine-off decision)
-        starting = bool(tab.dec_on[d]) and not plant.measured().engine_on
-        if starting and _trial_misses(plant, _command(tab, d), n_sub):
-            d_off = best_decision(sol, st, plant.soc, engine_off_only=True)
-            if not _trial_misses(plant, _command(tab, d_off), n_sub):
-                d = d_off
+        d = _carried(sol, plant, st, best_decision(sol, st, plant.soc), n_sub)
         chosen.append(d)
         cmd = _command(tab, d)
         for _ in range(n_sub):
@@ -522,6 +588,11 @@ def simulate(
                 break
             plant.step(cmd)
         st += 1
+    return plant, run_timeseries(plant), chosen
+
+
+def run_timeseries(plant: Plant) -> pd.DataFrame:
+    """The plant's time series with the controller columns of a run (no controller: NaN/0)."""
     ts = plant.results()
     n = len(ts)
     ts["exec_us"] = np.full(n, np.nan)
@@ -529,20 +600,7 @@ def simulate(
     ts["strategy_id"] = np.full(n, 3, dtype=np.int8)
     ts["command_held"] = np.zeros(n, dtype=bool)
     ts["deadline_miss"] = np.zeros(n, dtype=bool)
-    return plant, ts, chosen
-
-
-#: the plant ran a step outside a component's envelope: the run's physics are not valid
-LIMIT_EVENTS = ("mg_limit_exceeded", "mg1_overspeed", "mg2_overspeed")
-#: the plant's own valid reactions (it held the engine speed because the commanded change
-#: was infeasible for one step, as it clamps a torque): counted, not a violation
-ADJUSTMENT_EVENTS = ("eng_speed_held",)
-
-
-def adjustments(ts: pd.DataFrame) -> dict[str, int]:
-    """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
-    ev = ts["events"].fillna("").astype(str)
-    return {e: int(ev.str.contains(e, regex=False).sum()) for e in ADJUSTMENT_EVENTS}
+    return ts
 
 
 def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
@@ -558,6 +616,60 @@ def limit_violations(ts: pd.DataFrame, cfg: PlantConfig) -> dict[str, int]:
         ((p > b.max_discharge_power_w + 1.0) | (p < -b.max_charge_power_w - 1.0)).sum()
     )
     return out
+
+
+def load_dp_cycle(cycle_name: str, cfg: PlantConfig, duration_s: float | None) -> Cycle:
+    cycle = load_cycle(cycle_name, dt_s=cfg.control_period_s)
+    return cycle.truncated(duration_s) if duration_s is not None else cycle
+
+
+def dp_summary(
+    strategy: str, cycle_name: str, cycle: Cycle, cfg: PlantConfig, plant: Plant,
+    ts: pd.DataFrame, wall_s: float, dp_info: dict[str, Any],
+) -> dict[str, Any]:
+    """A DP run's summary in the format of every run (figures, audit), ``dp_info`` as ``dp``."""
+    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
+    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
+    summary: dict[str, Any] = {
+        "strategy": strategy,
+        "cycle": cycle_name,
+        "bus": "offline",
+        "complete": True,
+        "error": None,
+        **figs,
+        "steps_run": int(len(ts)),
+        "steps_total": int(plant.n_steps),
+        "wall_s": round(wall_s, 3),
+        "timing": {
+            "control_period_ms": cycle.dt_s * 1000.0,
+            "mode": "dp (no controller)",
+            "steps": int(len(ts)),
+            "commands_held": 0,
+            "bus": "offline",
+        },
+        "audit": plant.audit().as_dict(),
+        "component_files": cfg.component_files(),
+        "dp": {
+            **dp_info,
+            "fuel_plant_g": float(ts["fuel_g"].sum()),
+            "limit_violations": limit_violations(ts, cfg),
+            "adjustments": adjustments(ts),
+        },
+    }
+    return json_safe(summary)
+
+
+def write_dp_run(
+    out_dir: Path | None, cycle_name: str, ts: pd.DataFrame, summary: dict[str, Any]
+) -> dict[str, Any]:
+    """With ``out_dir``: write ``<out_dir>/<cycle>_<strategy>/`` and note it in the summary."""
+    if out_dir is not None:
+        run_dir = out_dir / f"{_cycle_stem(cycle_name)}_{summary['strategy']}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_csv_atomic(run_dir / "timeseries.csv", ts)
+        write_json_atomic(run_dir / "run.json", summary)
+        summary["out_dir"] = str(run_dir)
+    return summary
 
 
 def run_dp(
@@ -578,57 +690,22 @@ def run_dp(
     """
     grid = grid or DpGrid()
     t0 = time.perf_counter()
-    if cycle is None:
-        cycle = load_cycle(cycle_name, dt_s=cfg.control_period_s)
-        if duration_s is not None:
-            cycle = cycle.truncated(duration_s)
+    cycle = cycle or load_dp_cycle(cycle_name, cfg, duration_s)
     comps = load_components(cfg)
     sol = solve(cycle, cfg, grid, comps, soc_target=soc_target)
     t_solve = time.perf_counter() - t0
     plant, ts, _ = simulate(sol, cycle, cfg, comps)
-    wall = time.perf_counter() - t0
-    nec_j = float(plant.audit().battery_chemical_change_j)  # stored energy, as for every run
-    figs = run_figures(ts, cycle.dt_s, soc_start=cfg.soc_init, nec_j=nec_j).as_dict()
-    summary: dict[str, Any] = {
-        "strategy": "dp",
-        "cycle": cycle_name,
-        "bus": "offline",
-        "complete": True,
-        "error": None,
-        **figs,
-        "steps_run": int(len(ts)),
-        "steps_total": int(plant.n_steps),
-        "wall_s": round(wall, 3),
-        "timing": {
-            "control_period_ms": cycle.dt_s * 1000.0,
-            "mode": "dp (no controller)",
-            "steps": int(len(ts)),
-            "commands_held": 0,
-            "bus": "offline",
-        },
-        "audit": plant.audit().as_dict(),
-        "component_files": cfg.component_files(),
-        "dp": {
-            "grid": asdict(grid),
-            "decisions": grid.decisions,
-            "stages": int(sol.tables.fuel_g.shape[0]),
-            "soc_target": sol.soc_target,
-            "fuel_predicted_g": sol.fuel_predicted_g,
-            "fuel_plant_g": float(ts["fuel_g"].sum()),
-            "solve_s": round(t_solve, 3),
-            "limit_violations": limit_violations(ts, cfg),
-            "adjustments": adjustments(ts),
-            "duration_s": duration_s,
-        },
+    info = {
+        "grid": asdict(grid),
+        "decisions": grid.decisions,
+        "stages": int(sol.tables.fuel_g.shape[0]),
+        "soc_target": sol.soc_target,
+        "fuel_predicted_g": sol.fuel_predicted_g,
+        "solve_s": round(t_solve, 3),
+        "duration_s": duration_s,
     }
-    summary = json_safe(summary)
-    if out_dir is not None:
-        run_dir = out_dir / f"{_cycle_stem(cycle_name)}_dp"
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_csv_atomic(run_dir / "timeseries.csv", ts)
-        write_json_atomic(run_dir / "run.json", summary)
-        summary["out_dir"] = str(run_dir)
-    return summary
+    summary = dp_summary("dp", cycle_name, cycle, cfg, plant, ts, time.perf_counter() - t0, info)
+    return write_dp_run(out_dir, cycle_name, ts, summary)
 
 
 def _cycle_stem(cycle: str) -> str:
