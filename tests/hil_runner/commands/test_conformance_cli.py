@@ -62,5 +62,5 @@ def test_requests_that_cannot_work_are_one_line(
     argv: list[str], words: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["conformance", *argv]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and words in err[0]
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("hil-run")]
+    assert len(err) == 1 and words in err[0], err
