@@ -14,16 +14,22 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
-from .busspec import BusSpecError, parse_bus_spec
+from .busspec import BusSpec, BusSpecError, parse_bus_spec
 from .interface import STRATEGIES
+
+if TYPE_CHECKING:
+    import can
 
 #: Prefix of the exit log line carrying the node's counters as JSON.
 RX_COUNTERS_PREFIX = "controller: counters "
@@ -54,8 +60,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--bus",
         default="vcan0",
-        help="vcan0 | socketcan:CHANNEL | remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL "
-        "(default vcan0)",
+        help="vcan0 | socketcan:CHANNEL | loopback:PORT (the runner's hub on 127.0.0.1) | "
+        "remote:ws://127.0.0.1:PORT/ | INTERFACE:CHANNEL (default vcan0)",
     )
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the packaged one)")
     p.add_argument(
@@ -63,6 +69,20 @@ def _build_parser() -> argparse.ArgumentParser:
         type=float,
         default=10.0,
         help="execution-time budget per step; longer steps count as overruns (default 10)",
+    )
+    p.add_argument(
+        "--wait-for-bus-s",
+        type=float,
+        default=60.0,
+        help="loopback:PORT only: keep trying to reach the bench's hub for this long, so the "
+        "controller can be started before the runner (default 60)",
+    )
+    p.add_argument(
+        "--serve",
+        action="store_true",
+        help="stay up after a BENCH_CONTROL shutdown and wait for the next start, as an ECU "
+        "does; on loopback:PORT also rejoin the next runner's hub (default: exit, so a "
+        "spawned controller ends with its run)",
     )
     p.add_argument(
         "--step-clock-ms",
@@ -114,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.errors import DbcError
 
     from .calibration import Calibration, CalibrationError
-    from .node import ControllerNode, DbcMismatchError
+    from .node import ControllerNode
 
     def fail(text: str) -> int:
         print(f"controller: {text}", file=sys.stderr)
@@ -137,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         step_clock_s=None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
     )
     try:
-        bus = can.Bus(**spec.bus_kwargs())
+        bus = _open_bus(spec, args.wait_for_bus_s if spec.hub_port is not None else 0.0)
     except Exception as exc:
         return fail(f"cannot open CAN bus {spec.label}: {exc}")
 
@@ -156,8 +176,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus.send(node.hello())
         last_rx = time.monotonic()
-        while not stop and not node.shutdown_requested:
-            msg = bus.recv(timeout=0.2)
+        while not stop and not (node.shutdown_requested and not args.serve):
+            try:
+                msg = bus.recv(timeout=0.2)
+            except can.CanError:
+                raise
+            except Exception as exc:  # python-can-remote: the hub went away (WebsocketClosed)
+                if spec.hub_port is None or not args.serve:
+                    raise can.CanError(f"connection lost ({type(exc).__name__}: {exc})") from exc
+                bus = _rejoin(bus, spec, args.wait_for_bus_s, lambda: stop)
+                continue
             now = time.monotonic()
             if msg is None:
                 if args.idle_exit_s and now - last_rx > args.idle_exit_s:
@@ -170,14 +198,18 @@ def run(args: argparse.Namespace) -> int:
                     break
                 continue
             last_rx = now
+            refused = node.stats.refused_starts
             for out in node.on_message(msg, now):
                 bus.send(out)
-    except DbcMismatchError as exc:
-        code = fail(str(exc))
+            if node.stats.refused_starts != refused:
+                print(f"controller: {node.refusal}", file=sys.stderr)
     except can.CanError as exc:
         code = fail(f"CAN error on {spec.label}: {exc}")
+    except OSError as exc:  # --serve: no next hub came (or SIGTERM while waiting for it)
+        code = 0 if stop else fail(f"cannot rejoin {spec.label}: {exc}")
     finally:
-        bus.shutdown()
+        with contextlib.suppress(Exception):  # a lost hub connection may already be gone
+            bus.shutdown()
     s = node.stats
     # one machine-readable line first (the runner's summary reads it), the human line last
     print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
@@ -187,6 +219,39 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return code
+
+
+def _rejoin(
+    bus: can.BusABC, spec: BusSpec, wait_s: float, stopped: Callable[[], bool]
+) -> can.BusABC:
+    """--serve on loopback:PORT: the runner (and its hub) left; wait for the next one."""
+    print(f"controller: the hub on {spec.label} closed; waiting for the next runner",
+          file=sys.stderr)
+    with contextlib.suppress(Exception):  # the old connection is gone either way
+        bus.shutdown()
+    time.sleep(0.2)
+    return _open_bus(spec, wait_s, stopped)
+
+
+def _open_bus(
+    spec: BusSpec, wait_s: float, stopped: Callable[[], bool] = lambda: False
+) -> can.BusABC:
+    """Open the bus; for the loopback hub retry until it is up (the runner hosts it)."""
+    import can
+
+    t_end = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            return can.Bus(**spec.bus_kwargs())
+        except OSError:
+            if time.monotonic() >= t_end or stopped():
+                raise
+            if not said:
+                print(f"controller: waiting up to {wait_s:.0f} s for the hub on {spec.label}",
+                      file=sys.stderr)
+                said = True
+            time.sleep(0.2)
 
 
 if __name__ == "__main__":

@@ -34,13 +34,14 @@ EPILOG = """\
 buses (--bus):
   auto        vcan0 when it is up, else loopback (default)
   loopback    embedded python-can-remote hub on 127.0.0.1, no root, no kernel CAN
+  loopback:PORT  the same hub on a port another terminal names (--controller external)
   offline     one process, every frame still through DBC encode/decode
   vcan0       Linux SocketCAN (socketcan:CHANNEL for others)
   IFACE:CH    any python-can interface, e.g. pcan:PCAN_USBBUS1 for a real ECU
 
 Every run folder holds summary.json / run.json, timeseries.csv, can.blf + can.log
-(replayable) and controller.log. Figures in summary.json name their cycle, SOC
-start/end, charge balance, and what was timed on which bus.
+(replayable) and controller.log (spawned controllers). Figures in summary.json name
+their cycle, SOC start/end, charge balance, and what was timed on which bus.
 
 exit codes:
   0    ok (every run completed; every timing limit given was met)
@@ -128,9 +129,35 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
     )
+    _add_controller_options(p)
     add_limit_options(p)
     _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "
                "charge-balanced, trace misses, each timing limit)")
+
+
+def _add_controller_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--controller",
+        choices=("spawned", "external"),
+        default="spawned",
+        help="spawned: the runner starts python -m controller per run (default); external: a "
+        "controller already on the bus (a real ECU, a firmware build, one started by hand; "
+        "docs/ecu.md): no process is started, the strategy is the one its CTRL_HELLO announces",
+    )
+    p.add_argument(
+        "--hello-timeout-s",
+        type=float,
+        default=30.0,
+        help="--controller external: how long to wait for its CTRL_HELLO (default 30 s)",
+    )
+    p.add_argument(
+        "--expect-calibration-hash",
+        type=lambda text: int(text, 16),
+        default=None,
+        metavar="HEX",
+        help="--controller external: refuse a controller whose HelloCalibrationHash (low 16 "
+        "bits) differs (default: the ECU's own calibration is recorded, not refused)",
+    )
 
 
 def _add_out_quiet(p: argparse.ArgumentParser, out_help: str) -> None:
@@ -161,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_busload(sub)
     _add_timing(sub)
 
+    from .commands.conformance.command import add_conformance_parser
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
     from .commands.tune import add_tune_parser
@@ -168,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_dp_parser(sub)
     add_tune_parser(sub)
     add_sweep_parser(sub)
+    add_conformance_parser(sub)
     return parser
 
 
@@ -179,6 +208,13 @@ def _add_paper_cycle(sub: Any) -> None:
         epilog=EPILOG,
     )
     _add_run_options(p)
+    p.add_argument(
+        "--strategy",
+        choices=STRATEGIES,
+        default=None,
+        help="only this strategy's runs (an external ECU runs one strategy: default the one "
+        "its hello announces)",
+    )
     p.add_argument(
         "--dp",
         action="store_true",
@@ -195,9 +231,10 @@ def _add_paper_cycle(sub: Any) -> None:
         "cycle", help="ftp75 | udds | hwfet | us06 | path to a CSV with time_s,speed_mps[,grade]"
     )
     p.add_argument(
-        "--strategy", choices=STRATEGIES, required=True,
+        "--strategy", choices=STRATEGIES, default=None,
         help="rb = the paper's rule-based baseline; ecms = equivalent consumption "
-        "minimisation; aecms = adaptive ECMS",
+        "minimisation; aecms = adaptive ECMS (required unless --controller external: then "
+        "taken from its hello, or checked against it)",
     )
     _add_run_options(p)
 
