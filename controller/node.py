@@ -52,10 +52,6 @@ HOLD_STEPS = 3
 SAFE_DECISION = Decision(False, 1, 0.0, 0.0, fallback=True, reason="safe_fallback")
 
 
-class DbcMismatchError(RuntimeError):
-    """The bench announced a DBC other than the one this controller was started with."""
-
-
 @dataclass
 class NodeStats:
     steps: int = 0
@@ -64,6 +60,7 @@ class NodeStats:
     stale_steps: int = 0  #: steps decided on held (not this step's) data
     fallback_steps: int = 0  #: steps commanded by the safe strategy
     fallback_entries: int = 0  #: transitions normal -> safe strategy
+    refused_starts: int = 0  #: BENCH_CONTROL starts refused for a DBC hash other than ours
 
 
 class ControllerNode:
@@ -92,17 +89,24 @@ class ControllerNode:
         # nothing about freshness; time is then the step's (see _step_time), the same
         # clock in the controller process and in the offline runner.
         self._step_clock_s = step_clock_s
-        self._clock_step = -1  #: latest step seen on a PLANT_DEMAND (before E2E checks)
-        self._state = CarState()
-        timeouts = {
-            n: (HOLD_STEPS + 0.5) * (codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
-        }
-        self.rx = RxMonitor(codec, STATE_MESSAGES, timeout_s=timeouts)
-        self.in_fallback = False
         self._cc = CarController(codec)
-        self._memory = Memory.initial()
+        self._new_session()
         self.stats = NodeStats()
         self.shutdown_requested = False
+        #: why the last session start was refused (one line), None while in a session or idle;
+        #: plant frames are ignored while it is set
+        self.refusal: str | None = None
+
+    def _new_session(self) -> None:
+        """Fresh receive state: a new session's step 0 is not an old demand of the last one."""
+        self._state = CarState()
+        timeouts = {
+            n: (HOLD_STEPS + 0.5) * (self._codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
+        }
+        self.rx = RxMonitor(self._codec, STATE_MESSAGES, timeout_s=timeouts)
+        self.in_fallback = False
+        self._memory = Memory.initial()
+        self._clock_step = -1  #: latest step seen on a PLANT_DEMAND (before E2E checks)
 
     def hello(self) -> can.Message:
         return self._cc.hello(self.strategy, self._dbc_hash, self.calibration.hash)
@@ -120,6 +124,10 @@ class ControllerNode:
             return self._on_bench_control(bench.signals)
         if name is None or not name.startswith("PLANT_"):
             return []  # our own frames echoed back, or traffic that is not ours
+        if self.refusal is not None:
+            return []  # no session with a bench on another DBC: its frames mean something else
+        if self.shutdown_requested:
+            return []  # the session is over until the next start
         if self._step_clock_s is not None:
             now_s = self._step_time(msg, name) * self._step_clock_s
         decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
@@ -192,7 +200,8 @@ class ControllerNode:
             "stale_steps": s.stale_steps,
             "fallback_steps": s.fallback_steps,
             "fallback_entries": s.fallback_entries,
-            "old_demands": self._state.old_demands,
+            "refused_starts": s.refused_starts,
+            "old_demands": self._state.old_demands,  # this session's
             "bench_rx_errors": dict(s.rx_errors),
             "rx": self.rx.counters(),
         }
@@ -214,12 +223,20 @@ class ControllerNode:
             self.shutdown_requested = True
             return []
         if command == BENCH_START:
+            self.shutdown_requested = False
             bench_hash = int(signals["BenchDbcHash"])
             if bench_hash != self._dbc_hash:
-                raise DbcMismatchError(
-                    f"bench DBC hash {bench_hash:08x} != controller DBC hash {self._dbc_hash:08x}: "
-                    "both sides must load the same DBC file"
+                # Refuse the session but stay up, as an ECU does: the hello names our DBC so
+                # the bench can report both hashes, and a later start with ours is accepted.
+                self.stats.refused_starts += 1
+                self.refusal = (
+                    f"bench DBC hash {bench_hash:08x} != controller DBC hash "
+                    f"{self._dbc_hash:08x}: session refused, both sides must load the same "
+                    "DBC file"
                 )
+            else:
+                self.refusal = None
+                self._new_session()
             return [self.hello()]
         return []
 

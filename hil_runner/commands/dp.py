@@ -11,7 +11,21 @@ from typing import Any
 
 from plant.config import PlantConfig
 
+from ..calibrate import build_calibration
 from ..optimum.dp import DpGrid, run_dp
+from ..optimum.dp_rules import RULE_SETS
+from ..optimum.dp_rules_sim import run_dp_rules
+
+RULES_HELP = (
+    "which rules the DP must obey. 'none' (default): the free optimum, the DP chooses engine "
+    "on/off, mode and engine point (-> OUT/<cycle>_dp). 'paper': engine on/off and mode follow "
+    "the controller's rules as RB and ECMS do (Figure 10 with the engaged mode and the SOC "
+    "latch, zero demand, minimum on/off time, EV-infeasible override; mode = natural mode of "
+    "Table 2's speed), from the calibration built for this plant; the DP chooses only the "
+    "engine operating point, among ECMS's candidates (--speed-points, --torque-points and "
+    "--speed-max-rpm are the free DP's) (-> OUT/<cycle>_dp_rules). free - paper = what the "
+    "rules cost; paper - ECMS = what the one-step optimisation costs (docs/optimum.md)"
+)
 
 
 def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -21,7 +35,8 @@ def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("cycle", help="ftp75 | udds | hwfet | path to a cycle CSV")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder; the run goes to DIR/<cycle>_dp (default runs/dp-<time>)")
+                   help="folder; the run goes to DIR/<cycle>_dp[_rules] (default runs/dp-<time>)")
+    p.add_argument("--rules", choices=RULE_SETS, default="none", help=RULES_HELP)
     p.add_argument("--quiet", action="store_true", help="print errors only")
     p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
     p.add_argument("--soc-init", type=float, default=None, help="initial (= final) SOC")
@@ -53,15 +68,26 @@ def dp_main(args: argparse.Namespace) -> int:
         stage_s=args.stage_s,
     )
     out = args.out or Path("runs") / f"dp-{time.strftime('%Y%m%d-%H%M%S')}"
-    s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=out)
+    if args.rules == "paper":
+        cal = build_calibration(cfg)
+        s = run_dp_rules(args.cycle, cfg, cal, grid, duration_s=args.duration_s, out_dir=out)
+        n_dec = s["dp"]["decisions"]
+    else:
+        s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=out)
+        n_dec = grid.decisions
     dp = s["dp"]
     say = (lambda text: None) if args.quiet else print
     say(
-        f"dp {args.cycle}: {s['mpg']:.2f} mpg, "
+        f"{s['strategy']} {args.cycle}: {s['mpg']:.2f} mpg, "
         f"SOC {s['soc_start']:.4f} -> {s['soc_end']:.4f}, NEC {s['nec_share'] * 100:+.3f} %, "
         f"trace misses {s['trace_misses']}, solve {dp['solve_s']:.1f} s, "
-        f"grid {grid.soc_points} SOC x {grid.decisions} decisions x {dp['stages']} stages"
+        f"grid {grid.soc_points} SOC x {n_dec} decisions x {dp['stages']} stages"
     )
+    if "rule_violations" in dp:
+        say(
+            "rule check on the re-simulated states: " + json.dumps(dp["rule_violations"])
+            + f"; mode shifts off the synchronous point {dp['mode_shifts_off_sync']}"
+        )
     say(f"wrote {s['out_dir']}")
     adj = {k: v for k, v in dp.get("adjustments", {}).items() if v}
     if adj:
@@ -71,6 +97,13 @@ def dp_main(args: argparse.Namespace) -> int:
         print(
             "hil-run dp: the optimum's replay left the component limits (results not valid): "
             + json.dumps(viol),
+            file=sys.stderr,
+        )
+        return 1
+    broken = {k: v for k, v in dp.get("rule_violations", {}).items() if v and k != "ev_override"}
+    if broken:
+        print(
+            "hil-run dp: the rule DP's replay broke the rules it must obey: " + json.dumps(broken),
             file=sys.stderr,
         )
         return 1

@@ -97,6 +97,50 @@ def test_old_demand_is_not_answered(cal: Calibration) -> None:
     assert node2.report()["old_demands"] == 1
 
 
+def _start(codec: Codec, bench_hash: int) -> object:
+    return codec.encode("BENCH_CONTROL", {"BenchCommand": 1, "BenchDbcHash": bench_hash,
+                                          "BenchProtocolVersion": 1})
+
+
+def test_wrong_dbc_hash_is_refused_without_exiting_and_a_good_start_is_accepted(
+    cal: Calibration,
+) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    (hello,) = node.on_message(_start(codec, dbc_hash() ^ 0x5A5A), 0.0)
+    # the hello names the controller's own DBC, so the bench can report both hashes
+    assert int(codec.decode(hello).signals["HelloDbcHash"]) == dbc_hash()
+    assert node.refusal is not None and f"{dbc_hash() ^ 0x5A5A:08x}" in node.refusal
+    assert step(node, codec, 0) == []  # no session: plant frames are not answered
+    assert node.stats.refused_starts == 1 and node.rx.counters()["PLANT_DEMAND"]["received"] == 0
+    (hello,) = node.on_message(_start(codec, dbc_hash()), 0.05)
+    assert node.refusal is None
+    assert len(step(node, codec, 0)) == 2
+
+
+def test_a_good_start_begins_a_new_session(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    for k in range(20):
+        step(node, codec, k)
+    # without a new session step 0 would be an old demand (and counter 0 a wrong sequence)
+    node.on_message(_start(codec, dbc_hash()), 2.0)
+    assert len(step(node, codec, 0, dt=0.0)) == 2
+    assert node.report()["old_demands"] == 0
+
+
+def test_after_shutdown_nothing_is_answered_until_the_next_start(cal: Calibration) -> None:
+    codec = Codec()
+    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash())
+    assert len(step(node, codec, 0)) == 2
+    shutdown = codec.encode("BENCH_CONTROL", {"BenchCommand": 2, "BenchDbcHash": dbc_hash(),
+                                              "BenchProtocolVersion": 1})
+    assert node.on_message(shutdown, 0.1) == [] and node.shutdown_requested
+    assert step(node, codec, 1) == []
+    node.on_message(_start(codec, dbc_hash()), 0.2)
+    assert not node.shutdown_requested and len(step(node, codec, 0, dt=0.3)) == 2
+
+
 def test_step_clock_ignores_wall_time_between_steps(cal: Calibration) -> None:
     """Lock-step: a bench that pauses seconds between steps must not change the answers."""
     codec = Codec()
