@@ -36,6 +36,26 @@ const char *ahs2_node_message_name(uint32_t i)
     return (i < AHS2_N_STATE_MSGS) ? MSG_NAMES[i] : "";
 }
 
+/* node._new_session: fresh receive state (trackers, the step's frames, the step clock) and
+ * strategy memory, so a new session's step 0 is not an old demand of the last one. The
+ * transmit counters and the run's counters go on. */
+static void new_session(ahs2_node_t *node)
+{
+    memset(node->rx, 0, sizeof node->rx);
+    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
+        ahs2_e2e_receiver_reset(&node->rx[i].e2e);
+    }
+    memset(node->latest, 0, sizeof node->latest);
+    memset(node->fresh, 0, sizeof node->fresh);
+    memset(node->data_step, 0, sizeof node->data_step);
+    node->last_step = 0;
+    node->has_last_step = false;
+    node->old_demands = 0u; /* CarState's: this session's */
+    node->in_fallback = false;
+    ahs2_memory_initial(&node->memory);
+    node->clock_step = -1;
+}
+
 void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
                     uint32_t calibration_crc32, uint64_t deadline_ns,
                     uint64_t (*clock_ns)(void *ctx), void *clock_ctx)
@@ -49,11 +69,7 @@ void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
     node->timeout_ns = (uint64_t)(AHS2_HOLD_STEPS * 2 + 1) * 50000000u;
     node->clock_ns = clock_ns;
     node->clock_ctx = clock_ctx;
-    for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
-        ahs2_e2e_receiver_reset(&node->rx[i].e2e);
-    }
-    ahs2_memory_initial(&node->memory);
-    node->clock_step = -1;
+    new_session(node);
 }
 
 void ahs2_node_set_step_clock(ahs2_node_t *node, uint64_t step_clock_ns)
@@ -392,14 +408,24 @@ static ahs2_node_event_t on_bench_control(ahs2_node_t *node, const ahs2_frame_t 
         return AHS2_NODE_CONTINUE;
     }
     if (m.bench_command == 2u) {
+        node->shutdown_requested = true;
         return AHS2_NODE_SHUTDOWN;
     }
     if (m.bench_command == 1u) {
+        ahs2_node_event_t ev = AHS2_NODE_CONTINUE;
+        node->shutdown_requested = false;
         if (m.bench_dbc_hash != node->dbc_crc32) {
-            return AHS2_NODE_DBC_MISMATCH;
+            /* refuse the session but stay up; the hello names our DBC */
+            node->refused_starts++;
+            node->refused = true;
+            ev = AHS2_NODE_DBC_MISMATCH;
+        } else {
+            node->refused = false;
+            new_session(node);
         }
         ahs2_node_hello(node, &out[0]);
         *n_out = 1u;
+        return ev;
     }
     return AHS2_NODE_CONTINUE;
 }
@@ -453,6 +479,9 @@ ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
     for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
         if (in->id != MSG_IDS[i]) {
             continue;
+        }
+        if (node->refused || node->shutdown_requested) {
+            return AHS2_NODE_CONTINUE; /* no session: these frames are not ours to answer */
         }
         if (node->step_clock_ns != 0u) { /* two's complement: step -1 is a time before 0 */
             now_ns = (uint64_t)step_time(node, i, in) * node->step_clock_ns;

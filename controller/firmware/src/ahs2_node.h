@@ -5,7 +5,10 @@
  * step's state frames matched to its PLANT_DEMAND by the E2E counter, a message's last
  * valid data held for at most AHS2_HOLD_STEPS steps (and (HOLD_STEPS + 0.5) cycle times),
  * then the safe strategy (engine off, mode 1) until every message is fresh again.
- * BENCH_CONTROL start is answered with CTRL_HELLO; shutdown ends the loop.
+ * BENCH_CONTROL start is answered with CTRL_HELLO and begins a session (fresh receive
+ * state and strategy memory); a start with another DBC hash is answered too but refused
+ * (plant frames ignored until a start with ours), as an ECU stays up; after a shutdown
+ * plant frames are ignored until the next start (the Linux binary then exits).
  *
  * Freshness is judged on the platform's clock (now_ns), or, in lock-step where the bench
  * pauses between steps as it likes, on step time (ahs2_node_set_step_clock: node.py's
@@ -46,8 +49,8 @@ typedef struct {
 
 typedef enum {
     AHS2_NODE_CONTINUE = 0,
-    AHS2_NODE_SHUTDOWN,     /* BENCH_CONTROL shutdown received */
-    AHS2_NODE_DBC_MISMATCH  /* BENCH_CONTROL start with another DBC hash: refuse to run */
+    AHS2_NODE_SHUTDOWN,     /* BENCH_CONTROL shutdown received: the session is over */
+    AHS2_NODE_DBC_MISMATCH  /* BENCH_CONTROL start with another DBC hash: session refused */
 } ahs2_node_event_t;
 
 /* Per-message receive counters (dbc/tracker.py COUNTER_KEYS). */
@@ -91,10 +94,12 @@ typedef struct {
     bool has_last_step;
     ahs2_memory_t memory;
     bool in_fallback;
+    bool refused;              /* the last start named another DBC: no session */
+    bool shutdown_requested;   /* the session is over until the next start */
     uint8_t tx_counter[3];     /* CTRL_HELLO, CTRL_COMMAND, CTRL_DIAG */
 
     uint32_t steps, overruns, stale_steps, fallback_steps, fallback_entries, old_demands;
-    uint32_t bench_rx_errors, unknown_frames, ignored_frames;
+    uint32_t bench_rx_errors, unknown_frames, ignored_frames, refused_starts;
     uint32_t last_exec_us;
 } ahs2_node_t;
 

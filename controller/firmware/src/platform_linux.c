@@ -104,9 +104,10 @@ static void print_counters(const ahs2_node_t *n, const char *strategy)
 {
     fprintf(stderr,
             "controller: counters {\"bench_rx_errors\": {%s}, \"fallback_entries\": %u, "
-            "\"fallback_steps\": %u, \"old_demands\": %u, \"overruns\": %u, \"rx\": {",
+            "\"fallback_steps\": %u, \"old_demands\": %u, \"overruns\": %u, "
+            "\"refused_starts\": %u, \"rx\": {",
             n->bench_rx_errors ? "\"DecodeError\": 1" : "", n->fallback_entries,
-            n->fallback_steps, n->old_demands, n->overruns);
+            n->fallback_steps, n->old_demands, n->overruns, n->refused_starts);
     for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS; i++) {
         const ahs2_rx_counters_t *c = &n->rx[i].n;
         fprintf(stderr,
@@ -246,11 +247,9 @@ int main(int argc, char **argv)
         if (ev == AHS2_NODE_SHUTDOWN) {
             break;
         }
-        if (ev == AHS2_NODE_DBC_MISMATCH) {
-            fprintf(stderr, "controller: bench DBC hash != controller DBC hash %08x: both sides "
-                    "must load the same DBC file\n", AHS2_DBC_CRC32);
-            code = 2;
-            break;
+        if (ev == AHS2_NODE_DBC_MISMATCH) { /* refused, answered, still up: as node.py */
+            fprintf(stderr, "controller: bench DBC hash != controller DBC hash %08x: session "
+                    "refused, both sides must load the same DBC file\n", AHS2_DBC_CRC32);
         }
     }
     close(s);

@@ -120,3 +120,42 @@ def test_node_frames_equal_under_faults(c_core: ccore.CCore, step_clock_s: float
             assert got == want, f"step {k}, frame {fid:#x}"
             answers += len(want)
     assert py.stats.fallback_steps > 0 and py.stats.stale_steps > 0 and answers > 600
+
+
+def bench(codec: Codec, command: int, bench_hash: int, counter: int) -> can.Message:
+    return codec.encode("BENCH_CONTROL", {"BenchCommand": command, "BenchDbcHash": bench_hash,
+                                          "BenchProtocolVersion": 1}, counter=counter)
+
+
+def test_node_sessions_equal(c_core: ccore.CCore) -> None:
+    """Starts, a refused start (other DBC), shutdowns: the same answers, then fresh sessions."""
+    codec = Codec()
+    py, c = py_node("ecms", 0.1), CNode(c_core, "ecms", dbc_hash(), step_clock_s=0.1)
+    cal = Calibration.load_default()
+    plant = Plant(PlantConfig.default(), load_cycle("ftp75", dt_s=cal.control_period_s))
+    pnode = PlantNode(codec)
+    # (step, bench command, DBC hash) before that step's plant frames
+    script = {0: (1, dbc_hash()), 40: (2, dbc_hash()), 45: (1, dbc_hash() ^ 1),
+              50: (1, dbc_hash()), 90: (1, dbc_hash()), 120: (2, dbc_hash())}
+    answered = []
+    for k in range(140):
+        msgs = []
+        if k in script:
+            msgs.append(bench(codec, *script[k], counter=k % 16))
+        msgs += pnode.state_frames(plant.demand(), plant.measured())
+        step_out: list[tuple[int, bytes]] = []
+        for m in msgs:
+            want = frames_of(py.on_message(m, k * 0.1))
+            got = c.on_frame(m.arbitration_id, bytes(m.data), k * 0.1)
+            assert got == want, f"step {k}, frame {m.arbitration_id:#x}"
+            step_out += want
+        cmd = [f for f in step_out if f[0] == codec.frame_id("CTRL_COMMAND")]
+        answered.append(bool(cmd))
+        if cmd:
+            msg = can.Message(arbitration_id=cmd[0][0], data=cmd[0][1], is_extended_id=False)
+            plant.step(PlantNode.command_from(codec.decode(msg)).command)
+        else:
+            plant.step(plant.safe_command())
+    # answered in sessions only: not after a shutdown, not while a start is refused
+    assert answered[:40] == [True] * 40 and not any(answered[40:50]) and all(answered[50:120])
+    assert not any(answered[120:]) and py.stats.refused_starts == 1
