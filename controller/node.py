@@ -31,7 +31,10 @@ from .carcontroller import (
 )
 from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
 from .interface import STEPS_SATURATED, STRATEGIES
-from .strategy import Decision, Memory, decide
+from .strategy import Decision, Inputs, Memory, decide
+
+#: ``decide``'s signature: the Python strategy or the C core (:mod:`controller.ccore`).
+DecideFn = Callable[[Inputs, Memory, Calibration, str], tuple[Decision, Memory]]
 
 BENCH_START = 1
 BENCH_SHUTDOWN = 2
@@ -70,6 +73,7 @@ class ControllerNode:
         dbc_hash: int,
         deadline_s: float = 0.010,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        decide_fn: DecideFn = decide,
         step_clock_s: float | None = None,
     ) -> None:
         if strategy not in STRATEGIES:
@@ -80,6 +84,7 @@ class ControllerNode:
         self._dbc_hash = dbc_hash
         self._deadline_ns = int(deadline_s * 1e9)
         self._clock_ns = clock_ns
+        self._decide = decide_fn
         # Lock-step: the bench pauses between steps as long as it likes, so wall time says
         # nothing about freshness; time is then the step's (see _step_time), the same
         # clock in the controller process and in the offline runner.
@@ -145,7 +150,7 @@ class ControllerNode:
             self._memory = _safe_memory(self._memory)
         else:
             self.in_fallback = False
-            decision, self._memory = decide(
+            decision, self._memory = self._decide(
                 step_state.inputs, self._memory, self.calibration, self.strategy
             )
         command = self._cc.command(step_state.inputs.step, decision)

@@ -129,6 +129,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the fault injector's RNG (default 0)"
     )
+    p.add_argument(
+        "--core",
+        choices=("python", "c"),
+        default="python",
+        help="the controller's decide(): python (default) or c, the C firmware core (same "
+        "decisions, faster offline and balance runs; build: make -C controller/firmware lib)",
+    )
     _add_controller_options(p)
     add_limit_options(p)
     _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "

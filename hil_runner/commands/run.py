@@ -22,7 +22,16 @@ from ..calibrate import build_calibration
 from ..errors import RunnerError
 from ..loop.buses import BusEndpoint, bus_endpoint, check_bus_name, open_bus
 from ..loop.external import ExternalController, strategy_of
-from ..loop.session import RunResult, RunSpec, fault_plan, faults_line, run_cycle, run_name
+from ..loop.session import (
+    RunResult,
+    RunSpec,
+    decide_fn,
+    fault_plan,
+    faults_line,
+    load_c_core,
+    run_cycle,
+    run_name,
+)
 from ..optimum.balance import Balance, find_balances
 from ..report.data import run_folder_name
 from ..report.write import write_report
@@ -51,6 +60,7 @@ def _specs(args: argparse.Namespace, strategy: str | None = None) -> list[RunSpe
         soc_init=args.soc_init,
         faults=tuple(getattr(args, "fault", None) or ()),
         seed=getattr(args, "seed", 0),
+        core=args.core,
     )
     want = strategy or getattr(args, "strategy", None)
     if args.command == "paper":
@@ -64,6 +74,11 @@ def _specs(args: argparse.Namespace, strategy: str | None = None) -> list[RunSpe
         load_cycle(spec.cycle, dt_s=spec.control_period_s)
         fault_plan(spec, bus_run=not offline, controller_process=not _external(args))
     TimingLimits.from_args(args)
+    if args.core == "c":  # not built: say so now (its calibration is checked once it is built)
+        if _external(args):
+            raise RunnerError("--core c runs the bench's own controller on the C core; an "
+                              "external controller decides on its own (drop --core)")
+        load_c_core()
     return specs
 
 
@@ -179,6 +194,8 @@ def _job(
     results: list[RunResult],
 ) -> str | None:
     calibration = build_calibration(cfg)
+    if args.core != "python":  # a C core that is not built or not for this calibration: say so now
+        decide_fn(args.core, calibration)
     cal_path = out / "calibration.toml"
     calibration.save(cal_path)
     summary["calibration_file"] = str(cal_path)

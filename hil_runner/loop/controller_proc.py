@@ -34,6 +34,7 @@ class ControllerProcess:
         deadline_ms: float,
         dbc: Path | None = None,
         python: str = sys.executable,
+        core: str = "python",
         step_clock_ms: float | None = None,
     ) -> None:
         self.log_path = log_path
@@ -59,6 +60,8 @@ class ControllerProcess:
         ]
         if dbc is not None:
             cmd += ["--dbc", str(dbc)]
+        if core != "python":
+            cmd += ["--core", core]
         if step_clock_ms is not None:  # lock-step: freshness on step time, not wall time
             cmd += ["--step-clock-ms", str(step_clock_ms)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -29,8 +29,10 @@ import can
 import numpy as np
 import pandas as pd
 
+from controller import ccore
 from controller.calibration import Calibration
-from controller.node import ControllerNode
+from controller.node import ControllerNode, DecideFn
+from controller.strategy import decide
 from dbc import dbc_hash, load_database
 from dbc.codec import Codec
 from plant.config import PlantConfig
@@ -53,7 +55,8 @@ from .transport import BusTransport, OfflineTransport, Reply, Transport
 from .tsstream import TimeseriesStream
 
 __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / summary.py
-    "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "fault_plan",
+    "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "decide_fn",
+    "fault_plan", "load_c_core",
     "faults_line", "run_cycle", "run_name",
 ]
 
@@ -67,6 +70,28 @@ class ControllerLostError(ControllerTimeoutError):
 
 class RunInterrupted(KeyboardInterrupt):
     """SIGTERM (or another signal) asked the runner to stop; handled like Ctrl-C."""
+
+
+def load_c_core() -> ccore.CCore:
+    """The built C core (``controller/ccore.py``); not built or not loadable: one line."""
+    try:
+        return ccore.load()
+    except ccore.CCoreError as exc:
+        raise RunnerError(str(exc)) from None
+
+
+def decide_fn(core: str, calibration: Calibration) -> DecideFn:
+    """``decide`` of the asked-for core; the C core must be built for ``calibration``."""
+    if core == "python":
+        return decide
+    if core != "c":
+        raise RunnerError(f"unknown controller core {core!r}; expected 'python' or 'c'")
+    c = load_c_core()
+    try:
+        c.check_calibration(calibration)
+    except ccore.CCoreError as exc:
+        raise RunnerError(str(exc)) from None
+    return c.decide
 
 
 def _response_timeout_s(spec: RunSpec) -> float:
@@ -261,6 +286,7 @@ class CycleRun:
                 Codec(self.db),
                 dbc_hash=self.the_hash,
                 deadline_s=spec.deadline_ms / 1000.0,
+                decide_fn=decide_fn(spec.core, self.calibration),
                 step_clock_s=step_clock_s,
             )
             self.transport = OfflineTransport(
@@ -280,6 +306,7 @@ class CycleRun:
             spec=self.endpoint.spec,
             log_path=log_dir / "controller.log",
             deadline_ms=spec.deadline_ms,
+            core=spec.core,
             step_clock_ms=None if step_clock_s is None else step_clock_s * 1000.0,
         )
         if self.rt is not None:
