@@ -32,6 +32,8 @@ from .interface import STRATEGIES
 if TYPE_CHECKING:
     import can
 
+    from .node import ControllerNode
+
 #: Prefix of the exit log line carrying the node's counters as JSON.
 RX_COUNTERS_PREFIX = "controller: counters "
 
@@ -134,9 +136,12 @@ def main(argv: list[str] | None = None) -> int:
     return run(args)
 
 
-def run(args: argparse.Namespace) -> int:
-    import can
+class _SetupError(Exception):
+    """A start-up failure of the controller process (one line, exit 2)."""
 
+
+def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
+    """The node for ``args``: DBC, calibration, bus spec and decide() core, or ``_SetupError``."""
     from dbc import dbc_hash, load_database
     from dbc.codec import Codec
     from dbc.errors import DbcError
@@ -145,10 +150,6 @@ def run(args: argparse.Namespace) -> int:
     from .node import ControllerNode, DecideFn
     from .strategy import decide
 
-    def fail(text: str) -> int:
-        print(f"controller: {text}", file=sys.stderr)
-        return 2
-
     try:
         db = load_database(args.dbc)
         calibration = (
@@ -156,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         )
         spec = parse_bus_spec(args.bus)
     except (DbcError, CalibrationError, BusSpecError, OSError) as exc:
-        return fail(str(exc))
+        raise _SetupError(str(exc)) from exc
     decide_fn: DecideFn = decide
     if args.core == "c":
         from .ccore import CCoreError, load
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
             core = load()
             core.check_calibration(calibration)
         except CCoreError as exc:
-            return fail(str(exc))
+            raise _SetupError(str(exc)) from exc
         decide_fn = core.decide
     node = ControllerNode(
         calibration,
@@ -176,6 +177,32 @@ def run(args: argparse.Namespace) -> int:
         decide_fn=decide_fn,
         step_clock_s=None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
     )
+    return node, spec
+
+
+def _print_counters(node: ControllerNode, args: argparse.Namespace) -> None:
+    s = node.stats
+    # one machine-readable line first (the runner's summary reads it), the human line last
+    print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
+    print(
+        f"controller: {args.strategy} ({args.core} core) stopped after {s.steps} steps, "
+        f"{s.overruns} overruns, "
+        f"{s.fallback_steps} safe-fallback steps, rx errors {dict(s.rx_errors) or 0}",
+        file=sys.stderr,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    def fail(text: str) -> int:
+        print(f"controller: {text}", file=sys.stderr)
+        return 2
+
+    try:
+        node, spec = _build_node(args)
+    except _SetupError as exc:
+        return fail(str(exc))
     try:
         bus = _open_bus(spec, args.wait_for_bus_s if spec.hub_port is not None else 0.0)
     except Exception as exc:
@@ -230,15 +257,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         with contextlib.suppress(Exception):  # a lost hub connection may already be gone
             bus.shutdown()
-    s = node.stats
-    # one machine-readable line first (the runner's summary reads it), the human line last
-    print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)
-    print(
-        f"controller: {args.strategy} ({args.core} core) stopped after {s.steps} steps, "
-        f"{s.overruns} overruns, "
-        f"{s.fallback_steps} safe-fallback steps, rx errors {dict(s.rx_errors) or 0}",
-        file=sys.stderr,
-    )
+    _print_counters(node, args)
     return code
 
 
