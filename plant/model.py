@@ -726,16 +726,7 @@ class Plant:
         acc = self._acc
         load = r.load
         te, w_e = r.te, r.w_e
-        if cmd.engine_on and not r.running:
-            events.append("eng_cranking")
-        if (
-            r.running
-            and "eng_torque_clamped" not in events
-            and cmd.engine_torque_nm > comps.engine.max_torque_lookup.at(w_e) + 1e-9
-        ):
-            events.append("eng_torque_clamped")
-        if r.running and te < r.te_cap - 1e-6:
-            events.append("eng_torque_limited")
+        self._engine_events(cmd, r, events)
         # engine
         fuel_rate = comps.engine.fuel_lookup.at(w_e, te) if r.running else 0.0
         p_eng = te * w_e
@@ -774,39 +765,12 @@ class Plant:
             shortfall = 0.0
         else:
             self._misses += 1
-        # overspeed
-        opv = self._veh.out_per_v
-        (a1, b1), (a2, b2) = self._kin[mode]
-        w_max = comps.motor.max_speed_radps
-        w_out1 = v1 * opv
-        w1_end = a1 * w_e1 + b1 * w_out1
-        w2_end = a2 * w_e1 + b2 * w_out1
-        if abs(r.w1) > w_max or abs(w1_end) > w_max:
-            events.append("mg1_overspeed")
-        if abs(r.w2) > w_max or abs(w2_end) > w_max:
-            events.append("mg2_overspeed")
+        self._check_overspeed(r, mode, v1, w_e1, events)
         eta1 = _map_eff(r.t1 * r.w1, r.l1)
         eta2 = _map_eff(r.t2 * r.w2, r.l2)
 
-        # audit accumulators
-        acc["fuel_g"] += fuel_g
-        acc["engine_j"] += p_eng * dt
-        acc["mg1_loss_j"] += r.l1 * dt
-        acc["mg2_loss_j"] += r.l2 * dt
-        acc["inverter_loss_j"] += (r.inv1 + r.inv2) * dt
-        acc["batt_terminal_j"] += p_batt * dt
-        acc["batt_res_j"] += r_int * i_batt * i_batt * dt
-        if i_batt < 0.0:
-            acc["batt_coul_j"] += voc * (i_eff - i_batt) * dt
-        else:
-            acc["batt_dis_gross_j"] += voc * i_batt * dt
-        acc["friction_j"] += fric_w * dt
-        ds = load.v_mean_mps * dt
-        acc["aero_j"] += load.aero_n * ds
-        acc["rolling_j"] += load.rolling_n * ds
-        acc["grade_j"] += load.grade_n * ds
-        acc["shift_j"] += shift_j
-        acc["distance_m"] += ds
+        self._accumulate(r, fuel_g=fuel_g, p_eng=p_eng, p_batt=p_batt, i_batt=i_batt,
+                         i_eff=i_eff, voc=voc, r_int=r_int, fric_w=fric_w, shift_j=shift_j)
 
         rec = StepRecord(
             step=k,
@@ -844,7 +808,70 @@ class Plant:
             events=";".join(events),
         )
         self._records.append(rec)
-        # advance the state
+        self._advance(k, r, v1=v1, soc1=soc1, w_e1=w_e1, mode=mode, v_batt=v_batt,
+                      i_batt=i_batt, te=te, t_fric=t_fric, miss=miss)
+        return rec
+
+    def _engine_events(self, cmd: Command, r: _Pass, events: list[str]) -> None:
+        """Cranking, and a torque request the engine clamped or could not give."""
+        comps = self.components
+        te, w_e = r.te, r.w_e
+        if cmd.engine_on and not r.running:
+            events.append("eng_cranking")
+        if (
+            r.running
+            and "eng_torque_clamped" not in events
+            and cmd.engine_torque_nm > comps.engine.max_torque_lookup.at(w_e) + 1e-9
+        ):
+            events.append("eng_torque_clamped")
+        if r.running and te < r.te_cap - 1e-6:
+            events.append("eng_torque_limited")
+
+    def _check_overspeed(self, r: _Pass, mode: int, v1: float, w_e1: float,
+                         events: list[str]) -> None:  # fmt: skip
+        """MG over its speed limit at the start or the end of the step (an event, not a clamp)."""
+        comps = self.components
+        opv = self._veh.out_per_v
+        (a1, b1), (a2, b2) = self._kin[mode]
+        w_max = comps.motor.max_speed_radps
+        w_out1 = v1 * opv
+        w1_end = a1 * w_e1 + b1 * w_out1
+        w2_end = a2 * w_e1 + b2 * w_out1
+        if abs(r.w1) > w_max or abs(w1_end) > w_max:
+            events.append("mg1_overspeed")
+        if abs(r.w2) > w_max or abs(w2_end) > w_max:
+            events.append("mg2_overspeed")
+
+    def _accumulate(self, r: _Pass, *, fuel_g: float, p_eng: float, p_batt: float,
+                    i_batt: float, i_eff: float, voc: float, r_int: float, fric_w: float,
+                    shift_j: float) -> None:  # fmt: skip
+        """The energy audit's accumulators for one committed step."""
+        dt = self._dt
+        acc = self._acc
+        load = r.load
+        acc["fuel_g"] += fuel_g
+        acc["engine_j"] += p_eng * dt
+        acc["mg1_loss_j"] += r.l1 * dt
+        acc["mg2_loss_j"] += r.l2 * dt
+        acc["inverter_loss_j"] += (r.inv1 + r.inv2) * dt
+        acc["batt_terminal_j"] += p_batt * dt
+        acc["batt_res_j"] += r_int * i_batt * i_batt * dt
+        if i_batt < 0.0:
+            acc["batt_coul_j"] += voc * (i_eff - i_batt) * dt
+        else:
+            acc["batt_dis_gross_j"] += voc * i_batt * dt
+        acc["friction_j"] += fric_w * dt
+        ds = load.v_mean_mps * dt
+        acc["aero_j"] += load.aero_n * ds
+        acc["rolling_j"] += load.rolling_n * ds
+        acc["grade_j"] += load.grade_n * ds
+        acc["shift_j"] += shift_j
+        acc["distance_m"] += ds
+
+    def _advance(self, k: int, r: _Pass, *, v1: float, soc1: float, w_e1: float, mode: int,
+                 v_batt: float, i_batt: float, te: float, t_fric: float,
+                 miss: bool) -> None:  # fmt: skip
+        """Move the plant's state to the end of step ``k``."""
         self._k = k + 1
         self._v = v1
         self._soc = soc1
@@ -857,7 +884,6 @@ class Plant:
         self._last_fric_wheel_nm = -t_fric * self._veh.kf if t_fric < 0.0 else 0.0
         self._last_miss = miss
         self._demand = None
-        return rec
 
 
 def _map_eff(p_mech: float, loss: float) -> float:
