@@ -112,11 +112,20 @@ class TransmissionParams:
     sun2_inertia_kgm2: float = 0.005
     ring2_inertia_kgm2: float = 0.005
     carrier2_inertia_kgm2: float = 0.005
-    #: a mode shift with |MG1 speed| at or below this counts as synchronous
+    #: a mode shift with |MG1 speed| at or below this counts as synchronous; a fixed gear is
+    #: entered only when every clutch it closes slips at most this much
     sync_tolerance_rpm: float = 100.0
+    #: FG1-FG4 (modes 3-6) may be commanded; off, a fixed-gear command is a CommandError
+    fixed_gears: bool = False
 
     def __post_init__(self) -> None:
-        _finite("transmission.", self)
+        _finite("transmission.", self, ("fixed_gears",))
+        _check(
+            isinstance(self.fixed_gears, bool),
+            "transmission.fixed_gears",
+            self.fixed_gears,
+            "true or false",
+        )
         _check(0.0 < self.i1 < 1.0, "transmission.i1", self.i1, "> 0 and < 1")
         _check(self.i2 > 0.0, "transmission.i2", self.i2, "> 0")
         d = 1.0 - self.i1 - self.i1 * self.i2
@@ -427,6 +436,10 @@ def _section(section: str, cls: type, data: dict[str, Any], base_dir: Path | Non
         elif (section, key) == ("motor", "power_model"):
             if not isinstance(value, str):
                 raise ConfigError(f"{qual} = {value!r}: must be a string")
+            kwargs[key] = value
+        elif (section, key) == ("transmission", "fixed_gears"):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{qual} = {value!r}: must be true or false")
             kwargs[key] = value
         elif key in ("modules_in_series", "strings_in_parallel"):
             if isinstance(value, bool) or not isinstance(value, int):

@@ -47,7 +47,14 @@ from .components import Components, load_components
 from .config import RPM_TO_RADPS, PlantConfig
 from .cycles import Cycle
 from .errors import CommandError, ConfigError, SimulationError
-from .transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from .transmission import (
+    FIXED_GEAR_MODES,
+    FixedGear,
+    fixed_gear,
+    lumped_inertias,
+    speed_coefficients,
+    torque_coefficients,
+)
 from .vehicle import StepLoad, VehicleModel
 
 RADPS_TO_RPM = 30.0 / math.pi
@@ -225,7 +232,7 @@ class _Pass:
     __slots__ = (
         "load", "w_e", "dw_e", "w_out", "w1", "w2", "te", "te_cap", "t_pt", "t1", "t2",
         "p1", "p2", "l1", "l2", "inv1", "inv2", "running", "feasible", "p_lo", "p_hi",
-        "c1", "d1", "k1", "c2", "d2", "k2", "m1", "m2",
+        "c1", "d1", "k1", "c2", "d2", "k2", "m1", "m2", "fg", "ma", "mb",
     )  # fmt: skip
 
     load: StepLoad
@@ -258,6 +265,11 @@ class _Pass:
     k2: float
     m1: float
     m2: float
+    # fixed gear (None in modes 1-2): then c, d, k map to X = ρ1 T_mg1 + ρ2 T_mg2, the
+    # machines' share at the output, m1 = m2 = the limit of X, ma/mb the machines' own limits
+    fg: FixedGear | None
+    ma: float
+    mb: float
 
 
 class Plant:
@@ -279,6 +291,14 @@ class Plant:
         self._kin = {m: speed_coefficients(m, tp.i1, tp.i2) for m in (1, 2)}
         self._tq = {m: torque_coefficients(m, tp.i1, tp.i2) for m in (1, 2)}
         self._inert = {m: lumped_inertias(tp, m) for m in (1, 2)}
+        self._gears: dict[int, FixedGear] = {}
+        if tp.fixed_gears:
+            for m in FIXED_GEAR_MODES:
+                g = fixed_gear(m, tp.i1, tp.i2)
+                self._gears[m] = g
+                self._kin[m] = ((0.0, g.mg1_ratio), (0.0, g.mg2_ratio))
+                self._tq[m] = ((-g.engine_ratio, 1.0), (-g.engine_ratio, 1.0))  # of X, see _setup
+                self._inert[m] = lumped_inertias(tp, g.base_mode)
         self._sync_tol = tp.sync_tolerance_rpm * RPM_TO_RADPS
         eng = config.engine
         self._w_e_min = eng.min_running_speed_rpm * RPM_TO_RADPS
@@ -366,7 +386,7 @@ class Plant:
         """Apply ``command`` for one control step and advance; returns the step's record."""
         if self.done:
             raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
-        cmd = _checked(command)
+        cmd = _checked(command, bool(self._gears))
         k, demand, v_target = self._current_demand()
         dt = self._dt
         opv = self._veh.out_per_v
@@ -376,13 +396,19 @@ class Plant:
         events: list[str] = []
         mode = cmd.mode
         w_e0 = self._w_e
+        w_e0_new = w_e0
+        if self._gears:
+            mode = self._gear_mode(cmd, v0, v1, events)
+            if mode in self._gears:
+                w_e0_new = self._gears[mode].engine_ratio * v0 * opv  # the clutch locks
         shift_j = 0.0
         if mode != self._mode:
             w_out0 = v0 * opv
             (a1, b1), _ = self._kin[self._mode]
             w1_old = a1 * w_e0 + b1 * w_out0
-            events.append("mode_shift" if abs(w1_old) <= self._sync_tol else "mode_shift_off_sync")
-            shift_j = self._ke_rot(self._mode, w_e0, w_out0) - self._ke_rot(mode, w_e0, w_out0)
+            events.append("mode_shift" if abs(w1_old) <= self._sync_tol
+                          or self._clutch_ok(mode) else "mode_shift_off_sync")
+            shift_j = self._ke_rot(self._mode, w_e0, w_out0) - self._ke_rot(mode, w_e0_new, w_out0)
 
         # engine speed trajectory over the step
         if cmd.engine_on:
@@ -401,6 +427,12 @@ class Plant:
             events.append("eng_torque_clamped")
 
         on = cmd.engine_on
+        gear = self._gears.get(mode)
+        if gear is not None:
+            w_e0 = w_e0_new
+            w_e1 = gear.engine_ratio * v1 * opv
+            if abs(cmd.engine_speed_rpm * RPM_TO_RADPS - w_e1) > self._sync_tol:
+                events.append("eng_speed_tied")
         res = self._solve(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd)
         t_req = res.load.out_torque_nm
         if t_req > 0.0 and (not res.feasible or res.t_pt < t_req - TRACE_MISS_TOLERANCE_NM):
@@ -408,6 +440,8 @@ class Plant:
             res, v1, w_e1 = self._catch_up(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, events)
         elif not res.feasible:
             res, w_e1 = self._attempt(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, events)
+        if gear is not None:
+            w_e1 = gear.engine_ratio * v1 * opv  # tied to where the car actually got
         return self._commit(k, demand, cmd, res, v0, v1, w_e0, w_e1, mode, shift_j, events)
 
     def results(self) -> pd.DataFrame:
@@ -475,6 +509,59 @@ class Plant:
 
     # ------------------------------------------------------------------ internals
 
+    def _clutch_ok(self, mode: int) -> bool:
+        """A fixed-gear shift with no slipping clutch: into a gear (``_gear_mode`` checked the
+        slip), out of one into its base mode, or out of FG2 (both mode clutches closed, MG1
+        braked) into either eCVT mode (those only open clutches)."""
+        if mode in self._gears:
+            return True
+        g = self._gears.get(self._mode)
+        return g is not None and (g.base_mode == mode or g.mg1_ratio == 0.0)
+
+    def _gear_ok(self, gear: FixedGear, engine_on: bool, v0: float, v1: float) -> str:
+        """Why ``gear`` cannot run this step ('' when it can): it needs the engine on and
+        running, its tied speed inside the engine's speed range at both ends of the step."""
+        if not engine_on or not self._running:
+            return "engine_off"
+        opv = self._veh.out_per_v
+        lo, hi = self._w_e_min, self._w_e_max
+        for v in (v0, v1):
+            if not lo <= gear.engine_ratio * v * opv <= hi:
+                return "tied_speed"
+        return ""
+
+    def _gear_mode(self, cmd: Command, v0: float, v1: float, events: list[str]) -> int:
+        """The mode the step runs in. A fixed gear is entered only when every clutch it closes
+        slips at most the sync tolerance; a refused command (``shift_refused``) holds the
+        engaged mode, and a fixed gear that cannot go on opens into its base eCVT mode
+        (``fixed_gear_released``)."""
+        want = cmd.mode
+        cur = self._mode
+        gear = self._gears.get(want)
+        if gear is not None and want != cur:
+            w_out0 = v0 * self._veh.out_per_v
+            (a1, b1), (a2, b2) = self._kin[cur]
+            slip = max(
+                abs(self._w_e - gear.engine_ratio * w_out0),
+                abs(a1 * self._w_e + b1 * w_out0 - gear.mg1_ratio * w_out0),
+                abs(a2 * self._w_e + b2 * w_out0 - gear.mg2_ratio * w_out0),
+            )
+            if slip > self._sync_tol:
+                events.append("shift_refused")
+                want = cur
+                gear = self._gears.get(cur)
+        if gear is not None:
+            why = self._gear_ok(gear, cmd.engine_on, v0, v1)
+            if why:
+                if want == cmd.mode and want != cur:
+                    events.append("shift_refused")
+                    want, gear = cur, self._gears.get(cur)
+                    why = "" if gear is None else self._gear_ok(gear, cmd.engine_on, v0, v1)
+                if gear is not None and why:
+                    events.append("fixed_gear_released")
+                    want = gear.base_mode
+        return want
+
     def _ke_rot(self, mode: int, w_e: float, w_out: float) -> float:
         (a1, b1), (a2, b2) = self._kin[mode]
         inert = self._inert[mode]
@@ -536,6 +623,10 @@ class Plant:
         load = self._veh.step(v0, v1, grade, dt)
         w_out = load.out_speed_radps
         dw_out = (v1 - v0) * opv / dt
+        gear = self._gears.get(mode)
+        if gear is not None:  # the engine turns with the output (a catch-up changes v1)
+            w_e0 = gear.engine_ratio * v0 * opv
+            w_e1 = gear.engine_ratio * v1 * opv
         w_e = 0.5 * (w_e0 + w_e1)
         dw_e = (w_e1 - w_e0) / dt
         (a1, b1), (a2, b2) = self._kin[mode]
@@ -558,14 +649,41 @@ class Plant:
         r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
         r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
         r.c1, r.d1, r.k1, r.c2, r.d2, r.k2, r.m1, r.m2 = c1, d1, k1, c2, d2, k2, m1, m2
+        r.fg, r.ma, r.mb = gear, m1, m2
+        if gear is not None:
+            g, rho1, rho2 = gear.engine_ratio, gear.mg1_ratio, gear.mg2_ratio
+            # rho1 T1 + rho2 T2 = T_out - g (T_e - I_e dw_e) + (I1 rho1^2 + I2 rho2^2) dw_out
+            j_mg = inert.mg1 * rho1 * rho1 + inert.mg2 * rho2 * rho2
+            kx = g * inert.engine * dw_e + j_mg * dw_out
+            mx = rho1 * m1 + rho2 * m2
+            r.c1 = r.c2 = -g
+            r.d1 = r.d2 = 1.0
+            r.k1 = r.k2 = kx
+            r.m1 = r.m2 = mx
         return r
+
+    @staticmethod
+    def _mg_torques(r: _Pass, te: float, t_out: float) -> tuple[float, float]:
+        """(T_mg1, T_mg2) of a trial split. In a fixed gear the machines' share X goes to the
+        free machine up to its limit, the rest to the other (docs/model.md); a braked one
+        (ratio 0) carries nothing."""
+        fg = r.fg
+        if fg is None:
+            return r.c1 * te + r.d1 * t_out + r.k1, r.c2 * te + r.d2 * t_out + r.k2
+        x = r.c1 * te + r.d1 * t_out + r.k1
+        if fg.free == 2:
+            t2 = min(max(x / fg.mg2_ratio, -r.mb), r.mb)
+            rest = x - fg.mg2_ratio * t2
+            return (rest / fg.mg1_ratio if fg.mg1_ratio > 0.0 else 0.0), t2
+        t1 = min(max(x / fg.mg1_ratio, -r.ma), r.ma)
+        rest = x - fg.mg1_ratio * t1
+        return t1, (rest / fg.mg2_ratio if fg.mg2_ratio > 0.0 else 0.0)
 
     def _finish(self, r: _Pass, te: float, t_out: float) -> _Pass:
         motor = self.components.motor
         r.te = te
         r.t_pt = t_out
-        r.t1 = r.c1 * te + r.d1 * t_out + r.k1
-        r.t2 = r.c2 * te + r.d2 * t_out + r.k2
+        r.t1, r.t2 = self._mg_torques(r, te, t_out)
         r.p1, r.l1, r.inv1 = motor.power_at(r.w1, r.t1)
         r.p2, r.l2, r.inv2 = motor.power_at(r.w2, r.t2)
         return r
@@ -581,7 +699,7 @@ class Plant:
         res = self._solve(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
         if res.feasible:
             return res, w_e1
-        if w_e1 != w_e0:
+        if w_e1 != w_e0 and mode not in self._gears:
             if "eng_speed_held" not in events:
                 events.append("eng_speed_held")
             w_e1 = w_e0
@@ -603,10 +721,8 @@ class Plant:
     def _pb(self, r: _Pass, te: float, t_out: float) -> float:
         """Battery (DC bus) power of a trial split."""
         motor = self.components.motor
-        return (
-            motor.power_at(r.w1, r.c1 * te + r.d1 * t_out + r.k1)[0]
-            + motor.power_at(r.w2, r.c2 * te + r.d2 * t_out + r.k2)[0]
-        )
+        t1, t2 = self._mg_torques(r, te, t_out)
+        return motor.power_at(r.w1, t1)[0] + motor.power_at(r.w2, t2)[0]
 
     def _te_max(self, r: _Pass, t_out: float) -> float | None:
         """Largest engine torque in [0, cap] that, with output torque ``t_out``, keeps both
@@ -894,9 +1010,15 @@ def _map_eff(p_mech: float, loss: float) -> float:
     return a / (a + loss)
 
 
-def _checked(c: Command) -> Command:
-    if c.mode not in (1, 2):
-        raise CommandError(f"command mode {c.mode!r}: must be 1 or 2")
+def _checked(c: Command, fixed_gears: bool) -> Command:
+    if fixed_gears:
+        if c.mode not in (1, 2, *FIXED_GEAR_MODES):
+            raise CommandError(f"command mode {c.mode!r}: must be 1-2 (eCVT) or 3-6 (FG1-FG4)")
+    elif c.mode not in (1, 2):
+        raise CommandError(
+            f"command mode {c.mode!r}: must be 1 or 2 (fixed gears 3-6 need "
+            "[transmission] fixed_gears = true)"
+        )
     for name in ("engine_speed_rpm", "engine_torque_nm"):
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):

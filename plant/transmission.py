@@ -150,3 +150,59 @@ def rotating_kinetic_energy_j(mode: int, w_e: F, w_out: F, p: TransmissionParams
     inert = lumped_inertias(p, mode)
     w1, w2 = mg_speeds(mode, w_e, w_out, p.i1, p.i2)
     return 0.5 * (inert.engine * w_e * w_e + inert.mg1 * w1 * w1 + inert.mg2 * w2 * w2)
+
+
+#: command/record mode numbers of the fixed gears FG1..FG4 (1 and 2 are the eCVT modes)
+FIXED_GEAR_MODES: tuple[int, ...] = (3, 4, 5, 6)
+
+
+@dataclass(frozen=True)
+class FixedGear:
+    """One fixed gear: every shaft speed is a fixed multiple of the output speed.
+
+    ``engine_ratio`` = w_e / w_out, ``mg1_ratio`` / ``mg2_ratio`` = w_mgj / w_out (0: the
+    machine is braked to the case and carries no torque). Static balance, with the
+    clutches taking the reaction: ``engine_ratio T_e + mg1_ratio T_mg1 + mg2_ratio T_mg2 =
+    T_out``. ``free`` is the machine that takes the machines' share first (``1`` or ``2``);
+    ``base_mode`` the eCVT mode whose shaft inertia lumping applies and that the plant
+    falls back to when the gear has to open (docs/model.md, "Fixed gears").
+    """
+
+    mode: int
+    name: str
+    base_mode: int
+    engine_ratio: float
+    mg1_ratio: float
+    mg2_ratio: float
+    free: int
+
+
+def fixed_gear(mode: int, i1: float, i2: float) -> FixedGear:
+    """FG1..FG4 (modes 3..6) from the lever ratios and the clutch states.
+
+    FG1: mode 1 + PG1 locked (w_e = w_mg1 = w_mg2, ring 2 grounded): (1+i2)/i2.
+    FG2: both mode clutches (ring 2 grounded and tied to MG1, so w_mg1 = 0): the
+    synchronous ratio (1-i1)(1+i2)/i2. FG3: mode 2 + PG1 locked: 1. FG4: mode 2 + MG2
+    braked (w_mg2 = 0, w_e = i1 w_mg1, w_mg1 = (1+i2) w_out): i1(1+i2).
+    """
+    r2 = (1.0 + i2) / i2
+    if mode == 3:
+        return FixedGear(3, "FG1", 1, r2, r2, r2, 2)
+    if mode == 4:
+        return FixedGear(4, "FG2", 2, sync_ratio(i1, i2), 0.0, r2, 2)
+    if mode == 5:
+        return FixedGear(5, "FG3", 2, 1.0, 1.0, 1.0, 2)
+    if mode == 6:
+        return FixedGear(6, "FG4", 2, i1 * (1.0 + i2), 1.0 + i2, 0.0, 1)
+    raise ValueError(f"mode {mode!r}: fixed gears are modes 3..6")
+
+
+def fixed_gear_inertia(p: TransmissionParams, gear: FixedGear) -> float:
+    """Inertia of the whole locked train reflected to the output shaft (kg m^2), output
+    shaft itself excluded (it is in the vehicle's equivalent mass)."""
+    inert = lumped_inertias(p, gear.base_mode)
+    return (
+        inert.engine * gear.engine_ratio**2
+        + inert.mg1 * gear.mg1_ratio**2
+        + inert.mg2 * gear.mg2_ratio**2
+    )
