@@ -48,6 +48,7 @@ __all__ = [
     "Calibration",
     "CalibrationError",
     "EcmsCal",
+    "FixedGearCal",
     "Limits",
     "ModeCal",
     "Powertrain",
@@ -293,6 +294,57 @@ class AecmsCal:
             raise CalibrationError("aecms: need s_min <= s0 <= s_max")
 
 
+@dataclass(frozen=True)
+class FixedGearCal:
+    """The fixed gears FG1-FG4 (commanded as modes 3-6), index 0..3 = FG1..FG4.
+
+    Ratios to the output shaft speed (the plant's lever model, written by the calibration
+    generator): ``engine_ratio`` w_e/w_out, ``mg1_ratio`` / ``mg2_ratio`` w_mgj/w_out (0 =
+    braked). ``free_machine`` takes the machines' torque share first, the other the rest;
+    ``base_mode`` is the eCVT mode the gear is entered from and opens into (a gear with MG1
+    braked, FG2, is entered from either). ``enabled`` False (the default, and then the section
+    is left out of the file and the hash) means no strategy ever commands a gear.
+    A gear is taken (ECMS, A-ECMS) when its cheapest feasible point undercuts the eCVT choice
+    by ``hysteresis_gps`` and left when the eCVT choice undercuts it by as much; it is
+    commanded once the engine speed is within ``slip_tolerance_rpm`` of the tied speed (the
+    step before, the engine is steered there), and only while the tied speed keeps
+    ``speed_margin_rpm`` inside the engine's speed window. See docs/controller.md.
+    """
+
+    enabled: bool = False
+    engine_ratio: tuple[float, ...] = (3.0, 1.8, 1.0, 0.6)
+    mg1_ratio: tuple[float, ...] = (3.0, 0.0, 1.0, 1.5)
+    mg2_ratio: tuple[float, ...] = (3.0, 3.0, 1.0, 0.0)
+    free_machine: tuple[int, ...] = (2, 2, 2, 1)
+    base_mode: tuple[int, ...] = (1, 2, 2, 2)
+    hysteresis_gps: float = 0.002
+    slip_tolerance_rpm: float = 50.0
+    speed_margin_rpm: float = 100.0
+
+    def __post_init__(self) -> None:
+        for k in ("engine_ratio", "mg1_ratio", "mg2_ratio", "free_machine", "base_mode"):
+            if len(getattr(self, k)) != 4:
+                raise CalibrationError(f"fixed_gears: {k} must have 4 entries (FG1-FG4)")
+        for i in range(4):
+            if not self.engine_ratio[i] > 0.0:
+                raise CalibrationError(f"fixed_gears: engine_ratio[{i}] must be > 0")
+            if self.free_machine[i] not in (1, 2) or self.base_mode[i] not in (1, 2):
+                raise CalibrationError(f"fixed_gears: free_machine[{i}] and base_mode[{i}] "
+                                       "must be 1 or 2")
+            if not (self.mg1_ratio[i] >= 0.0 and self.mg2_ratio[i] >= 0.0):
+                raise CalibrationError(f"fixed_gears: machine ratios [{i}] must be >= 0")
+            free = self.mg1_ratio[i] if self.free_machine[i] == 1 else self.mg2_ratio[i]
+            if not free > 0.0:
+                raise CalibrationError(f"fixed_gears: the free machine of FG{i + 1} is braked")
+        for k in ("hysteresis_gps", "slip_tolerance_rpm", "speed_margin_rpm"):
+            if not getattr(self, k) >= 0.0:
+                raise CalibrationError(f"fixed_gears: {k} must be >= 0")
+
+    def enterable_from(self, index: int, mode: int) -> bool:
+        """May gear ``index`` be entered from eCVT ``mode`` (its base mode; FG2 from both)?"""
+        return self.base_mode[index] == mode or self.mg1_ratio[index] == 0.0
+
+
 TABLE_NAMES = ("engine_fuel_rate", "engine_max_torque", "mg_elec_power", "mg_max_torque",
                "batt_voc", "batt_r_dis", "batt_r_chg")
 TABLE_KINDS = {"engine_fuel_rate": "2d", "engine_max_torque": "1d", "mg_elec_power": "2d",
@@ -348,6 +400,7 @@ class Calibration:
     rb: RuleTable = RuleTable()
     ecms: EcmsCal = EcmsCal()
     aecms: AecmsCal = AecmsCal()
+    fixed_gears: FixedGearCal = FixedGearCal()
     control_period_s: float = 0.1
     version: int = VERSION
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -368,6 +421,8 @@ class Calibration:
         }
         for sec in _SECTIONS:
             out[sec] = _section_to_dict(getattr(self, sec))
+        if self.fixed_gears != FixedGearCal():  # absent at the default: old hashes hold
+            out["fixed_gears"] = _section_to_dict(self.fixed_gears)
         out["tables"] = {name: t.to_dict() for name, t in self.tables.items()}
         return out
 
@@ -581,7 +636,7 @@ def _read_table(name: str, d: Any) -> Table1D | Table2D:
 
 
 def _from_dict(data: Mapping[str, Any]) -> Calibration:
-    _keys(data, "", ("calibration", "tables") + _SECTIONS, ("metadata",))
+    _keys(data, "", ("calibration", "tables") + _SECTIONS, ("metadata", "fixed_gears"))
     head = data["calibration"]
     _keys(head, "calibration", ("format", "version", "control_period_s"), ("content_hash",))
     if head["format"] != FORMAT:
@@ -591,6 +646,8 @@ def _from_dict(data: Mapping[str, Any]) -> Calibration:
         raise _KeyProblem(f"format version {version} not supported "
                           f"(this controller reads version {VERSION})")
     sections = {s: _read_section(_SECTION_TYPES[s], data[s], s) for s in _SECTIONS}
+    if "fixed_gears" in data:
+        sections["fixed_gears"] = _read_section(FixedGearCal, data["fixed_gears"], "fixed_gears")
     tdata = data["tables"]
     _keys(tdata, "tables", TABLE_NAMES)
     read = {n: _read_table(n, tdata[n]) for n in TABLE_NAMES}

@@ -87,7 +87,13 @@ class CarState:
             batt_voltage_v=float(bat["BattVoltage"]),
             batt_current_a=float(bat["BattCurrent"]),
             engine_on=bool(int(ptr["EngineOn"])),
-            mode=int(ptr["ModeActual"]),
+            mode=_mode(int(ptr["ModeActual"]), self._latest["PLANT_MG"].signals),
             eng_speed_rpm=float(ptr["EngSpeed"]),
         )
         return StepState(inputs=inputs, counter=decoded.counter, stale=stale, age_steps=age)
+
+
+def _mode(mode_actual: int, mg: dict[str, float | int]) -> int:
+    """The engaged mode: a fixed gear (PLANT_MG GearActual 1-4) is mode 3-6, else ModeActual."""
+    gear = int(mg.get("GearActual", 0))
+    return 2 + gear if gear else mode_actual

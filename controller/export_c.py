@@ -156,6 +156,21 @@ def _constants(cal: Calibration) -> list[str]:
                 out.append(f"#define {name} {_c_float(v)}")
     out.append(f"#define {PREFIX}_POWERTRAIN_SYNC_RATIO {_c_float(cal.powertrain.sync_ratio)}")
     out.append(f"#define {PREFIX}_ECMS_CANDIDATE_COUNT ({cal.ecms.candidate_count})")
+    fg = cal.fixed_gears
+    out += ["", "/* fixed gears FG1..FG4 (modes 3..6); arrays indexed 0..3 */",
+            f"#define {PREFIX}_FIXED_GEARS_ENABLED ({int(fg.enabled)})"]
+    for f in dataclasses.fields(fg):
+        v = getattr(fg, f.name)
+        name = f"{PREFIX}_FIXED_GEARS_{_ident(f.name)}"
+        if isinstance(v, tuple):
+            if isinstance(v[0], int):
+                out.append(f"static const int32_t ahs2_fixed_gears_{f.name}[4] = {{"
+                           + ", ".join(str(x) for x in v) + "};")
+            else:
+                out.append(f"static const double ahs2_fixed_gears_{f.name}[4] = {{"
+                           + ", ".join(_c_float(x) for x in v) + "};")
+        elif not isinstance(v, bool):
+            out.append(f"#define {name} {_c_float(v)}")
     rb = cal.rb
     rows, cols = len(rb.torque_edges_nm) + 1, len(rb.soc_edges) + 1
     # Table 2 as double, the type the Python controller compares in: a float 0.4f edge is

@@ -21,11 +21,14 @@ Inputs with a non-finite value give a safe decision (engine off, mode kept, ``fa
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .calibration import Calibration
 from .ecms import aecms_factor, aecms_integral_next, ecms_factors, ecms_point
 from .errors import StrategyError
+from .gears import base_mode, gear_decision, is_gear
 from .interface import STEPS_SATURATED, STRATEGIES, Decision, Inputs, Memory
 from .mode import dwell_ok, ev_mode, is_synchronous, natural_mode, sync_speed_next_rpm
 from .powerflow import battery_state, evaluate
@@ -85,6 +88,9 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
     integral = memory.soc_error_integral
     if strategy == "aecms":
         integral = aecms_integral_next(cal, inputs.soc, integral)
+    full_memory = memory
+    if is_gear(memory.mode):  # the eCVT rules see the gear's base mode
+        memory = replace(memory, mode=base_mode(cal, memory.mode))
 
     batt = battery_state(cal, inputs.soc)
     w_out = inputs.out_speed_radps
@@ -116,4 +122,5 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
         r = ecms_point(cal, batt, inputs, mode, steer, factors)
         d = Decision(True, mode, r.engine_speed_rpm, r.engine_torque_nm, fallback=r.fallback,
                      reason=sw.reason + ("+steer" if r.steering else ""))
-    return d, _next_memory(memory, d, sw.soc_latch, integral)
+        d = gear_decision(cal, batt, inputs, mode, may_shift, factors, r, d)
+    return d, _next_memory(full_memory, d, sw.soc_latch, integral)

@@ -116,6 +116,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--plant-config", type=Path, default=None, help="plant TOML (component files, parameters)"
     )
+    _add_fixed_gears(p)
     p.add_argument(
         "--quiet", action="store_true",
         help="print errors and broken timing limits only (no tables, no progress)",
@@ -151,6 +152,14 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     add_verdict_options(p)
     _add_junit(p, "also write JUnit XML: one testcase per run and check (completed, "
                "charge-balanced, trace misses, each timing limit)")
+
+
+def _add_fixed_gears(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--fixed-gears", action="store_true",
+        help="the plant's fixed gears FG1-FG4 (plant option [transmission] fixed_gears = true; "
+        "off by default: the paper's equations cover the eCVT modes only)",
+    )
 
 
 def _add_controller_options(p: argparse.ArgumentParser) -> None:

@@ -17,6 +17,7 @@ from dbc.codec import Codec, Decoded
 from dbc.tracker import RxMonitor
 
 from .model import Command, Demand, Measured
+from .transmission import can_modes
 
 STATE_MESSAGES = ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG", "PLANT_DEMAND")
 COMMAND_MESSAGE = "CTRL_COMMAND"
@@ -55,7 +56,7 @@ class PlantNode:
                 "PLANT_POWERTRAIN",
                 {
                     "EngineOn": int(measured.engine_on),
-                    "ModeActual": int(measured.mode),
+                    "ModeActual": can_modes(int(measured.mode))[0],
                     "TraceMiss": int(measured.trace_miss),
                     "EngSpeed": measured.eng_speed_rpm,
                     "VehSpeed": measured.veh_speed_mps,
@@ -66,6 +67,7 @@ class PlantNode:
             enc(
                 "PLANT_MG",
                 {
+                    "GearActual": can_modes(int(measured.mode))[1],
                     "Mg1Speed": measured.mg1_speed_rpm,
                     "Mg2Speed": measured.mg2_speed_rpm,
                     "FrictionBrakeTorque": measured.friction_brake_torque_nm,

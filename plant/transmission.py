@@ -177,6 +177,14 @@ class FixedGear:
     free: int
 
 
+def can_modes(mode: int) -> tuple[int, int]:
+    """(ModeActual, GearActual) of a record/measured mode: a gear is sent as its base eCVT
+    mode plus its number 1-4, an eCVT mode as itself and 0 (docs/can.md)."""
+    if mode in FIXED_GEAR_MODES:
+        return (1 if mode == 3 else 2), mode - 2
+    return mode, 0
+
+
 def fixed_gear(mode: int, i1: float, i2: float) -> FixedGear:
     """FG1..FG4 (modes 3..6) from the lever ratios and the clutch states.
 

@@ -28,6 +28,7 @@ from controller.calibration import (
     BAND_READINGS,
     Calibration,
     EcmsCal,
+    FixedGearCal,
     Limits,
     ModeCal,
     Powertrain,
@@ -320,6 +321,27 @@ ECMS_TUNING = {
 }
 
 
+def fixed_gears_from_plant(plant_config: PlantConfig) -> FixedGearCal:
+    """The gears' ratios from the plant's lever model; enabled with the plant option. Off, the
+    defaults (then the section is not part of the calibration: its hash is unchanged)."""
+    tr = plant_config.transmission
+    if not tr.fixed_gears:
+        return FixedGearCal()
+    from plant.transmission import FIXED_GEAR_MODES, fixed_gear
+
+    gears = [fixed_gear(m, tr.i1, tr.i2) for m in FIXED_GEAR_MODES]
+    return FixedGearCal(
+        enabled=True,
+        engine_ratio=tuple(g.engine_ratio for g in gears),
+        mg1_ratio=tuple(g.mg1_ratio for g in gears),
+        mg2_ratio=tuple(g.mg2_ratio for g in gears),
+        free_machine=tuple(g.free for g in gears),
+        base_mode=tuple(g.base_mode for g in gears),
+        # half the plant's clutch-slip tolerance: margin for the CAN quantization of speeds
+        slip_tolerance_rpm=0.5 * tr.sync_tolerance_rpm,
+    )
+
+
 def build_calibration(plant_config: PlantConfig,
                       band_reading: str = BAND_READINGS[0]) -> Calibration:
     """The controller calibration for this plant configuration (tables + constants).
@@ -331,6 +353,7 @@ def build_calibration(plant_config: PlantConfig,
     cal = build_from_models(m, powertrain=pt, limits=lim, mode=mode_from_plant(plant_config),
                             rb=RuleTable(band_reading=band_reading),
                             control_period_s=plant_config.control_period_s)
+    cal = dataclasses.replace(cal, fixed_gears=fixed_gears_from_plant(plant_config))
     return cal.with_metadata(tuning=dict(ECMS_TUNING))
 
 

@@ -146,6 +146,10 @@ def run_job(args: argparse.Namespace, out: Path | None) -> int:
     check_options_apply(args, specs)
     limits = TimingLimits.from_args(args)
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
+    if getattr(args, "fixed_gears", False):
+        cfg = dataclasses.replace(
+            cfg, transmission=dataclasses.replace(cfg.transmission, fixed_gears=True)
+        )
     if args.soc_init is not None:
         cfg.with_soc_init(args.soc_init)  # the plant's own rule for its SOC, checked now
     # reads every component file

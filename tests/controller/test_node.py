@@ -25,7 +25,8 @@ def frames(codec: Codec, k: int, *, torque: float = 400.0, speed: float = 60.0) 
         "PLANT_POWERTRAIN": codec.encode("PLANT_POWERTRAIN", {
             "EngineOn": 1, "ModeActual": 1, "TraceMiss": 0, "EngSpeed": 2000.0,
             "VehSpeed": 12.0, "EngTorque": 80.0}, counter=c),
-        "PLANT_MG": codec.encode("PLANT_MG", {"Mg1Speed": 1000.0, "Mg2Speed": 3000.0,
+        "PLANT_MG": codec.encode("PLANT_MG", {
+            "GearActual": 0, "Mg1Speed": 1000.0, "Mg2Speed": 3000.0,
                                               "FrictionBrakeTorque": 0.0}, counter=c),
         "PLANT_DEMAND": codec.encode("PLANT_DEMAND", {"Step": k, "OutTorqueReq": torque,
                                                       "OutSpeed": speed}, counter=c),

@@ -94,7 +94,8 @@ def test_random_in_range_values_always_give_an_in_range_command(v: dict) -> None
                                           "TraceMiss": 0, "EngSpeed": v["EngSpeed"],
                                           "VehSpeed": v["VehSpeed"], "EngTorque": v["EngTorque"]},
                      counter=0),
-        CODEC.encode("PLANT_MG", {"Mg1Speed": 0.0, "Mg2Speed": 0.0, "FrictionBrakeTorque": 0.0},
+        CODEC.encode("PLANT_MG", {
+            "GearActual": 0, "Mg1Speed": 0.0, "Mg2Speed": 0.0, "FrictionBrakeTorque": 0.0},
                      counter=0),
         CODEC.encode("PLANT_DEMAND", {"Step": 0, "OutTorqueReq": v["OutTorqueReq"],
                                       "OutSpeed": v["OutSpeed"]}, counter=0),

@@ -99,7 +99,7 @@ def test_out_of_range_encode_names_signal_and_limits() -> None:
 
 
 def test_out_of_range_encode_unit_and_negative() -> None:
-    sig = {"Mg1Speed": -15000.5, "Mg2Speed": 0.0, "FrictionBrakeTorque": 0}
+    sig = {"GearActual": 0, "Mg1Speed": -15000.5, "Mg2Speed": 0.0, "FrictionBrakeTorque": 0}
     with pytest.raises(EncodeRangeError,
                        match=r"^PLANT_MG\.Mg1Speed = -15000\.5 rpm is outside the DBC range "
                              r"\[-15000, 15000\] rpm$"):
@@ -135,7 +135,7 @@ def test_saturate_is_explicit_clamp() -> None:
 
 
 def _mg(c: Codec, counter: int | None = None) -> can.Message:
-    return c.encode("PLANT_MG", {"Mg1Speed": 100.0, "Mg2Speed": -50.5,
+    return c.encode("PLANT_MG", {"GearActual": 0, "Mg1Speed": 100.0, "Mg2Speed": -50.5,
                                  "FrictionBrakeTorque": 10}, counter=counter)
 
 

@@ -84,9 +84,10 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_e2e_layout_enforced(tmp_path: Path) -> None:
     p = tmp_path / "counter.dbc"
+    # PLANT_BATTERY's bits 12-15 are free (PLANT_MG's now carry GearActual)
     p.write_text(GOOD.replace(
-        "SG_ PLANT_MG_Counter : 8|4@1+", "SG_ PLANT_MG_Counter : 12|4@1+"))
-    _expect_one_line_error(p, "PLANT_MG.PLANT_MG_Counter", "8|4@1+")
+        "SG_ PLANT_BATTERY_Counter : 8|4@1+", "SG_ PLANT_BATTERY_Counter : 12|4@1+"))
+    _expect_one_line_error(p, "PLANT_BATTERY.PLANT_BATTERY_Counter", "8|4@1+")
 
 
 def test_range_that_does_not_fit_the_field(tmp_path: Path) -> None:

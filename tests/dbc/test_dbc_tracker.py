@@ -30,7 +30,8 @@ def step_frames(c: Codec, step: int) -> list[can.Message]:
         c.encode("PLANT_POWERTRAIN", {"EngineOn": 1, "ModeActual": 1, "TraceMiss": 0,
                                       "EngSpeed": 1200.0, "VehSpeed": 10.0, "EngTorque": 50.0},
                  counter=k),
-        c.encode("PLANT_MG", {"Mg1Speed": 1.0, "Mg2Speed": 2.0, "FrictionBrakeTorque": 0},
+        c.encode("PLANT_MG", {
+            "GearActual": 0, "Mg1Speed": 1.0, "Mg2Speed": 2.0, "FrictionBrakeTorque": 0},
                  counter=k),
         c.encode("PLANT_DEMAND", {"Step": step, "OutTorqueReq": 100.0, "OutSpeed": 30.0},
                  counter=k),
@@ -192,7 +193,8 @@ def test_custom_timeouts_and_event_messages() -> None:
 def test_ignored_unknown_and_malformed_frames_counted() -> None:
     c, mon = tx(), RxMonitor(tx(), ["PLANT_BATTERY"])
     good = battery(c, 0)
-    assert mon.feed(c.encode("PLANT_MG", {"Mg1Speed": 0, "Mg2Speed": 0,
+    assert mon.feed(c.encode("PLANT_MG", {
+            "GearActual": 0, "Mg1Speed": 0, "Mg2Speed": 0,
                                           "FrictionBrakeTorque": 0}), 0.0) is None
     assert mon.feed(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False),
                     0.0) is None

@@ -215,11 +215,13 @@ static frame_check_t decode_state(uint32_t i, const uint8_t *data, ahs2_state_fr
     } else if (i == I_MG) {
         struct ahs2_bench_plant_mg_t m;
         (void)ahs2_bench_plant_mg_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
-        if (!ahs2_bench_plant_mg_mg1_speed_is_in_range(m.mg1_speed)
+        if (!ahs2_bench_plant_mg_gear_actual_is_in_range(m.gear_actual)
+            || !ahs2_bench_plant_mg_mg1_speed_is_in_range(m.mg1_speed)
             || !ahs2_bench_plant_mg_mg2_speed_is_in_range(m.mg2_speed)
             || !ahs2_bench_plant_mg_friction_brake_torque_is_in_range(m.friction_brake_torque)) {
             return FRAME_RANGE;
         }
+        out->i[0] = m.gear_actual;
     } else {
         struct ahs2_bench_plant_demand_t m;
         (void)ahs2_bench_plant_demand_unpack(&m, data, AHS2_E2E_FRAME_LENGTH);
@@ -376,7 +378,9 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     in.eng_speed_rpm = node->latest[I_POWERTRAIN].v[0];
     in.veh_speed_mps = node->latest[I_POWERTRAIN].v[1];
     in.engine_on = (uint8_t)(node->latest[I_POWERTRAIN].i[0] != 0);
-    in.mode = node->latest[I_POWERTRAIN].i[1];
+    /* a fixed gear (GearActual 1..4) is mode 3..6, as controller/carstate.py */
+    in.mode = (node->latest[I_MG].i[0] != 0) ? 2 + node->latest[I_MG].i[0]
+                                              : node->latest[I_POWERTRAIN].i[1];
     if (too_old) {
         if (!node->in_fallback) {
             node->fallback_entries++;

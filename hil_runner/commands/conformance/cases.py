@@ -272,8 +272,19 @@ def command_ranges(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> 
     if bad:
         return fail(name, f"{len(bad)} of {len(frames)} CRC-valid frames outside the DBC "
                           f"(first: {bad[0].error})")
+    modes = Counter(int(r.decoded.signals["ModeReq"]) for r in frames
+                    if r.name == "CTRL_COMMAND" and r.decoded is not None)
+    seen = ", ".join(f"{m} {c.modes.get(m, '?')} x{n}" for m, n in sorted(modes.items()))
+    unnamed = sorted(m for m in modes if m not in c.modes)
+    if unnamed:
+        return fail(name, f"ModeReq {unnamed[0]} has no meaning in the DBC VAL_ table "
+                          f"(seen: {seen})")
+    gears = sorted(m for m in modes if m > 2)
+    if gears and not c.fixed_gears:
+        return fail(name, f"ModeReq {gears[0]} ({c.modes[gears[0]]}) commanded, but the bench "
+                          f"plant runs without fixed gears (seen: {seen})")
     return ok(name, f"{len(frames)} CRC-valid frames ({n_cmd} CTRL_COMMAND), every value "
-                    "inside its DBC [min|max], 8 bytes, standard id")
+                    f"inside its DBC [min|max], 8 bytes, standard id; ModeReq seen: {seen}")
 
 
 def shutdown(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:

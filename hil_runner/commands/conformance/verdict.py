@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from controller.node import HOLD_STEPS
 from dbc.codec import Codec
@@ -37,7 +37,8 @@ CASE_TEXT = {
     "deadline": "round trip PLANT_DEMAND -> CTRL_COMMAND within the deadline for at least "
     "99 % of the answered steps (p50, p99, max reported)",
     "command_ranges": "every CRC-valid frame the ECU sends decodes inside the DBC "
-    "[min|max] of each signal, 8 bytes, standard id",
+    "[min|max] of each signal, 8 bytes, standard id; every ModeReq is a value of its VAL_ "
+    "table, and a fixed gear (3-6) only when the bench plant has them",
     "reaction.stale_frame": "a state message repeating its last frame (old counter): held "
     "with FaultFlags stale + counter errors, then the safe strategy by the 4th step",
     "reaction.corrupted_frame": "a state message with a bad CRC: held with FaultFlags stale "
@@ -83,6 +84,10 @@ class Contract:
     deadline_ms: float
     refused_id: int = 0  #: CTRL_HELLO.HelloStrategyId of a refusal
     hold_steps: int = HOLD_STEPS
+    #: CTRL_COMMAND.ModeReq meanings (1-2 eCVT, 3-6 fixed gears FG1-FG4)
+    modes: dict[int, str] = field(default_factory=dict)
+    #: the bench plant has its fixed gears (plant option fixed_gears): ModeReq 3-6 allowed
+    fixed_gears: bool = False
 
     @classmethod
     def from_codec(cls, codec: Codec, deadline_ms: float) -> Contract:
@@ -104,7 +109,14 @@ class Contract:
             bit_counter=1 << find_value(bits, "counter"),
             bit_fallback=1 << find_value(bits, "fallback"),
             deadline_ms=deadline_ms,
+            modes=_choices(codec, "CTRL_COMMAND", "ModeReq"),
         )
+
+
+def _choices(codec: Codec, message: str, signal: str) -> dict[int, str]:
+    """``{value: name}`` of a signal's VAL_ table in the DBC."""
+    sig = codec.db.get_message_by_name(message).get_signal_by_name(signal)
+    return {int(v): str(n) for v, n in (sig.choices or {}).items()}
 
 
 def ok(name: str, line: str, output: str = "") -> CaseResult:

@@ -42,7 +42,8 @@ def test_controller_process_runs_on_the_c_core(c_core: ccore.CCore,
             ("PLANT_BATTERY", {"Soc": 0.5, "BattVoltage": 300.0, "BattCurrent": 0.0}),
             ("PLANT_POWERTRAIN", {"EngineOn": 1, "ModeActual": 1, "TraceMiss": 0,
                                   "EngSpeed": 2000.0, "VehSpeed": 12.0, "EngTorque": 80.0}),
-            ("PLANT_MG", {"Mg1Speed": 1000.0, "Mg2Speed": 3000.0, "FrictionBrakeTorque": 0.0}),
+            ("PLANT_MG", {
+            "GearActual": 0, "Mg1Speed": 1000.0, "Mg2Speed": 3000.0, "FrictionBrakeTorque": 0.0}),
             ("PLANT_DEMAND", {"Step": 3, "OutTorqueReq": 150.0, "OutSpeed": 102.0}),
         ):
             bus.send(codec.encode(name, sig, counter=c))

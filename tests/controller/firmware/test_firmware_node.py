@@ -94,7 +94,7 @@ def test_node_frames_equal_under_faults(c_core: ccore.CCore, step_clock_s: float
                 "EngineOn": int(rng.random() < 0.5), "ModeActual": int(rng.integers(1, 3)),
                 "TraceMiss": 0, "EngSpeed": float(rng.uniform(0, 3000)),
                 "VehSpeed": float(rng.uniform(0, 30)), "EngTorque": 50.0}, counter=cnt),
-            codec.encode("PLANT_MG", {"Mg1Speed": 0.0, "Mg2Speed": 0.0,
+            codec.encode("PLANT_MG", {"GearActual": 0, "Mg1Speed": 0.0, "Mg2Speed": 0.0,
                                       "FrictionBrakeTorque": 0.0}, counter=cnt),
             codec.encode("PLANT_DEMAND", {"Step": k, "OutTorqueReq": float(rng.uniform(-100, 400)),
                                           "OutSpeed": float(rng.uniform(0, 300))}, counter=cnt),

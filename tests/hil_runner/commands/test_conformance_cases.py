@@ -147,3 +147,28 @@ def test_recovery_allows_two_degraded_steps_then_needs_the_normal_strategy() -> 
     ws[18] = window(18, **degraded)
     res = recovery(trace(ws), C, sched)
     assert not res.passed and "step 18" in res.line
+
+
+def _mode_windows(modes: list[int]) -> list[Window]:
+    out = []
+    for k, m in enumerate(modes):
+        w = Window(k, "clean", True, float(k))
+        w.rx.append(rx("CTRL_COMMAND", {**RUN, "ModeReq": m, "CmdStep": k}, k + 1e-3, k))
+        out.append(w)
+    return out
+
+
+@pytest.mark.parametrize("fixed_gears, expect", [(False, False), (True, True)])
+def test_command_ranges_judges_fixed_gear_modes_against_the_bench_plant(
+    fixed_gears: bool, expect: bool
+) -> None:
+    from dataclasses import replace
+
+    from hil_runner.commands.conformance.cases import command_ranges
+
+    assert C.modes[5] == "FG3" and C.fixed_gears is False
+    contract = replace(C, fixed_gears=fixed_gears)
+    res = command_ranges(trace(_mode_windows([1, 2, 5, 2])), contract, ())
+    assert res.passed is expect, res.line
+    assert "5 FG3 x1" in res.line
+    assert command_ranges(trace(_mode_windows([1, 2])), C, ()).passed

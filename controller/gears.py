@@ -1,0 +1,219 @@
+"""Fixed-gear candidates FG1-FG4 (modes 3-6) for ECMS and A-ECMS, beside the eCVT choice.
+
+In gear ``k`` every shaft turns with the output: ``n_e = engine_ratio[k] n_out``,
+``n_mgj = mgj_ratio[k] n_out`` (:class:`controller.calibration.FixedGearCal`). The engine
+torque is the only free variable; the machines carry ``X = T_out - engine_ratio T_e`` at the
+output (``mg1_ratio T_mg1 + mg2_ratio T_mg2 = X``), the free machine first up to its torque
+limit, the other the rest (a braked machine carries nothing: what it would have to carry
+is a violation). Each candidate is the ECMS torque grid at the tied mean speed, costed
+with eqs (31)-(33) exactly like an eCVT candidate (quantized fuel and MG tables, the
+battery's chemical power). Scalar code in the order of the C core (ahs2_core.c,
+``gear_point``) so both agree bit for bit.
+
+The rule (:func:`gear_decision`), after the eCVT choice of the step is made:
+
+* only when that choice is neither a fallback nor steering to a mode shift;
+* candidates: the gear engaged now (``Inputs.mode``), and, when the shift dwell is over,
+  each gear enterable from the step's eCVT mode whose tied speed stays
+  ``speed_margin_rpm`` inside the engine's window at the start and end of the step;
+* the cheapest gear is taken when it undercuts the eCVT cost by ``hysteresis_gps`` (kept
+  while the eCVT cost does not undercut it by as much);
+* a gear not engaged is commanded only when the engine speed is within
+  ``slip_tolerance_rpm`` of its tied speed (the plant refuses others); until then the
+  engine is steered to the tied end-of-step speed in the eCVT mode (cheapest feasible
+  torque there), when it reaches it within the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .calibration import Calibration
+from .ecms import EcmsResult
+from .interface import Decision, Inputs
+from .kinematics import RADPS_PER_RPM, RPM_PER_RADPS
+from .mode import out_speed_end_radps, out_speed_start_radps
+from .powerflow import BatteryState, chemical_power
+
+FIRST_GEAR_MODE = 3  # FG1; FG1..FG4 are modes 3..6
+
+
+def is_gear(mode: int) -> bool:
+    return FIRST_GEAR_MODE <= mode < FIRST_GEAR_MODE + 4
+
+
+def base_mode(cal: Calibration, mode: int) -> int:
+    """The eCVT mode a gear opens into (the mode itself for 1 and 2)."""
+    return cal.fixed_gears.base_mode[mode - FIRST_GEAR_MODE] if is_gear(mode) else mode
+
+
+@dataclass(frozen=True)
+class GearPoint:
+    cost_gps: float
+    engine_torque_nm: float
+    feasible: bool
+
+
+def _excess(x: float, d: float) -> float:
+    return max(x, 0.0) / d
+
+
+def _mg(cal: Calibration, w: float, t: float, inv_t_ref: float) -> tuple[float, float]:
+    """(electrical power, violation) of one turning machine, as ahs2_core.c ``mg_terms``."""
+    lim, tab = cal.limits, cal.tables
+    n = w * RPM_PER_RADPS
+    an = abs(n)
+    p = tab.mg_elec_power.lookup(n, t)
+    v = max(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
+    v += max(abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t_ref
+    v += max(abs(t * w) - lim.mg_power_max_w, 0.0) * (1.0 / lim.mg_power_max_w)
+    return p, v
+
+
+def _split(x: float, r_free: float, r_other: float,
+           t_max_free: float) -> tuple[float, float, float]:
+    """(free machine torque, other machine torque, torque nobody can carry)."""
+    t_free = min(max(x / r_free, -t_max_free), t_max_free)
+    rest = x - r_free * t_free
+    if r_other > 0.0:
+        return t_free, rest / r_other, 0.0
+    return t_free, 0.0, abs(rest)
+
+
+def _battery_violation(cal: Calibration, batt: BatteryState, p: float, viol: float) -> float:
+    lim = cal.limits
+    viol += _excess(p - batt.p_max_w, max(batt.p_max_w, 1.0))
+    viol += _excess(batt.p_min_w - p, max(-batt.p_min_w, 1.0))
+    if batt.soc <= lim.soc_min:
+        viol += (1e-6 + p / max(batt.p_max_w, 1.0)) if p > 0.0 else 0.0
+    if batt.soc >= lim.soc_max:
+        viol += (1e-6 - p / max(-batt.p_min_w, 1.0)) if p < 0.0 else 0.0
+    return viol
+
+
+def gear_point(cal: Calibration, batt: BatteryState, inputs: Inputs, k: int,
+               factors: tuple[float, float], inv_t_ref: float) -> GearPoint:
+    """Cheapest feasible engine torque of gear index ``k`` (first index on ties)."""
+    fg, lim, tab, e = cal.fixed_gears, cal.limits, cal.tables, cal.ecms
+    w_out = inputs.out_speed_radps
+    g = fg.engine_ratio[k]
+    r1, r2 = fg.mg1_ratio[k], fg.mg2_ratio[k]
+    n = g * w_out * RPM_PER_RADPS
+    w1, w2 = r1 * w_out, r2 * w_out
+    free1 = fg.free_machine[k] == 1
+    t_max_free = tab.mg_max_torque.lookup(abs((w1 if free1 else w2) * RPM_PER_RADPS))
+    eng_t_max = tab.engine_max_torque.lookup(n)
+    kk = e.bsfc_ref_g_per_kwh / 3.6e6
+    best = GearPoint(0.0, 0.0, False)
+    for j in range(e.torque_count):
+        t = e.torque_start_nm + e.torque_step_nm * float(j)
+        eviol = (_excess(lim.eng_speed_min_rpm - n, lim.eng_speed_min_rpm)
+                 + _excess(n - lim.eng_speed_max_rpm, lim.eng_speed_max_rpm)
+                 + _excess(t - eng_t_max, max(eng_t_max, 1.0))
+                 + _excess(t * n * RADPS_PER_RPM - lim.eng_power_max_w, lim.eng_power_max_w))
+        x = inputs.out_torque_req_nm - g * t
+        if free1:
+            t1, t2, stuck = _split(x, r1, r2, t_max_free)
+        else:
+            t2, t1, stuck = _split(x, r2, r1, t_max_free)
+        p1, v1 = _mg(cal, w1, t1, inv_t_ref) if r1 > 0.0 else (0.0, 0.0)
+        p2, v2 = _mg(cal, w2, t2, inv_t_ref) if r2 > 0.0 else (0.0, 0.0)
+        p = p1 + p2
+        viol = v1 + v2 + stuck * inv_t_ref
+        viol += eviol
+        viol = _battery_violation(cal, batt, p, viol)
+        if viol > 0.0:
+            continue
+        fuel = tab.engine_fuel_rate.lookup(n, t)
+        p_chem = float(chemical_power(batt, p))
+        s = factors[0] if p_chem > 0.0 else factors[1]
+        cost = fuel + s * kk * p_chem
+        if not best.feasible or cost < best.cost_gps:
+            best = GearPoint(cost, t, True)
+    return best
+
+
+def _in_window(cal: Calibration, n_rpm: float) -> bool:
+    lim, m = cal.limits, cal.fixed_gears.speed_margin_rpm
+    return lim.eng_speed_min_rpm + m <= n_rpm <= lim.eng_speed_max_rpm - m
+
+
+def _steer(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, n: float,
+           inv_t_ref: float, factors: tuple[float, float]) -> float | None:
+    """Cheapest feasible torque at engine speed ``n`` in eCVT ``mode`` (None: none)."""
+    from .kinematics import mg_speeds, mg_torques
+
+    pt, lim, tab, e = cal.powertrain, cal.limits, cal.tables, cal.ecms
+    w1, w2 = (float(v) for v in mg_speeds(mode, n * RADPS_PER_RPM, inputs.out_speed_radps,
+                                           pt.i1, pt.i2))
+    eng_t_max = tab.engine_max_torque.lookup(n)
+    kk = e.bsfc_ref_g_per_kwh / 3.6e6
+    best: tuple[float, float] | None = None
+    for j in range(e.torque_count):
+        t = e.torque_start_nm + e.torque_step_nm * float(j)
+        t1, t2 = (float(v) for v in mg_torques(mode, t, inputs.out_torque_req_nm, pt.i1, pt.i2))
+        eviol = (_excess(lim.eng_speed_min_rpm - n, lim.eng_speed_min_rpm)
+                 + _excess(n - lim.eng_speed_max_rpm, lim.eng_speed_max_rpm)
+                 + _excess(t - eng_t_max, max(eng_t_max, 1.0))
+                 + _excess(t * n * RADPS_PER_RPM - lim.eng_power_max_w, lim.eng_power_max_w))
+        p1, v1 = _mg(cal, w1, t1, inv_t_ref)
+        p2, v2 = _mg(cal, w2, t2, inv_t_ref)
+        p = p1 + p2
+        viol = v1 + v2
+        viol += eviol
+        viol = _battery_violation(cal, batt, p, viol)
+        if viol > 0.0:
+            continue
+        fuel = tab.engine_fuel_rate.lookup(n, t)
+        p_chem = float(chemical_power(batt, p))
+        s = factors[0] if p_chem > 0.0 else factors[1]
+        cost = fuel + s * kk * p_chem
+        if best is None or cost < best[0]:
+            best = (cost, t)
+    return None if best is None else best[1]
+
+
+def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int,
+                  may_shift: bool, factors: tuple[float, float], ecvt: EcmsResult,
+                  d: Decision) -> Decision:
+    """The step's decision with the fixed gears considered (``d``: the eCVT decision)."""
+    fg, lim = cal.fixed_gears, cal.limits
+    if not fg.enabled or ecvt.fallback or ecvt.steering:
+        return d
+    inv_t_ref = 1.0 / max(float(cal.tables.mg_max_torque.values().max()), 1e-9)
+    w_s = out_speed_start_radps(cal, inputs)
+    w_end = out_speed_end_radps(cal, inputs)
+    best_k, best = -1, GearPoint(0.0, 0.0, False)
+    for k in range(4):
+        engaged = inputs.mode == FIRST_GEAR_MODE + k
+        if not engaged and not (may_shift and fg.enterable_from(k, mode)):
+            continue
+        g = fg.engine_ratio[k]
+        if not (_in_window(cal, g * w_s * RPM_PER_RADPS)
+                and _in_window(cal, g * w_end * RPM_PER_RADPS)):
+            continue
+        pt = gear_point(cal, batt, inputs, k, factors, inv_t_ref)
+        if pt.feasible and (best_k < 0 or pt.cost_gps < best.cost_gps):
+            best_k, best = k, pt
+    if best_k < 0:
+        return d
+    gear = FIRST_GEAR_MODE + best_k
+    engaged = inputs.mode == gear
+    margin = fg.hysteresis_gps
+    if not (best.cost_gps <= ecvt.cost_gps + margin if engaged
+            else best.cost_gps < ecvt.cost_gps - margin):
+        return d
+    n_end = fg.engine_ratio[best_k] * w_end * RPM_PER_RADPS
+    n0 = inputs.eng_speed_rpm
+    running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
+    n_start = fg.engine_ratio[best_k] * w_s * RPM_PER_RADPS
+    if engaged or (running and abs(n0 - n_start) <= fg.slip_tolerance_rpm):
+        return Decision(True, gear, n_end, best.engine_torque_nm, reason=d.reason + "+gear")
+    step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
+    if not running or not math.fabs(n_end - n0) <= step:
+        return d
+    t = _steer(cal, batt, inputs, mode, n_end, inv_t_ref, factors)
+    if t is None:
+        return d
+    return Decision(True, mode, n_end, t, reason=d.reason + "+gear_steer")
