@@ -39,7 +39,7 @@ STRATEGY_IDS = {"rb": 1, "ecms": 2, "aecms": 4}  # = carcontroller.STRATEGY_IDS
 C_STEPS_SATURATED = 1_000_000
 REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode1_high_speed",
            "zero_demand", "ev_infeasible", "bad_inputs")
-FLAG_HELD, FLAG_STEER = 0x01, 0x02
+FLAG_HELD, FLAG_STEER, FLAG_GEAR, FLAG_GEAR_STEER = 0x01, 0x02, 0x04, 0x08
 
 
 class CCoreError(ControllerError, RuntimeError):
@@ -137,6 +137,10 @@ def reason_text(code: int, flags: int) -> str:
         text += "+held"
     if flags & FLAG_STEER:
         text += "+steer"
+    if flags & FLAG_GEAR:
+        text += "+gear"
+    if flags & FLAG_GEAR_STEER:
+        text += "+gear_steer"
     return text
 
 

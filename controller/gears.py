@@ -117,10 +117,11 @@ def gear_point(cal: Calibration, batt: BatteryState, inputs: Inputs, k: int,
             t1, t2, stuck = _split(x, r1, r2, t_max_free)
         else:
             t2, t1, stuck = _split(x, r2, r1, t_max_free)
-        p1, v1 = _mg(cal, w1, t1, inv_t_ref) if r1 > 0.0 else (0.0, 0.0)
-        p2, v2 = _mg(cal, w2, t2, inv_t_ref) if r2 > 0.0 else (0.0, 0.0)
+        # a braked machine draws nothing; the torque it cannot take is its violation
+        p1, v1 = _mg(cal, w1, t1, inv_t_ref) if r1 > 0.0 else (0.0, stuck * inv_t_ref)
+        p2, v2 = _mg(cal, w2, t2, inv_t_ref) if r2 > 0.0 else (0.0, stuck * inv_t_ref)
         p = p1 + p2
-        viol = v1 + v2 + stuck * inv_t_ref
+        viol = v1 + v2
         viol += eviol
         viol = _battery_violation(cal, batt, p, viol)
         if viol > 0.0:

@@ -597,7 +597,7 @@ static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], doub
  * With the engine running only the grid speeds it reaches this step are evaluated (plus
  * the four step-dependent ones); while it cranks, every grid speed. */
 static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, bool steer,
-                          const factors_t *factors, ahs2_decision_t *d)
+                          const factors_t *factors, ahs2_decision_t *d, double *best_cost)
 {
     const double n0 = in->eng_speed_rpm;
     const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
@@ -660,6 +660,7 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     }
 
     best = c.best.idx;
+    *best_cost = c.best.cost;
     if (best >= 0 && running && steer) {
         int32_t pick = steer_pick(&c, speeds, n_sync);
         if (pick >= 0) {
@@ -678,6 +679,190 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     d->engine_torque_nm = ecms_torque(best % N_TORQUES);
     if (steering) {
         d->reason_flags |= AHS2_REASON_FLAG_STEER;
+    }
+}
+
+/* ------------------------------------------------------------------ gears.py */
+
+#define FIRST_GEAR_MODE (3)
+
+static bool is_gear(int32_t mode)
+{
+    return mode >= FIRST_GEAR_MODE && mode < FIRST_GEAR_MODE + 4;
+}
+
+static bool gear_enterable_from(int32_t k, int32_t mode)
+{
+    return ahs2_fixed_gears_base_mode[k] == mode || ahs2_fixed_gears_mg1_ratio[k] == 0.0;
+}
+
+static bool gear_in_window(double n)
+{
+    return AHS2_LIMITS_ENG_SPEED_MIN_RPM + AHS2_FIXED_GEARS_SPEED_MARGIN_RPM <= n
+           && n <= AHS2_LIMITS_ENG_SPEED_MAX_RPM - AHS2_FIXED_GEARS_SPEED_MARGIN_RPM;
+}
+
+static double gear_engine_violation(double n, double t, double t_max)
+{
+    return excess(AHS2_LIMITS_ENG_SPEED_MIN_RPM - n, AHS2_LIMITS_ENG_SPEED_MIN_RPM)
+           + excess(n - AHS2_LIMITS_ENG_SPEED_MAX_RPM, AHS2_LIMITS_ENG_SPEED_MAX_RPM)
+           + excess(t - t_max, dmax(t_max, 1.0))
+           + excess(t * n * RADPS_PER_RPM - AHS2_LIMITS_ENG_POWER_MAX_W,
+                    AHS2_LIMITS_ENG_POWER_MAX_W);
+}
+
+static double fuel_at(double n, double t)
+{
+    return (double)ahs2_engine_fuel_rate_lookup(to_raw(n, AHS2_ENGINE_FUEL_RATE_X_SCALE),
+                                                to_raw(t, AHS2_ENGINE_FUEL_RATE_Y_SCALE))
+               * AHS2_ENGINE_FUEL_RATE_SCALE
+           + AHS2_ENGINE_FUEL_RATE_OFFSET;
+}
+
+/* gears.gear_point: cheapest feasible engine torque of gear k (first on ties); false if none */
+static bool gear_point(const ahs2_inputs_t *in, const battery_t *b, int32_t k,
+                       const factors_t *f, double inv_t_ref, double *cost_out, double *t_out)
+{
+    const double w_out = in->out_speed_radps;
+    const double g = ahs2_fixed_gears_engine_ratio[k];
+    const double r1 = ahs2_fixed_gears_mg1_ratio[k];
+    const double r2 = ahs2_fixed_gears_mg2_ratio[k];
+    const double n = g * w_out * RPM_PER_RADPS;
+    const double w1 = r1 * w_out;
+    const double w2 = r2 * w_out;
+    const bool free1 = ahs2_fixed_gears_free_machine[k] == 1;
+    const double t_max_free = LOOKUP1(mg_max_torque, MG_MAX_TORQUE,
+                                      fabs((free1 ? w1 : w2) * RPM_PER_RADPS));
+    const double eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
+    bool any = false;
+    for (int32_t j = 0; j < N_TORQUES; j++) {
+        const double t = ecms_torque(j);
+        const double eviol = gear_engine_violation(n, t, eng_t_max);
+        const double x = in->out_torque_req_nm - g * t;
+        const double r_free = free1 ? r1 : r2;
+        const double r_other = free1 ? r2 : r1;
+        const double t_free = dmin(dmax(x / r_free, -t_max_free), t_max_free);
+        const double rest = x - r_free * t_free;
+        const double t_other = (r_other > 0.0) ? rest / r_other : 0.0;
+        const double stuck = (r_other > 0.0) ? 0.0 : fabs(rest);
+        const double t1 = free1 ? t_free : t_other;
+        const double t2 = free1 ? t_other : t_free;
+        mg_t m1, m2;
+        flow_t fl;
+        double cost;
+        if (r1 > 0.0) {
+            m1 = mg_terms(w1, t1, inv_t_ref);
+        } else {
+            m1.p_w = 0.0;
+            m1.viol = stuck * inv_t_ref;
+        }
+        if (r2 > 0.0) {
+            m2 = mg_terms(w2, t2, inv_t_ref);
+        } else {
+            m2.p_w = 0.0;
+            m2.viol = stuck * inv_t_ref;
+        }
+        fl = battery_side(b, m1, m2, eviol);
+        if (fl.violation > 0.0) {
+            continue;
+        }
+        cost = ecms_cost(fuel_at(n, t), chemical_power(b, fl.p_batt_w), f);
+        if (!any || cost < *cost_out) {
+            *cost_out = cost;
+            *t_out = t;
+            any = true;
+        }
+    }
+    return any;
+}
+
+/* gears._steer: cheapest feasible torque at engine speed n in eCVT mode; false if none */
+static bool gear_steer(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, double n,
+                       double inv_t_ref, const factors_t *f, double *t_out)
+{
+    const double eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
+    double w1, w2, best = 0.0;
+    bool any = false;
+    mg_speeds(mode, n * RADPS_PER_RPM, in->out_speed_radps, &w1, &w2);
+    for (int32_t j = 0; j < N_TORQUES; j++) {
+        const double t = ecms_torque(j);
+        double t1, t2, cost;
+        flow_t fl;
+        mg_torques(mode, t, in->out_torque_req_nm, &t1, &t2);
+        fl = battery_side(b, mg_terms(w1, t1, inv_t_ref), mg_terms(w2, t2, inv_t_ref),
+                          gear_engine_violation(n, t, eng_t_max));
+        if (fl.violation > 0.0) {
+            continue;
+        }
+        cost = ecms_cost(fuel_at(n, t), chemical_power(b, fl.p_batt_w), f);
+        if (!any || cost < best) {
+            best = cost;
+            *t_out = t;
+            any = true;
+        }
+    }
+    return any;
+}
+
+/* gears.gear_decision: the fixed gears beside the eCVT choice d (its cost ecvt_cost). */
+static void gear_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t mode,
+                          bool may_shift, const factors_t *f, double ecvt_cost,
+                          ahs2_decision_t *d)
+{
+    const double inv_t_ref = 1.0 / mg_torque_ref();
+    const double w_s = out_speed_start_radps(in);
+    const double w_end = out_speed_end_radps(in);
+    const double n0 = in->eng_speed_rpm;
+    const bool running = in->engine_on != 0u && n0 >= AHS2_LIMITS_ENG_SPEED_MIN_RPM;
+    const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
+    int32_t best_k = -1;
+    double best_cost = 0.0, best_t = 0.0, n_end, n_start;
+    bool engaged, take;
+    if (!AHS2_FIXED_GEARS_ENABLED || d->fallback != 0u
+        || (d->reason_flags & AHS2_REASON_FLAG_STEER) != 0u) {
+        return;
+    }
+    for (int32_t k = 0; k < 4; k++) {
+        const double g = ahs2_fixed_gears_engine_ratio[k];
+        double cost = 0.0, t = 0.0;
+        if (in->mode != FIRST_GEAR_MODE + k && !(may_shift && gear_enterable_from(k, mode))) {
+            continue;
+        }
+        if (!(gear_in_window(g * w_s * RPM_PER_RADPS) && gear_in_window(g * w_end * RPM_PER_RADPS))) {
+            continue;
+        }
+        if (gear_point(in, b, k, f, inv_t_ref, &cost, &t) && (best_k < 0 || cost < best_cost)) {
+            best_k = k;
+            best_cost = cost;
+            best_t = t;
+        }
+    }
+    if (best_k < 0) {
+        return;
+    }
+    engaged = in->mode == FIRST_GEAR_MODE + best_k;
+    take = engaged ? best_cost <= ecvt_cost + AHS2_FIXED_GEARS_HYSTERESIS_GPS
+                   : best_cost < ecvt_cost - AHS2_FIXED_GEARS_HYSTERESIS_GPS;
+    if (!take) {
+        return;
+    }
+    n_end = ahs2_fixed_gears_engine_ratio[best_k] * w_end * RPM_PER_RADPS;
+    n_start = ahs2_fixed_gears_engine_ratio[best_k] * w_s * RPM_PER_RADPS;
+    if (engaged || (running && fabs(n0 - n_start) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
+        d->mode = FIRST_GEAR_MODE + best_k;
+        d->engine_speed_rpm = n_end;
+        d->engine_torque_nm = best_t;
+        d->reason_flags |= AHS2_REASON_FLAG_GEAR;
+        return;
+    }
+    if (!running || !(fabs(n_end - n0) <= step)) {
+        return;
+    }
+    if (gear_steer(in, b, mode, n_end, inv_t_ref, f, &best_t)) {
+        d->mode = mode;
+        d->engine_speed_rpm = n_end;
+        d->engine_torque_nm = best_t;
+        d->reason_flags |= AHS2_REASON_FLAG_GEAR_STEER;
     }
 }
 
@@ -731,8 +916,10 @@ static void ecms_branch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const
     bool steer;
     int32_t mode;
     rb_setpoint(in->out_torque_req_nm, in->soc, &n_rule, &t_rule);
+    double cost = 0.0;
     mode = mode_plan(in, mem, may_shift, n_rule, &steer);
-    ecms_decision(in, b, mode, steer, factors, d);
+    ecms_decision(in, b, mode, steer, factors, d, &cost);
+    gear_decision(in, b, mode, may_shift, factors, cost, d);
 }
 
 static int32_t saturate_steps(int32_t steps)
@@ -796,6 +983,7 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
                 ahs2_decision_t *decision, ahs2_memory_t *next)
 {
     ahs2_memory_t mem = *memory; /* in and next may alias */
+    ahs2_memory_t full;
     ahs2_decision_t d;
     battery_t b;
     flow_t ev[2];
@@ -806,7 +994,10 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
     if (!ahs2_strategy_known(strategy)) {
         return -1;
     }
-    mem.mode = (mem.mode == 2) ? 2 : 1; /* only 1 and 2 exist */
+    if (!is_gear(mem.mode)) {
+        mem.mode = (mem.mode == 2) ? 2 : 1; /* only 1, 2 and the gears 3..6 exist */
+    }
+    full = mem;
     memset(&d, 0, sizeof d);
     d.mode = mem.mode;
     if (!inputs_finite(in)) {
@@ -815,6 +1006,9 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
         *decision = d;
         next_memory(&mem, &d, mem.soc_latch != 0u, mem.soc_error_integral, next);
         return 0;
+    }
+    if (is_gear(mem.mode)) { /* the eCVT rules see the gear's base mode */
+        mem.mode = ahs2_fixed_gears_base_mode[mem.mode - FIRST_GEAR_MODE];
     }
     integral = mem.soc_error_integral;
     if (strategy == AHS2_STRATEGY_AECMS) {
@@ -850,7 +1044,7 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
         ecms_branch(in, &mem, &b, may_shift, &f, &d);
     }
     *decision = d;
-    next_memory(&mem, &d, sw.soc_latch, integral, next);
+    next_memory(&full, &d, sw.soc_latch, integral, next);
     return 0;
 }
 

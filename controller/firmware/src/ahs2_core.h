@@ -39,6 +39,8 @@ enum ahs2_reason {
 };
 #define AHS2_REASON_FLAG_HELD (0x01u)
 #define AHS2_REASON_FLAG_STEER (0x02u)
+#define AHS2_REASON_FLAG_GEAR (0x04u)       /* "+gear": a fixed gear commanded */
+#define AHS2_REASON_FLAG_GEAR_STEER (0x08u) /* "+gear_steer": engine steered to a gear's speed */
 
 /* One step's measured state and demand (controller/interface.py Inputs). */
 typedef struct {
@@ -49,7 +51,7 @@ typedef struct {
     double batt_voltage_v;
     double batt_current_a;    /* positive = discharge */
     double eng_speed_rpm;
-    int32_t mode;             /* engaged, 1 or 2 */
+    int32_t mode;             /* engaged, 1 or 2, 3..6 = fixed gear FG1..FG4 */
     uint8_t engine_on;
     uint8_t pad_[3];
 } ahs2_inputs_t;

@@ -71,9 +71,9 @@ def _diff(step: int, kind: str, names: tuple[str, ...], a: Any, b: Any) -> list[
 
 def run_loop(cal: Calibration, strategy: str, cycle: str, decide_fn: DecideFn, *,
              shadow: DecideFn | None = None, record_inputs: bool = False,
-             duration_s: float | None = None) -> LoopResult:
+             duration_s: float | None = None, config: PlantConfig | None = None) -> LoopResult:
     dt = cal.control_period_s
-    cfg = PlantConfig.default()
+    cfg = config or PlantConfig.default()
     cyc = load_cycle(cycle, dt_s=dt)
     if duration_s is not None:
         cyc = cyc.truncated(duration_s)
