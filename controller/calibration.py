@@ -304,7 +304,9 @@ class FixedGearCal:
     ``base_mode`` is the eCVT mode the gear is entered from and opens into (a gear with MG1
     braked, FG2, is entered from either). ``enabled`` False (the default, and then the section
     is left out of the file and the hash) means no strategy ever commands a gear.
-    A gear is taken (ECMS, A-ECMS) when its cheapest feasible point undercuts the eCVT choice
+    RB takes the gear whose tied speed is nearest Table 2's speed when it is within
+    ``rb_speed_band`` of it (kept within ``rb_speed_band + rb_band_hysteresis``), at Table 2's
+    engine power. A gear is taken (ECMS, A-ECMS) when its cheapest feasible point undercuts the eCVT choice
     by ``hysteresis_gps`` and left when the eCVT choice undercuts it by as much; it is
     commanded once the engine speed is within ``slip_tolerance_rpm`` of the tied speed (the
     step before, the engine is steered there), and only while the tied speed keeps
@@ -320,6 +322,8 @@ class FixedGearCal:
     hysteresis_gps: float = 0.002
     slip_tolerance_rpm: float = 50.0
     speed_margin_rpm: float = 100.0
+    rb_speed_band: float = 0.10        # rb: a gear whose tied speed is within +-10 % of Table 2's
+    rb_band_hysteresis: float = 0.05   # rb: ... and kept while within +-(10 + 5) %
 
     def __post_init__(self) -> None:
         for k in ("engine_ratio", "mg1_ratio", "mg2_ratio", "free_machine", "base_mode"):
@@ -336,7 +340,8 @@ class FixedGearCal:
             free = self.mg1_ratio[i] if self.free_machine[i] == 1 else self.mg2_ratio[i]
             if not free > 0.0:
                 raise CalibrationError(f"fixed_gears: the free machine of FG{i + 1} is braked")
-        for k in ("hysteresis_gps", "slip_tolerance_rpm", "speed_margin_rpm"):
+        for k in ("hysteresis_gps", "slip_tolerance_rpm", "speed_margin_rpm", "rb_speed_band",
+                  "rb_band_hysteresis"):
             if not getattr(self, k) >= 0.0:
                 raise CalibrationError(f"fixed_gears: {k} must be >= 0")
 

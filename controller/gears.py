@@ -218,3 +218,53 @@ def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: in
     if t is None:
         return d
     return Decision(True, mode, n_end, t, reason=d.reason + "+gear_steer")
+
+
+def rb_gear_decision(cal: Calibration, inputs: Inputs, mode: int, may_shift: bool,
+                     d: Decision) -> Decision:
+    """RB's fixed-gear rule, after its eCVT decision ``d`` (Table 2 speed and torque).
+
+    Table 2 names the engine speed RB finds efficient for the demand; a gear runs the
+    engine at its tied speed, so RB takes the candidate gear (engaged, or enterable from the
+    planned mode after the dwell, tied speed inside the window) whose tied mean speed is
+    nearest Table 2's, if it is within ``rb_speed_band`` (kept within the band plus
+    ``rb_band_hysteresis``), at Table 2's engine power ``P = T n`` (torque ``P / n_tied``,
+    within the torque curve). Entry and steering as for ECMS (:func:`gear_decision`).
+    """
+    fg, lim = cal.fixed_gears, cal.limits
+    if not fg.enabled or "+steer" in d.reason:
+        return d
+    w_s = out_speed_start_radps(cal, inputs)
+    w_end = out_speed_end_radps(cal, inputs)
+    n_rule, p_rule = d.engine_speed_rpm, d.engine_torque_nm * d.engine_speed_rpm
+    best_k, best_dev = -1, 0.0
+    for k in range(4):
+        engaged = inputs.mode == FIRST_GEAR_MODE + k
+        if not engaged and not (may_shift and fg.enterable_from(k, mode)):
+            continue
+        g = fg.engine_ratio[k]
+        if not (_in_window(cal, g * w_s * RPM_PER_RADPS)
+                and _in_window(cal, g * w_end * RPM_PER_RADPS)):
+            continue
+        n = g * inputs.out_speed_radps * RPM_PER_RADPS
+        if p_rule / n > cal.tables.engine_max_torque.lookup(n):
+            continue
+        dev = abs(n - n_rule) / n_rule
+        band = fg.rb_speed_band + (fg.rb_band_hysteresis if engaged else 0.0)
+        if dev <= band and (best_k < 0 or dev < best_dev):
+            best_k, best_dev = k, dev
+    if best_k < 0:
+        return d
+    gear = FIRST_GEAR_MODE + best_k
+    g = fg.engine_ratio[best_k]
+    n_end = g * w_end * RPM_PER_RADPS
+    n_mean = g * inputs.out_speed_radps * RPM_PER_RADPS
+    n0 = inputs.eng_speed_rpm
+    running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
+    if inputs.mode == gear or (running and abs(n0 - g * w_s * RPM_PER_RADPS)
+                               <= fg.slip_tolerance_rpm):
+        return Decision(True, gear, n_end, p_rule / n_mean, reason=d.reason + "+gear")
+    step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
+    if not running or not math.fabs(n_end - n0) <= step:
+        return d
+    return Decision(True, mode, n_end, p_rule / n_end, reason=d.reason + "+gear_steer")

@@ -28,7 +28,7 @@ import numpy as np
 from .calibration import Calibration
 from .ecms import aecms_factor, aecms_integral_next, ecms_factors, ecms_point
 from .errors import StrategyError
-from .gears import base_mode, gear_decision, is_gear
+from .gears import base_mode, gear_decision, is_gear, rb_gear_decision
 from .interface import STEPS_SATURATED, STRATEGIES, Decision, Inputs, Memory
 from .mode import dwell_ok, ev_mode, is_synchronous, natural_mode, sync_speed_next_rpm
 from .powerflow import battery_state, evaluate
@@ -111,6 +111,7 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
         d = Decision(False, mode, 0.0, 0.0, reason=sw.reason)
     elif strategy == "rb":
         d = _rb_decision(cal, inputs, memory, may_shift, sw.reason)
+        d = rb_gear_decision(cal, inputs, d.mode, may_shift, d)
     else:
         n_rule, _ = rb_setpoint(cal, t_out, inputs.soc)
         mode, steer = mode_plan(cal, inputs, memory, may_shift, n_rule)

@@ -866,6 +866,66 @@ static void gear_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     }
 }
 
+/* gears.rb_gear_decision: RB's gear whose tied speed is nearest Table 2's, within its band */
+static void rb_gear_decision(const ahs2_inputs_t *in, int32_t mode, bool may_shift,
+                             ahs2_decision_t *d)
+{
+    const double w_s = out_speed_start_radps(in);
+    const double w_end = out_speed_end_radps(in);
+    const double n_rule = d->engine_speed_rpm;
+    const double p_rule = d->engine_torque_nm * d->engine_speed_rpm;
+    const double n0 = in->eng_speed_rpm;
+    const bool running = in->engine_on != 0u && n0 >= AHS2_LIMITS_ENG_SPEED_MIN_RPM;
+    const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
+    int32_t best_k = -1;
+    double best_dev = 0.0, g, n_end, n_mean;
+    if (!AHS2_FIXED_GEARS_ENABLED || (d->reason_flags & AHS2_REASON_FLAG_STEER) != 0u) {
+        return;
+    }
+    for (int32_t k = 0; k < 4; k++) {
+        const bool engaged = in->mode == FIRST_GEAR_MODE + k;
+        double n, dev, band;
+        g = ahs2_fixed_gears_engine_ratio[k];
+        if (!engaged && !(may_shift && gear_enterable_from(k, mode))) {
+            continue;
+        }
+        if (!(gear_in_window(g * w_s * RPM_PER_RADPS) && gear_in_window(g * w_end * RPM_PER_RADPS))) {
+            continue;
+        }
+        n = g * in->out_speed_radps * RPM_PER_RADPS;
+        if (p_rule / n > LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n)) {
+            continue;
+        }
+        dev = fabs(n - n_rule) / n_rule;
+        band = AHS2_FIXED_GEARS_RB_SPEED_BAND + (engaged ? AHS2_FIXED_GEARS_RB_BAND_HYSTERESIS : 0.0);
+        if (dev <= band && (best_k < 0 || dev < best_dev)) {
+            best_k = k;
+            best_dev = dev;
+        }
+    }
+    if (best_k < 0) {
+        return;
+    }
+    g = ahs2_fixed_gears_engine_ratio[best_k];
+    n_end = g * w_end * RPM_PER_RADPS;
+    n_mean = g * in->out_speed_radps * RPM_PER_RADPS;
+    if (in->mode == FIRST_GEAR_MODE + best_k
+        || (running && fabs(n0 - g * w_s * RPM_PER_RADPS) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
+        d->mode = FIRST_GEAR_MODE + best_k;
+        d->engine_speed_rpm = n_end;
+        d->engine_torque_nm = p_rule / n_mean;
+        d->reason_flags |= AHS2_REASON_FLAG_GEAR;
+        return;
+    }
+    if (!running || !(fabs(n_end - n0) <= step)) {
+        return;
+    }
+    d->mode = mode;
+    d->engine_speed_rpm = n_end;
+    d->engine_torque_nm = p_rule / n_end;
+    d->reason_flags |= AHS2_REASON_FLAG_GEAR_STEER;
+}
+
 /* ------------------------------------------------------------------ strategy.py */
 
 /* strategy.mode_plan: the mode of this step by the RB rule on Table 2's engine speed
@@ -1038,6 +1098,7 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
         d.mode = ev_mode(ev, mem.mode, sync, may_shift);
     } else if (strategy == AHS2_STRATEGY_RB) {
         rb_decision(in, &mem, may_shift, &d);
+        rb_gear_decision(in, d.mode, may_shift, &d);
     } else {
         factors_t f = (strategy == AHS2_STRATEGY_AECMS) ? aecms_factors(in->soc, integral)
                                                          : ecms_factors(in->soc);

@@ -23,7 +23,8 @@ from hil_runner.calibrate import build_calibration
 from plant.config import PlantConfig
 
 pytestmark = pytest.mark.slow
-CASES = [("hwfet", "ecms", 400.0), ("hwfet", "aecms", 400.0), ("udds", "ecms", 300.0)]
+CASES = [("hwfet", "ecms", 400.0), ("hwfet", "aecms", 400.0), ("hwfet", "rb", 400.0),
+         ("udds", "ecms", 300.0), ("udds", "rb", 300.0)]
 
 
 @pytest.fixture(scope="module")
