@@ -306,9 +306,9 @@ class FixedGearCal:
     is left out of the file and the hash) means no strategy ever commands a gear.
     RB takes the gear whose tied speed is nearest Table 2's speed when it is within
     ``rb_speed_band`` of it (kept within ``rb_speed_band + rb_band_hysteresis``), at Table 2's
-    engine power. A gear is taken (ECMS, A-ECMS) when its cheapest feasible point undercuts
-    the eCVT choice by ``hysteresis_gps`` and left when the eCVT choice undercuts it by as
-    much; it is commanded once the engine speed is within ``slip_tolerance_rpm`` of the tied speed (the
+    engine power. A gear is taken (ECMS, A-ECMS) when its cheapest feasible point undercuts the
+    eCVT choice by ``hysteresis_gps`` and left when the eCVT choice undercuts it by as much; it
+    is commanded once the engine speed is within ``slip_tolerance_rpm`` of the tied speed (the
     step before, the engine is steered there), and only while the tied speed keeps
     ``speed_margin_rpm`` inside the engine's speed window. See docs/controller.md.
     """
