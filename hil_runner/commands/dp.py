@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -45,6 +46,8 @@ def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=None, help="only the first N seconds")
     p.add_argument("--soc-init", type=float, default=None, help="initial (= final) SOC")
     p.add_argument("--plant-config", type=Path, default=None, help="plant TOML")
+    p.add_argument("--fixed-gears", action="store_true",
+                   help="the plant's fixed gears FG1-FG4 among the free DP's decisions")
     d = DpGrid()
     p.add_argument("--soc-points", type=int, default=d.soc_points,
                    help=f"SOC grid points (default {d.soc_points})")
@@ -80,6 +83,9 @@ def dp_main(args: argparse.Namespace) -> int:
     cfg = PlantConfig.from_toml(args.plant_config) if args.plant_config else PlantConfig.default()
     if args.soc_init is not None:
         cfg = cfg.with_soc_init(args.soc_init)
+    if args.fixed_gears:
+        cfg = dataclasses.replace(
+            cfg, transmission=dataclasses.replace(cfg.transmission, fixed_gears=True))
     load_cycle(args.cycle, dt_s=cfg.control_period_s)  # a bad cycle: now, before the folder
     grid = DpGrid(
         soc_points=args.soc_points,
@@ -100,7 +106,7 @@ def dp_main(args: argparse.Namespace) -> int:
         n_dec = s["dp"]["decisions"]
     else:
         s = run_dp(args.cycle, cfg, grid, duration_s=args.duration_s, out_dir=out)
-        n_dec = grid.decisions
+        n_dec = s["dp"]["decisions"]
     dp = s["dp"]
     say = (lambda text: None) if args.quiet else print
     say(

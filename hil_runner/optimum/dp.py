@@ -50,7 +50,14 @@ from plant.components import BatteryPack, Components, MotorMap, load_components
 from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.model import Command, Plant
-from plant.transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from plant.transmission import (
+    FIXED_GEAR_MODES,
+    fixed_gear,
+    fixed_gear_inertia,
+    lumped_inertias,
+    speed_coefficients,
+    torque_coefficients,
+)
 from plant.vehicle import cycle_demand
 
 from ..results.atomic import json_safe, write_csv_atomic, write_json_atomic
@@ -163,7 +170,58 @@ def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.nd
     mode = np.concatenate([[1, 2], np.full(k, 1), np.full(k, 2)]).astype(np.int64)
     spd = np.concatenate([[0.0, 0.0], spd_pts, spd_pts])
     trq = np.concatenate([[0.0, 0.0], trq_pts, trq_pts])
+    if cfg.transmission.fixed_gears:
+        # a gear ties the engine speed to the car's: its decisions are engine torques only,
+        # torque_points of them up to the engine's peak torque (each step checks its curve)
+        t_top = float(np.max(comps.engine.max_torque_nm(np.unique(spd_pts))))
+        g_trq = t_top * np.arange(1, grid.torque_points + 1) / grid.torque_points
+        n_g = len(FIXED_GEAR_MODES) * g_trq.size
+        on = np.concatenate([on, np.ones(n_g, dtype=bool)])
+        mode = np.concatenate([mode, np.repeat(np.array(FIXED_GEAR_MODES), g_trq.size)])
+        spd = np.concatenate([spd, np.zeros(n_g)])  # the plant uses the tied speed
+        trq = np.concatenate([trq, np.tile(g_trq, len(FIXED_GEAR_MODES))])
     return on, mode, spd, trq
+
+
+def _gear_block(
+    cfg: PlantConfig, comps: Components, m: int, st: _Stages, sl: slice, te: np.ndarray,
+    bn: _BatteryNodes,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(battery power, feasible, fuel g) of fixed gear ``m``'s torques ``te`` at every step of
+    the stages ``sl``, shape (stages, sub, decisions): the plant's statics (docs/model.md)."""
+    tp, motor, engine = cfg.transmission, comps.motor, comps.engine
+    g = fixed_gear(m, tp.i1, tp.i2)
+    W = st.w_out[sl, :, None]
+    n_e = g.engine_ratio * W * RADPS_TO_RPM
+    x = (st.t_req[sl, :, None] + fixed_gear_inertia(tp, g) * st.dw_out[sl][:, :, None]
+         - g.engine_ratio * te[None, None, :])
+    ratios = (g.mg1_ratio, g.mg2_ratio)
+    free = g.free - 1
+    w = [r * W for r in ratios]
+    lim = [motor.max_torque_nm(np.abs(wi) * RADPS_TO_RPM) for wi in w]
+    t = [np.zeros_like(x), np.zeros_like(x)]
+    t[free] = np.clip(x / ratios[free], -lim[free], lim[free])
+    rest = x - ratios[free] * t[free]
+    other = 1 - free
+    ok = np.ones(x.shape, dtype=bool)
+    if ratios[other] > 0.0:
+        t[other] = rest / ratios[other]
+        ok &= np.abs(t[other]) <= lim[other] + _TORQUE_EPS_NM
+    else:
+        ok &= np.abs(rest) <= _TORQUE_EPS_NM
+    p = np.zeros(x.shape)
+    for j in (0, 1):
+        if ratios[j] > 0.0:
+            ok &= np.abs(w[j]) <= motor.max_speed_radps
+            p = p + motor.elec_power_w(np.broadcast_to(w[j], x.shape) * RADPS_TO_RPM, t[j])
+    eng = cfg.engine
+    ok &= (n_e >= eng.min_running_speed_rpm) & (n_e <= eng.max_speed_rpm)
+    ok &= te[None, None, :] <= engine.max_torque_nm(n_e) + _TORQUE_EPS_NM
+    ok &= (p >= bn.p_lo - 1e-6) & (p <= bn.p_hi + 1e-6)
+    n_b = np.broadcast_to(n_e, x.shape)
+    fuel = np.where(ok, engine.fuel_rate_gps(n_b, np.broadcast_to(te[None, None, :], x.shape)),
+                    0.0) * st.dt
+    return p, ok, fuel
 
 
 @dataclass(frozen=True)
@@ -381,6 +439,14 @@ def build_tables(
             feas[sl, idx] = ok.all(axis=1)
             fuel[sl, idx] = fuel_rate[idx][None, :] * st.dt * st.stage_steps[sl, None]
             _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
+        for m in FIXED_GEAR_MODES if cfg.transmission.fixed_gears else ():
+            idx = np.flatnonzero(mode == m)
+            p, ok, f_step = _gear_block(cfg, comps, m, st, sl, trq[idx], bn)
+            ok |= ~valid
+            p = np.where(valid, p, 0.0)
+            feas[sl, idx] = ok.all(axis=1)
+            fuel[sl, idx] = np.where(valid, f_step, 0.0).sum(axis=1)
+            _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
     fuel = np.where(feas, fuel, BIG)
     return DpTables(
         fuel_g=fuel,
@@ -527,6 +593,24 @@ def adjustments(ts: pd.DataFrame) -> dict[str, int]:
 STOP_TRIAL_S = 3.0
 
 
+def gear_steered(cmd: Command, plant: Plant) -> Command:
+    """A DP decision for the plant's state now: a fixed gear is commanded once the engine
+    turns at its tied speed (the plant refuses it before), until then the engine is steered
+    there in the gear's eCVT mode; anything else unchanged."""
+    tp = plant.config.transmission
+    if cmd.mode not in FIXED_GEAR_MODES:
+        return cmd
+    g = fixed_gear(cmd.mode, tp.i1, tp.i2)
+    m, dem = plant.measured(), plant.demand()
+    w0 = m.veh_speed_mps * tp.final_drive / plant.config.vehicle.tire_radius_m
+    n_end = g.engine_ratio * max(2.0 * dem.out_speed_radps - w0, 0.0) * RADPS_TO_RPM
+    base_ok = m.mode == g.base_mode or (m.mode in (1, 2) and g.mg1_ratio == 0.0)
+    slip = abs(m.eng_speed_rpm - g.engine_ratio * w0 * RADPS_TO_RPM)
+    if m.mode == cmd.mode or (m.engine_on and base_ok and slip <= 0.5 * tp.sync_tolerance_rpm):
+        return dataclasses.replace(cmd, engine_speed_rpm=n_end)
+    return Command(True, m.mode if base_ok else g.base_mode, n_end, cmd.engine_torque_nm)
+
+
 def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
     """Would ``n`` steps of ``cmd`` miss the trace or hit a limit? (on a copy of the plant)
 
@@ -540,7 +624,7 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
     for i in range(max(n, n_stop)):
         if trial.done:
             break
-        rec = trial.step(cmd)
+        rec = trial.step(gear_steered(cmd, trial))
         if rec.trace_miss or any(e in rec.events for e in _TRIAL_REJECTS):
             return True
         if i >= n - 1 and trial.measured().eng_speed_rpm <= 0.0:
@@ -586,7 +670,7 @@ def simulate(
         for _ in range(n_sub):
             if plant.done:
                 break
-            plant.step(cmd)
+            plant.step(gear_steered(cmd, plant))
         st += 1
     return plant, run_timeseries(plant), chosen
 
@@ -697,7 +781,7 @@ def run_dp(
     plant, ts, _ = simulate(sol, cycle, cfg, comps)
     info = {
         "grid": asdict(grid),
-        "decisions": grid.decisions,
+        "decisions": int(sol.tables.dec_on.size),
         "stages": int(sol.tables.fuel_g.shape[0]),
         "soc_target": sol.soc_target,
         "fuel_predicted_g": sol.fuel_predicted_g,
