@@ -16,7 +16,7 @@ from ..calibrate import build_calibration
 from ..optimum.dp import DpGrid, run_dp
 from ..optimum.dp_rules import RULE_SETS
 from ..optimum.dp_rules_sim import run_dp_rules
-from .inputs import check_duration_soc, claim_out, default_out, in_range, positive
+from .inputs import InputError, check_duration_soc, claim_out, default_out, in_range, positive
 
 RULES_HELP = (
     "which rules the DP must obey. 'none' (default): the free optimum, the DP chooses engine "
@@ -76,6 +76,9 @@ def check_dp_args(args: argparse.Namespace) -> None:
     in_range(args.torque_points, "--torque-points", 2, MAX_SET_POINTS)
     positive(args.speed_max_rpm, "--speed-max-rpm", high=20_000.0, unit="rpm")
     positive(args.stage_s, "--stage-s", high=MAX_STAGE_S, unit="s")
+    if getattr(args, "fixed_gears", False) and args.rules == "paper":
+        raise InputError("--fixed-gears with --rules paper: the rule DP does not take the fixed "
+                         "gears (only the free DP, --rules none, does)")
 
 
 def dp_main(args: argparse.Namespace) -> int:
