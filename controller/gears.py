@@ -18,10 +18,11 @@ The rule (:func:`gear_decision`), after the eCVT choice of the step is made:
   ``speed_margin_rpm`` inside the engine's window at the start and end of the step;
 * the cheapest gear is taken when it undercuts the eCVT cost by ``hysteresis_gps`` (kept
   while the eCVT cost does not undercut it by as much);
-* a gear not engaged is commanded only when the engine speed is within
-  ``slip_tolerance_rpm`` of its tied speed (the plant refuses others); until then the
+* a gear not engaged is commanded only when every clutch it closes slips at most
+  ``slip_tolerance_rpm`` (:func:`slip_rpm`; the plant refuses others); until then the
   engine is steered to the tied end-of-step speed in the eCVT mode (cheapest feasible
-  torque there), when it reaches it within the step.
+  torque there), when it reaches it within the step and the gear also undercuts that
+  eCVT point by ``hysteresis_gps`` (else steering would buy nothing).
 """
 
 from __future__ import annotations
@@ -135,14 +136,30 @@ def gear_point(cal: Calibration, batt: BatteryState, inputs: Inputs, k: int,
     return best
 
 
+def slip_rpm(cal: Calibration, inputs: Inputs, k: int) -> float:
+    """Largest slip (rpm) of the clutches gear ``k`` closes, from the eCVT mode engaged now:
+    engine, MG1 and MG2 against their tied speeds at the start of the step (the plant's
+    entry test; MG speeds magnify an engine-speed error, by 1/D = 2.5 for MG2 in mode 2)."""
+    from .kinematics import mg_speeds
+
+    fg, pt = cal.fixed_gears, cal.powertrain
+    w_s = out_speed_start_radps(cal, inputs)
+    n0 = inputs.eng_speed_rpm
+    w1, w2 = (float(v) for v in mg_speeds(inputs.mode, n0 * RADPS_PER_RPM, w_s, pt.i1, pt.i2))
+    return max(abs(n0 - fg.engine_ratio[k] * w_s * RPM_PER_RADPS),
+               abs(w1 - fg.mg1_ratio[k] * w_s) * RPM_PER_RADPS,
+               abs(w2 - fg.mg2_ratio[k] * w_s) * RPM_PER_RADPS)
+
+
 def _in_window(cal: Calibration, n_rpm: float) -> bool:
     lim, m = cal.limits, cal.fixed_gears.speed_margin_rpm
     return lim.eng_speed_min_rpm + m <= n_rpm <= lim.eng_speed_max_rpm - m
 
 
 def _steer(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, n: float,
-           inv_t_ref: float, factors: tuple[float, float]) -> float | None:
-    """Cheapest feasible torque at engine speed ``n`` in eCVT ``mode`` (None: none)."""
+           inv_t_ref: float, factors: tuple[float, float]) -> tuple[float, float] | None:
+    """(cost, torque) of the cheapest feasible torque at engine speed ``n`` in eCVT ``mode``
+    (None: none)."""
     from .kinematics import mg_speeds, mg_torques
 
     pt, lim, tab, e = cal.powertrain, cal.limits, cal.tables, cal.ecms
@@ -172,7 +189,7 @@ def _steer(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, n: f
         cost = fuel + s * kk * p_chem
         if best is None or cost < best[0]:
             best = (cost, t)
-    return None if best is None else best[1]
+    return best
 
 
 def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int,
@@ -208,16 +225,16 @@ def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: in
     n_end = fg.engine_ratio[best_k] * w_end * RPM_PER_RADPS
     n0 = inputs.eng_speed_rpm
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
-    n_start = fg.engine_ratio[best_k] * w_s * RPM_PER_RADPS
-    if engaged or (running and abs(n0 - n_start) <= fg.slip_tolerance_rpm):
+    if engaged or (running and slip_rpm(cal, inputs, best_k) <= fg.slip_tolerance_rpm):
         return Decision(True, gear, n_end, best.engine_torque_nm, reason=d.reason + "+gear")
     step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
     if not running or not math.fabs(n_end - n0) <= step:
         return d
-    t = _steer(cal, batt, inputs, mode, n_end, inv_t_ref, factors)
-    if t is None:
+    steer = _steer(cal, batt, inputs, mode, n_end, inv_t_ref, factors)
+    # steering pays only if the gear also beats the eCVT mode at its own tied speed
+    if steer is None or not best.cost_gps < steer[0] - margin:
         return d
-    return Decision(True, mode, n_end, t, reason=d.reason + "+gear_steer")
+    return Decision(True, mode, n_end, steer[1], reason=d.reason + "+gear_steer")
 
 
 def rb_gear_decision(cal: Calibration, inputs: Inputs, mode: int, may_shift: bool,
@@ -261,8 +278,7 @@ def rb_gear_decision(cal: Calibration, inputs: Inputs, mode: int, may_shift: boo
     n_mean = g * inputs.out_speed_radps * RPM_PER_RADPS
     n0 = inputs.eng_speed_rpm
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
-    if inputs.mode == gear or (running and abs(n0 - g * w_s * RPM_PER_RADPS)
-                               <= fg.slip_tolerance_rpm):
+    if inputs.mode == gear or (running and slip_rpm(cal, inputs, best_k) <= fg.slip_tolerance_rpm):
         return Decision(True, gear, n_end, p_rule / n_mean, reason=d.reason + "+gear")
     step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
     if not running or not math.fabs(n_end - n0) <= step:

@@ -702,6 +702,18 @@ static bool gear_in_window(double n)
            && n <= AHS2_LIMITS_ENG_SPEED_MAX_RPM - AHS2_FIXED_GEARS_SPEED_MARGIN_RPM;
 }
 
+/* gears.slip_rpm: largest slip of the clutches gear k closes, from the engaged eCVT mode */
+static double gear_slip_rpm(const ahs2_inputs_t *in, int32_t k)
+{
+    const double w_s = out_speed_start_radps(in);
+    const double n0 = in->eng_speed_rpm;
+    double w1, w2;
+    mg_speeds(in->mode, n0 * RADPS_PER_RPM, w_s, &w1, &w2);
+    return dmax(dmax(fabs(n0 - ahs2_fixed_gears_engine_ratio[k] * w_s * RPM_PER_RADPS),
+                     fabs(w1 - ahs2_fixed_gears_mg1_ratio[k] * w_s) * RPM_PER_RADPS),
+                fabs(w2 - ahs2_fixed_gears_mg2_ratio[k] * w_s) * RPM_PER_RADPS);
+}
+
 static double gear_engine_violation(double n, double t, double t_max)
 {
     return excess(AHS2_LIMITS_ENG_SPEED_MIN_RPM - n, AHS2_LIMITS_ENG_SPEED_MIN_RPM)
@@ -778,7 +790,7 @@ static bool gear_point(const ahs2_inputs_t *in, const battery_t *b, int32_t k,
 
 /* gears._steer: cheapest feasible torque at engine speed n in eCVT mode; false if none */
 static bool gear_steer(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, double n,
-                       double inv_t_ref, const factors_t *f, double *t_out)
+                       double inv_t_ref, const factors_t *f, double *t_out, double *cost_out)
 {
     const double eng_t_max = LOOKUP1(engine_max_torque, ENGINE_MAX_TORQUE, n);
     double w1, w2, best = 0.0;
@@ -801,6 +813,7 @@ static bool gear_steer(const ahs2_inputs_t *in, const battery_t *b, int32_t mode
             any = true;
         }
     }
+    *cost_out = best;
     return any;
 }
 
@@ -816,7 +829,7 @@ static void gear_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     const bool running = in->engine_on != 0u && n0 >= AHS2_LIMITS_ENG_SPEED_MIN_RPM;
     const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
     int32_t best_k = -1;
-    double best_cost = 0.0, best_t = 0.0, n_end, n_start;
+    double best_cost = 0.0, best_t = 0.0, steer_cost = 0.0, n_end;
     bool engaged, take;
     if (!AHS2_FIXED_GEARS_ENABLED || d->fallback != 0u
         || (d->reason_flags & AHS2_REASON_FLAG_STEER) != 0u) {
@@ -847,8 +860,7 @@ static void gear_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
         return;
     }
     n_end = ahs2_fixed_gears_engine_ratio[best_k] * w_end * RPM_PER_RADPS;
-    n_start = ahs2_fixed_gears_engine_ratio[best_k] * w_s * RPM_PER_RADPS;
-    if (engaged || (running && fabs(n0 - n_start) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
+    if (engaged || (running && gear_slip_rpm(in, best_k) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
         d->mode = FIRST_GEAR_MODE + best_k;
         d->engine_speed_rpm = n_end;
         d->engine_torque_nm = best_t;
@@ -858,7 +870,9 @@ static void gear_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     if (!running || !(fabs(n_end - n0) <= step)) {
         return;
     }
-    if (gear_steer(in, b, mode, n_end, inv_t_ref, f, &best_t)) {
+    /* steering pays only if the gear also beats the eCVT mode at its own tied speed */
+    if (gear_steer(in, b, mode, n_end, inv_t_ref, f, &best_t, &steer_cost)
+        && best_cost < steer_cost - AHS2_FIXED_GEARS_HYSTERESIS_GPS) {
         d->mode = mode;
         d->engine_speed_rpm = n_end;
         d->engine_torque_nm = best_t;
@@ -910,7 +924,7 @@ static void rb_gear_decision(const ahs2_inputs_t *in, int32_t mode, bool may_shi
     n_end = g * w_end * RPM_PER_RADPS;
     n_mean = g * in->out_speed_radps * RPM_PER_RADPS;
     if (in->mode == FIRST_GEAR_MODE + best_k
-        || (running && fabs(n0 - g * w_s * RPM_PER_RADPS) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
+        || (running && gear_slip_rpm(in, best_k) <= AHS2_FIXED_GEARS_SLIP_TOLERANCE_RPM)) {
         d->mode = FIRST_GEAR_MODE + best_k;
         d->engine_speed_rpm = n_end;
         d->engine_torque_nm = p_rule / n_mean;
