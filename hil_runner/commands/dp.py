@@ -16,7 +16,7 @@ from ..calibrate import build_calibration
 from ..optimum.dp import DpGrid, run_dp
 from ..optimum.dp_rules import RULE_SETS
 from ..optimum.dp_rules_sim import run_dp_rules
-from .inputs import InputError, check_duration_soc, claim_out, default_out, in_range, positive
+from .inputs import check_duration_soc, claim_out, default_out, in_range, positive
 
 RULES_HELP = (
     "which rules the DP must obey. 'none' (default): the free optimum, the DP chooses engine "
@@ -47,7 +47,7 @@ def add_dp_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--soc-init", type=float, default=None, help="initial (= final) SOC")
     p.add_argument("--plant-config", type=Path, default=None, help="plant TOML")
     p.add_argument("--fixed-gears", action="store_true",
-                   help="the plant's fixed gears FG1-FG4 among the free DP's decisions")
+                   help="the plant's fixed gears FG1-FG4 among the DP's decisions")
     d = DpGrid()
     p.add_argument("--soc-points", type=int, default=d.soc_points,
                    help=f"SOC grid points (default {d.soc_points})")
@@ -76,9 +76,6 @@ def check_dp_args(args: argparse.Namespace) -> None:
     in_range(args.torque_points, "--torque-points", 2, MAX_SET_POINTS)
     positive(args.speed_max_rpm, "--speed-max-rpm", high=20_000.0, unit="rpm")
     positive(args.stage_s, "--stage-s", high=MAX_STAGE_S, unit="s")
-    if getattr(args, "fixed_gears", False) and args.rules == "paper":
-        raise InputError("--fixed-gears with --rules paper: the rule DP does not take the fixed "
-                         "gears (only the free DP, --rules none, does)")
 
 
 def dp_main(args: argparse.Namespace) -> int:

@@ -583,6 +583,12 @@ ADJUSTMENT_EVENTS = ("eng_speed_held",)
 _TRIAL_REJECTS = LIMIT_EVENTS + ADJUSTMENT_EVENTS
 
 
+def gear_share(ts: pd.DataFrame) -> float:
+    """Share of the engine-on steps run in a fixed gear (modes 3-6)."""
+    on = ts["engine_on"].to_numpy().astype(bool)
+    return float((ts["mode"].to_numpy()[on] >= 3).mean()) if on.any() else 0.0
+
+
 def adjustments(ts: pd.DataFrame) -> dict[str, int]:
     """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
     ev = ts["events"].fillna("").astype(str)
@@ -782,6 +788,7 @@ def run_dp(
     info = {
         "grid": asdict(grid),
         "decisions": int(sol.tables.dec_on.size),
+        "fixed_gear_share_engine_on": gear_share(ts),
         "stages": int(sol.tables.fuel_g.shape[0]),
         "soc_target": sol.soc_target,
         "fuel_predicted_g": sol.fuel_predicted_g,

@@ -52,6 +52,7 @@ from controller.switch import paper_rule, update_latch
 from plant.components import Components, load_components
 from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle
+from plant.transmission import FIXED_GEAR_MODES, fixed_gear
 
 from ..errors import RunnerError
 from .dp import (
@@ -60,6 +61,7 @@ from .dp import (
     _battery_nodes,
     _battery_power,
     _BatteryNodes,
+    _gear_block,
     _interp_value,
     _machines,
     _node_weights,
@@ -201,6 +203,8 @@ class RuleTables:
     torque_nm: np.ndarray  #: (points,)
     soc_nodes: np.ndarray
     stage_steps: np.ndarray
+    #: (points,) 0 for an eCVT point, else the fixed gear (mode 3-6) the point runs in
+    gear_mode: np.ndarray | None = None
 
 
 def _flat(st: _Stages, a: np.ndarray) -> np.ndarray:
@@ -304,6 +308,41 @@ def _patterns(
     return mode, on, ev_m, mode_end
 
 
+def _gears_in_mode(
+    cfg: PlantConfig, comps: Components, st: _Stages, sl: slice, bn: _BatteryNodes,
+    gears: np.ndarray, trq: np.ndarray, mode: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gear points (gear ``gears[i]`` at engine torque ``trq[i]``) on each step: battery power,
+    feasibility (the gear entered from the step's rule mode) and fuel (g), (stages, sub, n)."""
+    tp = cfg.transmission
+    shape = (sl.stop - sl.start, st.sub, gears.size)
+    p, ok, fuel = np.zeros(shape), np.zeros(shape, dtype=bool), np.zeros(shape)
+    for m in FIXED_GEAR_MODES:
+        i = np.flatnonzero(gears == m)
+        if i.size == 0:
+            continue
+        g = fixed_gear(m, tp.i1, tp.i2)
+        pm, okm, fm = _gear_block(cfg, comps, m, st, sl, trq[i], bn)
+        rule = mode[sl][..., None]
+        okm &= (rule == g.base_mode) | (g.mg1_ratio == 0.0)
+        p[..., i], ok[..., i], fuel[..., i] = pm, okm, fm
+    return p, ok, fuel
+
+
+def gear_points(cfg: PlantConfig, cal: Calibration, comps: Components
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(gear mode, engine torque) of the gear points: ECMS's torque grid in each gear (the
+    speed is the gear's); none without the plant option."""
+    if not cfg.transmission.fixed_gears:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    e = cal.ecms
+    t = e.torque_start_nm + e.torque_step_nm * np.arange(e.torque_count)
+    t = t[t <= float(np.max(comps.engine.max_torque_nm(np.linspace(
+        cal.limits.eng_speed_min_rpm, cal.limits.eng_speed_max_rpm, 101)))) + 1e-9]
+    gears = np.repeat(np.array(FIXED_GEAR_MODES, dtype=np.int64), t.size)
+    return gears, np.tile(t, len(FIXED_GEAR_MODES))
+
+
 def _points_in_mode(
     cfg: PlantConfig, comps: Components, st: _Stages, sl: slice, bn: _BatteryNodes,
     spd: np.ndarray, trq: np.ndarray, mode: np.ndarray,
@@ -343,7 +382,10 @@ def build_rule_tables(
     batt = comps.battery
     st = _stages(cycle, cfg, grid)
     spd, trq = ecms_points(cal, comps)
-    n_pts, n_pat = spd.size, classes.n_patterns
+    n_e = spd.size
+    gears, g_trq = gear_points(cfg, cal, comps)
+    gear_mode = np.concatenate([np.zeros(n_e, dtype=np.int64), gears])
+    n_pts, n_pat = n_e + gears.size, classes.n_patterns
     bn = _battery_nodes(batt, grid)
     p_ev, ok_ev, sync = _ev_all(cfg, cal, comps, st, bn, _v_start(cycle, st))
     margin = cal.switch.ev_power_margin * bn.p_hi
@@ -361,6 +403,11 @@ def build_rule_tables(
         sl = slice(c0, min(st.n_stage, c0 + chunk))
         valid = st.valid[sl][..., None]
         p_on, ok_on = _points_in_mode(cfg, comps, st, sl, bn, spd, trq, mode)
+        f_gear = None
+        if gears.size:
+            p_g, ok_g, f_gear = _gears_in_mode(cfg, comps, st, sl, bn, gears, g_trq, mode)
+            p_on = np.concatenate([p_on, p_g], axis=-1)
+            ok_on = np.concatenate([ok_on, ok_g], axis=-1)
         step_ok[sl] = ok_on
         for q in range(n_pat):
             on_q = on[q, sl][..., None]
@@ -369,14 +416,17 @@ def build_rule_tables(
             ok_off = np.take_along_axis(ok_ev[sl], e, -1)
             ok = np.where(on_q, ok_on, ok_off) | ~valid
             feas[sl, q] = ok.all(axis=1)
-            fuel[sl, q] = on[q, sl].sum(axis=1)[:, None] * fuel_rate[None, :] * st.dt
+            fuel[sl, q, :n_e] = on[q, sl].sum(axis=1)[:, None] * fuel_rate[None, :] * st.dt
+            if f_gear is not None:  # a gear's fuel changes with its speed, step by step
+                fuel[sl, q, n_e:] = (on_q * f_gear).sum(axis=1)
             p = np.where(valid, np.where(on_q, p_on, p_off), 0.0)
             _store_dsoc(dsoc[:, q], sl, idx, p, bn, batt, st.dt)
     return RuleTables(
         fuel_g=np.where(feas, fuel, BIG), dsoc=dsoc, feasible=feas, mode_end=mode_end,
         step_ok=step_ok, on=on, mode=mode, p_ev=p_ev, ok_ev=ok_ev, synchronous=sync,
-        force_on=force, speed_rpm=spd, torque_nm=trq, soc_nodes=bn.nodes,
-        stage_steps=st.stage_steps,
+        force_on=force, speed_rpm=np.concatenate([spd, np.zeros(gears.size)]),
+        torque_nm=np.concatenate([trq, g_trq]), soc_nodes=bn.nodes,
+        stage_steps=st.stage_steps, gear_mode=gear_mode,
     )  # fmt: skip
 
 

@@ -30,6 +30,8 @@ from .dp import (
     DpGrid,
     _trial_misses,
     dp_summary,
+    gear_share,
+    gear_steered,
     load_dp_cycle,
     run_timeseries,
     write_dp_run,
@@ -72,6 +74,8 @@ def _step_command(
         # cheapest point that is feasible on this step
         d = int(np.argmin(np.where(tab.step_ok[k, j], cost, np.inf)))
     mode = int(tab.mode[k, j])
+    if tab.gear_mode is not None and tab.gear_mode[d]:
+        mode = int(tab.gear_mode[d])  # simulate_rules steers the engine into it first
     cmd = Command(True, mode, float(tab.speed_rpm[d]), float(tab.torque_nm[d]))
     return cmd, sw.soc_latch
 
@@ -132,9 +136,11 @@ def simulate_rules(
             cmd, latch = _step_command(sol, cal, inputs, (k, j, d), cost, memory)
             if not cmd.engine_on:
                 cmd, run_down = _ev_command(plant, cmd, run_down)
-            cmds.append(cmd)
-            memory = next_memory(memory, cmd.engine_on, cmd.mode, latch)
-            plant.step(cmd)
+            # the rules see a gear as the rule's mode it was entered from
+            rule_cmd = cmd if cmd.mode <= 2 else dataclasses.replace(cmd, mode=int(tab.mode[k, j]))
+            cmds.append(rule_cmd)
+            memory = next_memory(memory, cmd.engine_on, rule_cmd.mode, latch)
+            plant.step(gear_steered(cmd, plant))
         k += 1
     ts = run_timeseries(plant)
     ts["cmd_engine_on"] = np.array([c.engine_on for c in cmds], dtype=bool)
@@ -222,6 +228,7 @@ def run_dp_rules(
         "duration_s": duration_s,
         "rule_violations": rule_violations(ts, cycle, cal, tab, cfg.soc_init),
         "mode2_share_engine_on": _mode2_share(ts),
+        "fixed_gear_share_engine_on": gear_share(ts),
         # the rule's shifts are not held for the synchronous point (docs/optimum.md)
         "mode_shifts_off_sync": int(
             ts["events"].fillna("").astype(str).str.contains("mode_shift_off_sync").sum()

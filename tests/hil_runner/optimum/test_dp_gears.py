@@ -21,6 +21,7 @@ from controller.calibration import Calibration
 from hil_runner.calibrate import build_calibration
 from hil_runner.loop.session import RunSpec, run_cycle
 from hil_runner.optimum.dp import DpGrid, run_dp
+from hil_runner.optimum.dp_rules_sim import run_dp_rules
 from plant.config import PlantConfig
 
 DURATION_S = 300.0
@@ -71,3 +72,12 @@ def test_dp_with_gears_beats_strategy_at_equal_soc_start_and_end(
     assert s["trace_misses"] == 0
     short = max(0.0, ref["soc_end"] - s["soc_end"])  # fuel value ~1 kg per unit SOC
     assert s["fuel_kg"] + short * 1.0 <= ref["fuel_kg"], (s["fuel_kg"], short, ref["fuel_kg"])
+
+
+def test_rule_dp_with_gears_uses_them_and_keeps_the_rules(
+        gears_cfg: PlantConfig, gears_cal: Calibration) -> None:
+    s = run_dp_rules("hwfet", gears_cfg, gears_cal, DpGrid(), duration_s=DURATION_S)
+    dp = s["dp"]
+    assert all(v == 0 for v in dp["limit_violations"].values()), dp
+    assert all(v == 0 for k, v in dp["rule_violations"].items() if k != "ev_override"), dp
+    assert dp["fixed_gear_share_engine_on"] > 0.05, dp
