@@ -611,7 +611,10 @@ def gear_steered(cmd: Command, plant: Plant) -> Command:
     w0 = m.veh_speed_mps * tp.final_drive / plant.config.vehicle.tire_radius_m
     n_end = g.engine_ratio * max(2.0 * dem.out_speed_radps - w0, 0.0) * RADPS_TO_RPM
     base_ok = m.mode == g.base_mode or (m.mode in (1, 2) and g.mg1_ratio == 0.0)
-    slip = abs(m.eng_speed_rpm - g.engine_ratio * w0 * RADPS_TO_RPM)
+    n_out = w0 * RADPS_TO_RPM  # every clutch the gear closes, as the plant judges the entry
+    slip = max(abs(m.eng_speed_rpm - g.engine_ratio * n_out),
+               abs(m.mg1_speed_rpm - g.mg1_ratio * n_out),
+               abs(m.mg2_speed_rpm - g.mg2_ratio * n_out))
     if m.mode == cmd.mode or (m.engine_on and base_ok and slip <= 0.5 * tp.sync_tolerance_rpm):
         return dataclasses.replace(cmd, engine_speed_rpm=n_end)
     return Command(True, m.mode if base_ok else g.base_mode, n_end, cmd.engine_torque_nm)
