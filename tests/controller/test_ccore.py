@@ -59,6 +59,8 @@ def test_no_compiler_is_one_clear_line(monkeypatch: pytest.MonkeyPatch, tmp_path
 def test_reason_text_matches_the_python_tags() -> None:
     assert ccore.reason_text(2, ccore.FLAG_HELD | ccore.FLAG_STEER) == "mode2+held+steer"
     assert ccore.reason_text(6, 0) == "zero_demand"
+    assert ccore.reason_text(2, ccore.FLAG_HELD | ccore.FLAG_GEAR) == "mode2+held+gear"
+    assert ccore.reason_text(2, ccore.FLAG_GEAR_STEER) == "mode2+gear_steer"
 
 
 def test_controller_core_c_without_library_fails_in_one_line(
