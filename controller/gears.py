@@ -29,6 +29,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 from .calibration import Calibration
 from .ecms import EcmsResult
@@ -38,6 +42,7 @@ from .mode import out_speed_end_radps, out_speed_start_radps
 from .powerflow import BatteryState, chemical_power
 
 FIRST_GEAR_MODE = 3  # FG1; FG1..FG4 are modes 3..6
+FloatArray = npt.NDArray[np.float64]
 
 
 def is_gear(mode: int) -> bool:
@@ -56,47 +61,77 @@ class GearPoint:
     feasible: bool
 
 
-def _excess(x: float, d: float) -> float:
-    return max(x, 0.0) / d
+def _excess(x: Any, d: float) -> Any:
+    return np.maximum(x, 0.0) / d
 
 
-def _mg(cal: Calibration, w: float, t: float, inv_t_ref: float) -> tuple[float, float]:
-    """(electrical power, violation) of one turning machine, as ahs2_core.c ``mg_terms``."""
+def _mg(cal: Calibration, w: float, t: FloatArray, inv_t_ref: float
+        ) -> tuple[FloatArray, FloatArray]:
+    """(electrical power, violation) of one turning machine at speed ``w`` for the torques
+    ``t``, elementwise as ahs2_core.c ``mg_terms``."""
     lim, tab = cal.limits, cal.tables
     n = w * RPM_PER_RADPS
     an = abs(n)
-    p = tab.mg_elec_power.lookup(n, t)
-    v = max(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
-    v += max(abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t_ref
-    v += max(abs(t * w) - lim.mg_power_max_w, 0.0) * (1.0 / lim.mg_power_max_w)
+    p = tab.mg_elec_power.lookup_array(np.full(t.shape, n), t)
+    v_speed = max(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
+    v = v_speed + np.maximum(np.abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t_ref
+    v = v + np.maximum(np.abs(t * w) - lim.mg_power_max_w, 0.0) * (1.0 / lim.mg_power_max_w)
     return p, v
 
 
-def _split(x: float, r_free: float, r_other: float,
-           t_max_free: float) -> tuple[float, float, float]:
+def _split(x: FloatArray, r_free: float, r_other: float,
+           t_max_free: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(free machine torque, other machine torque, torque nobody can carry)."""
-    t_free = min(max(x / r_free, -t_max_free), t_max_free)
+    t_free = np.minimum(np.maximum(x / r_free, -t_max_free), t_max_free)
     rest = x - r_free * t_free
     if r_other > 0.0:
-        return t_free, rest / r_other, 0.0
-    return t_free, 0.0, abs(rest)
+        return t_free, rest / r_other, np.zeros_like(x)
+    return t_free, np.zeros_like(x), np.abs(rest)
 
 
-def _battery_violation(cal: Calibration, batt: BatteryState, p: float, viol: float) -> float:
+def _battery_violation(cal: Calibration, batt: BatteryState, p: FloatArray,
+                       viol: FloatArray) -> FloatArray:
     lim = cal.limits
-    viol += _excess(p - batt.p_max_w, max(batt.p_max_w, 1.0))
-    viol += _excess(batt.p_min_w - p, max(-batt.p_min_w, 1.0))
+    viol = viol + _excess(p - batt.p_max_w, max(batt.p_max_w, 1.0))
+    viol = viol + _excess(batt.p_min_w - p, max(-batt.p_min_w, 1.0))
     if batt.soc <= lim.soc_min:
-        viol += (1e-6 + p / max(batt.p_max_w, 1.0)) if p > 0.0 else 0.0
+        viol = viol + np.where(p > 0.0, 1e-6 + p / max(batt.p_max_w, 1.0), 0.0)
     if batt.soc >= lim.soc_max:
-        viol += (1e-6 - p / max(-batt.p_min_w, 1.0)) if p < 0.0 else 0.0
+        viol = viol + np.where(p < 0.0, 1e-6 - p / max(-batt.p_min_w, 1.0), 0.0)
     return viol
+
+
+def _torques(cal: Calibration) -> FloatArray:
+    e = cal.ecms
+    return e.torque_start_nm + e.torque_step_nm * np.arange(e.torque_count, dtype=np.float64)
+
+
+def _engine_violation(cal: Calibration, n: float, t: FloatArray, t_max: float) -> FloatArray:
+    lim = cal.limits
+    return ((max(lim.eng_speed_min_rpm - n, 0.0) / lim.eng_speed_min_rpm
+             + max(n - lim.eng_speed_max_rpm, 0.0) / lim.eng_speed_max_rpm)
+            + _excess(t - t_max, max(t_max, 1.0))
+            + _excess(t * n * RADPS_PER_RPM - lim.eng_power_max_w, lim.eng_power_max_w))
+
+
+def _cheapest(cal: Calibration, batt: BatteryState, n: float, t: FloatArray, p: FloatArray,
+              viol: FloatArray, factors: tuple[float, float]) -> tuple[float, float] | None:
+    """(cost, torque) of the cheapest feasible point, first on ties (None: none feasible)."""
+    ok = viol <= 0.0
+    if not ok.any():
+        return None
+    fuel = cal.tables.engine_fuel_rate.lookup_array(np.full(t.shape, n), t)
+    p_chem = chemical_power(batt, p)
+    kk = cal.ecms.bsfc_ref_g_per_kwh / 3.6e6
+    cost = fuel + np.where(p_chem > 0.0, factors[0], factors[1]) * kk * p_chem
+    j = int(np.argmin(np.where(ok, cost, np.inf)))
+    return float(cost[j]), float(t[j])
 
 
 def gear_point(cal: Calibration, batt: BatteryState, inputs: Inputs, k: int,
                factors: tuple[float, float], inv_t_ref: float) -> GearPoint:
     """Cheapest feasible engine torque of gear index ``k`` (first index on ties)."""
-    fg, lim, tab, e = cal.fixed_gears, cal.limits, cal.tables, cal.ecms
+    fg, tab = cal.fixed_gears, cal.tables
     w_out = inputs.out_speed_radps
     g = fg.engine_ratio[k]
     r1, r2 = fg.mg1_ratio[k], fg.mg2_ratio[k]
@@ -104,36 +139,22 @@ def gear_point(cal: Calibration, batt: BatteryState, inputs: Inputs, k: int,
     w1, w2 = r1 * w_out, r2 * w_out
     free1 = fg.free_machine[k] == 1
     t_max_free = tab.mg_max_torque.lookup(abs((w1 if free1 else w2) * RPM_PER_RADPS))
-    eng_t_max = tab.engine_max_torque.lookup(n)
-    kk = e.bsfc_ref_g_per_kwh / 3.6e6
-    best = GearPoint(0.0, 0.0, False)
-    for j in range(e.torque_count):
-        t = e.torque_start_nm + e.torque_step_nm * float(j)
-        eviol = (_excess(lim.eng_speed_min_rpm - n, lim.eng_speed_min_rpm)
-                 + _excess(n - lim.eng_speed_max_rpm, lim.eng_speed_max_rpm)
-                 + _excess(t - eng_t_max, max(eng_t_max, 1.0))
-                 + _excess(t * n * RADPS_PER_RPM - lim.eng_power_max_w, lim.eng_power_max_w))
-        x = inputs.out_torque_req_nm - g * t
-        if free1:
-            t1, t2, stuck = _split(x, r1, r2, t_max_free)
-        else:
-            t2, t1, stuck = _split(x, r2, r1, t_max_free)
-        # a braked machine draws nothing; the torque it cannot take is its violation
-        p1, v1 = _mg(cal, w1, t1, inv_t_ref) if r1 > 0.0 else (0.0, stuck * inv_t_ref)
-        p2, v2 = _mg(cal, w2, t2, inv_t_ref) if r2 > 0.0 else (0.0, stuck * inv_t_ref)
-        p = p1 + p2
-        viol = v1 + v2
-        viol += eviol
-        viol = _battery_violation(cal, batt, p, viol)
-        if viol > 0.0:
-            continue
-        fuel = tab.engine_fuel_rate.lookup(n, t)
-        p_chem = float(chemical_power(batt, p))
-        s = factors[0] if p_chem > 0.0 else factors[1]
-        cost = fuel + s * kk * p_chem
-        if not best.feasible or cost < best.cost_gps:
-            best = GearPoint(cost, t, True)
-    return best
+    t = _torques(cal)
+    eviol = _engine_violation(cal, n, t, tab.engine_max_torque.lookup(n))
+    x = inputs.out_torque_req_nm - g * t
+    if free1:
+        t1, t2, stuck = _split(x, r1, r2, t_max_free)
+    else:
+        t2, t1, stuck = _split(x, r2, r1, t_max_free)
+    # a braked machine draws nothing; the torque it cannot take is its violation
+    zero = np.zeros_like(t)
+    p1, v1 = _mg(cal, w1, t1, inv_t_ref) if r1 > 0.0 else (zero, stuck * inv_t_ref)
+    p2, v2 = _mg(cal, w2, t2, inv_t_ref) if r2 > 0.0 else (zero, stuck * inv_t_ref)
+    p = p1 + p2
+    viol = v1 + v2
+    viol = viol + eviol
+    best = _cheapest(cal, batt, n, t, p, _battery_violation(cal, batt, p, viol), factors)
+    return GearPoint(0.0, 0.0, False) if best is None else GearPoint(best[0], best[1], True)
 
 
 def slip_rpm(cal: Calibration, inputs: Inputs, k: int) -> float:
@@ -162,34 +183,19 @@ def _steer(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, n: f
     (None: none)."""
     from .kinematics import mg_speeds, mg_torques
 
-    pt, lim, tab, e = cal.powertrain, cal.limits, cal.tables, cal.ecms
+    pt, tab = cal.powertrain, cal.tables
     w1, w2 = (float(v) for v in mg_speeds(mode, n * RADPS_PER_RPM, inputs.out_speed_radps,
                                            pt.i1, pt.i2))
-    eng_t_max = tab.engine_max_torque.lookup(n)
-    kk = e.bsfc_ref_g_per_kwh / 3.6e6
-    best: tuple[float, float] | None = None
-    for j in range(e.torque_count):
-        t = e.torque_start_nm + e.torque_step_nm * float(j)
-        t1, t2 = (float(v) for v in mg_torques(mode, t, inputs.out_torque_req_nm, pt.i1, pt.i2))
-        eviol = (_excess(lim.eng_speed_min_rpm - n, lim.eng_speed_min_rpm)
-                 + _excess(n - lim.eng_speed_max_rpm, lim.eng_speed_max_rpm)
-                 + _excess(t - eng_t_max, max(eng_t_max, 1.0))
-                 + _excess(t * n * RADPS_PER_RPM - lim.eng_power_max_w, lim.eng_power_max_w))
-        p1, v1 = _mg(cal, w1, t1, inv_t_ref)
-        p2, v2 = _mg(cal, w2, t2, inv_t_ref)
-        p = p1 + p2
-        viol = v1 + v2
-        viol += eviol
-        viol = _battery_violation(cal, batt, p, viol)
-        if viol > 0.0:
-            continue
-        fuel = tab.engine_fuel_rate.lookup(n, t)
-        p_chem = float(chemical_power(batt, p))
-        s = factors[0] if p_chem > 0.0 else factors[1]
-        cost = fuel + s * kk * p_chem
-        if best is None or cost < best[0]:
-            best = (cost, t)
-    return best
+    t = _torques(cal)
+    t1, t2 = (np.asarray(v, dtype=np.float64) * np.ones_like(t)
+              for v in mg_torques(mode, t, inputs.out_torque_req_nm, pt.i1, pt.i2))
+    eviol = _engine_violation(cal, n, t, tab.engine_max_torque.lookup(n))
+    p1, v1 = _mg(cal, w1, t1, inv_t_ref)
+    p2, v2 = _mg(cal, w2, t2, inv_t_ref)
+    p = p1 + p2
+    viol = v1 + v2
+    viol = viol + eviol
+    return _cheapest(cal, batt, n, t, p, _battery_violation(cal, batt, p, viol), factors)
 
 
 def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int,
