@@ -28,8 +28,9 @@ own, and the event tag it leaves in the step's ``events``:
   clutch dissipates ``shift_loss_j`` >= 0 (its slip loss, or the whole drop in
   rotating kinetic energy if that is larger) and the machines supply, from the
   battery, whatever the new mode's kinetic energy plus that loss takes: no shift
-  creates energy (docs/model.md §4). A shift whose supply exceeds the pack's
-  discharge limit for the step is refused: mode held, ``mode_shift_refused``.
+  creates energy (docs/model.md §4). They pay it at up to ``SHIFT_SUPPLY_SHARE`` of
+  the pack's discharge limit, so a large shift takes several steps; a further shift
+  commanded before it is paid is refused (mode held, ``mode_shift_pending``).
 - when no feasible split exists even at zero output torque (an MG over its speed
   limit, say), the engine speed is held for the step (``eng_speed_held``) and, if
   that is not enough, the step runs engine torque 0 / output torque 0 with the
@@ -70,6 +71,10 @@ TIME_SERIES_COLUMNS: tuple[str, ...] = (
 
 #: a shortfall at or below this (output-shaft N m) is numerical noise, not a trace miss
 TRACE_MISS_TOLERANCE_NM = 1e-3
+#: share of the pack's discharge limit the machines may spend on bringing a shift's shafts
+#: to speed; the rest stays for traction. At 60 kW a typical off-sync shift (2-8 kJ) is
+#: paid in 1-3 steps, about the 0.2-0.5 s a clutch-to-clutch shift takes
+SHIFT_SUPPLY_SHARE = 0.5
 _TORQUE_SEARCH_TOL_NM = 1e-4
 _POWER_TOL_W = 1e-6
 
@@ -186,7 +191,10 @@ class EnergyAudit:
     vehicle kinetic energy (equivalent mass, eq 17) and of the rotating shafts, and
     the clutch loss of mode shifts (``shift_loss_j`` >= 0; the machines draw
     ``shift_supply_j`` >= 0 from the battery for it and for the new mode's rotating
-    energy, docs/model.md §4). ``battery_limit_energy_j`` is nonzero only
+    energy, docs/model.md §4). ``shift_supply_due_j`` is what they still owed the last
+    shift when the run stopped: the closure counts it as a source, since the shafts are
+    already at speed; it is 0 unless a run stops within a few steps of a shift.
+    ``battery_limit_energy_j`` is nonzero only
     after steps that ran past the limits with the pack empty (energy it could not have
     given, > 0) or full (energy it could not take, < 0); SOC is held at 0 or 1 then.
     ``closure_error`` is the residual over ``reference_j`` (fuel energy + gross
@@ -217,6 +225,7 @@ class EnergyAudit:
     rotating_kinetic_change_j: float
     shift_loss_j: float
     shift_supply_j: float
+    shift_supply_due_j: float
     soc_start: float
     soc_end: float
     trace_misses: int
@@ -325,6 +334,8 @@ class Plant:
         self._misses = 0
         #: battery power the machines draw this step to carry out its mode shift (W)
         self._p_shift = 0.0
+        #: what the machines still owe the last shift (J): its supply is paid over steps
+        self._shift_due_j = 0.0
 
     # ------------------------------------------------------------------ public API
 
@@ -387,14 +398,17 @@ class Plant:
         events: list[str] = []
         mode = cmd.mode
         w_e0 = self._w_e
-        shift_loss, shift_supply = 0.0, 0.0
+        shift_loss = 0.0
         if mode != self._mode:
-            shift_loss, shift_supply = self._shift_energy(mode, w_e0, v0 * opv, events)
-            if shift_supply > self._power_window()[1] * dt:
-                # more than the pack can give in a step: the clutch is not closed
-                events[-1] = "mode_shift_refused"
-                mode, shift_loss, shift_supply = self._mode, 0.0, 0.0
-        self._p_shift = shift_supply / dt
+            if self._shift_due_j > 0.0:
+                # the last shift's shafts are still being brought to speed
+                events.append("mode_shift_pending")
+                mode = self._mode
+            else:
+                shift_loss, self._shift_due_j = self._shift_energy(mode, w_e0, v0 * opv, events)
+        if self._shift_due_j > 0.0:
+            cap = SHIFT_SUPPLY_SHARE * max(self._power_window()[1], 0.0)
+            self._p_shift = min(self._shift_due_j / dt, cap)
 
         # engine speed trajectory over the step
         if cmd.engine_on:
@@ -449,7 +463,7 @@ class Plant:
             a["mg1_loss_j"] + a["mg2_loss_j"] + a["inverter_loss_j"] + a["batt_res_j"]
             + a["batt_coul_j"] + a["friction_j"] + road + ke_veh + ke_rot + a["shift_loss_j"]
         )  # fmt: skip
-        residual = a["engine_j"] - chem + a["batt_limit_j"] - sinks
+        residual = a["engine_j"] - chem + a["batt_limit_j"] + self._shift_due_j - sinks
         reference = fuel_j + a["batt_dis_gross_j"]
         if reference <= 0.0:
             reference = abs(road) + abs(ke_veh) + a["friction_j"]
@@ -478,6 +492,7 @@ class Plant:
             rotating_kinetic_change_j=ke_rot,
             shift_loss_j=a["shift_loss_j"],
             shift_supply_j=a["shift_supply_j"],
+            shift_supply_due_j=self._shift_due_j,
             soc_start=self._soc0,
             soc_end=self._soc,
             trace_misses=self._misses,
@@ -928,6 +943,9 @@ class Plant:
         self._last_fric_wheel_nm = -t_fric * self._veh.kf if t_fric < 0.0 else 0.0
         self._last_miss = miss
         self._demand = None
+        due = self._shift_due_j - self._p_shift * self._dt
+        # below a microjoule it is rounding of due / dt * dt, not a debt
+        self._shift_due_j = due if due > 1e-6 else 0.0
         self._p_shift = 0.0
 
 

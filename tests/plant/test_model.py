@@ -18,6 +18,7 @@ from plant.config import BatteryParams, MotorParams, PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.errors import CommandError, ConfigError, SimulationError
 from plant.model import (
+    SHIFT_SUPPLY_SHARE,
     TIME_SERIES_COLUMNS,
     Command,
     Demand,
@@ -263,6 +264,27 @@ def test_mode_shift_sync_and_off_sync() -> None:
     assert abs(p.measured().mg1_speed_rpm) < 100.0
     rec = p.step(Command(True, 1, 1500.0, 30.0))
     assert "mode_shift" in rec.events.split(";")
+    _closes(p)
+
+
+def test_a_large_shift_is_paid_over_steps_and_holds_off_the_next() -> None:
+    """MG1 at ~5000 rpm in mode 1: shifting to 2 costs the machines several steps' worth of
+    SHIFT_SUPPLY_SHARE x the discharge limit; a shift back meanwhile is refused."""
+    p = _plant(cycle=load_cycle("udds").truncated(200.0))
+    _hold(p, Command(True, 1, 3000.0, 30.0), 400)
+    cap_j = SHIFT_SUPPLY_SHARE * p.components.battery.power_limits_at(p.soc)[1] * 0.1
+    rec = p.step(Command(True, 2, 3000.0, 30.0))
+    assert "mode_shift_off_sync" in rec.events and rec.mode == 2
+    first = p.audit().shift_supply_j
+    assert first == pytest.approx(cap_j, rel=1e-6)  # this step paid the most it may
+    assert p.audit().shift_supply_due_j > 0.0
+    back = p.step(Command(True, 1, 3000.0, 30.0))
+    assert "mode_shift_pending" in back.events.split(";") and back.mode == 2
+    _closes(p)  # the debt is a source until paid: no energy appears or vanishes
+    recs = _hold(p, Command(True, 2, 3000.0, 30.0), 10)
+    a = p.audit()
+    assert a.shift_supply_due_j == 0.0 and a.shift_supply_j > first
+    assert all(r.shift_loss_j == 0.0 for r in recs)
     _closes(p)
 
 

@@ -18,8 +18,7 @@ def test_no_step_of_any_cycle_or_strategy_has_a_negative_shift_loss(
     cycle: str, strategy: str, plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
 ) -> None:
     cal, path = cal_file
-    # the first 60 s: each cycle's first launch, EV driving and shifts (full: hil-run paper)
-    spec = RunSpec(cycle=cycle, strategy=strategy, duration_s=60.0, deadline_ms=50.0)
+    spec = RunSpec(cycle=cycle, strategy=strategy, deadline_ms=50.0)
     res = run_cycle(spec, None, plant_config=plant_config, calibration=cal,
                     calibration_path=path, out_dir=None)
     assert res.complete, res.error
@@ -28,4 +27,7 @@ def test_no_step_of_any_cycle_or_strategy_has_a_negative_shift_loss(
     audit = res.summary["audit"]
     assert audit["shift_loss_j"] >= 0.0 and audit["shift_supply_j"] >= 0.0
     assert audit["shift_loss_j"] == pytest.approx(ts["shift_loss_j"].sum())
+    assert audit["shift_supply_due_j"] == 0.0  # every shift paid by the cycle's end
     assert abs(audit["closure_error"]) < 1e-5
+    # the shifts the controller asked for were made, at most a few steps late
+    assert ts["events"].str.contains("mode_shift_pending").sum() <= 0.01 * len(ts)
