@@ -164,7 +164,11 @@ class ConformanceSession:
             self.trace.starts[nonce] = self.trace.starts.get(nonce, 0) + 1
 
     def _nonce(self, phase: str) -> int:
+        # distinct across the session's phases, not only from the last one: the nonce case
+        # tells the phases' answers apart by it (1 run in ~60 collided and failed it)
         n = NONCES.next()
+        while n in self.trace.nonces.values():
+            n = NONCES.next()
         self.trace.nonces[phase] = n
         return n
 

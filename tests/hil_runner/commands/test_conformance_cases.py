@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 
 from dbc import dbc_hash
@@ -15,7 +16,9 @@ from hil_runner.commands.conformance.cases import (
     step_echo,
 )
 from hil_runner.commands.conformance.reactions import reaction_missing, recovery
+from hil_runner.commands.conformance import tester
 from hil_runner.commands.conformance.schedule import MISSING, Episode
+from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
 from hil_runner.commands.conformance.trace import Rx, Trace, Window
 from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 
@@ -147,3 +150,14 @@ def test_recovery_allows_two_degraded_steps_then_needs_the_normal_strategy() -> 
     ws[18] = window(18, **degraded)
     res = recovery(trace(ws), C, sched)
     assert not res.passed and "step 18" in res.line
+
+
+def test_a_sessions_phases_never_share_a_nonce(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The source only avoids the last nonce; a session's four phases must all differ, or
+    the nonce case mistakes one phase's answer for another's."""
+    drawn = iter([0x21, 0x22, 0x21, 0x22, 0x23, 0x21, 0x22, 0x23, 0x24])
+    monkeypatch.setattr(tester.NONCES, "next", lambda: next(drawn))
+    with can.Bus(interface="virtual", channel="nonce-test", receive_own_messages=False) as bus:
+        s = ConformanceSession(bus, "t", ConformanceConfig())
+        got = [s._nonce(p) for p in ("hello", "probe", "version", "rehello")]
+    assert got == [0x21, 0x22, 0x23, 0x24]
