@@ -7,6 +7,7 @@ import pytest
 
 from dbc import dbc_hash
 from dbc.codec import Codec
+from hil_runner.commands.conformance import tester
 from hil_runner.commands.conformance.cases import (
     deadline,
     e2e_counter,
@@ -16,7 +17,6 @@ from hil_runner.commands.conformance.cases import (
     step_echo,
 )
 from hil_runner.commands.conformance.reactions import reaction_missing, recovery
-from hil_runner.commands.conformance import tester
 from hil_runner.commands.conformance.schedule import MISSING, Episode
 from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
 from hil_runner.commands.conformance.trace import Rx, Trace, Window
