@@ -53,7 +53,12 @@ from .components import Components, load_components
 from .config import RPM_TO_RADPS, PlantConfig
 from .cycles import Cycle
 from .errors import CommandError, ConfigError, SimulationError
-from .transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from .transmission import (
+    lumped_inertias,
+    shift_energy_j,
+    speed_coefficients,
+    torque_coefficients,
+)
 from .vehicle import StepLoad, VehicleModel
 
 RADPS_TO_RPM = 30.0 / math.pi
@@ -505,25 +510,12 @@ class Plant:
 
     def _shift_energy(self, mode: int, w_e: float, w_out: float,
                       events: list[str]) -> tuple[float, float]:  # fmt: skip
-        """(clutch loss, machine supply) of a shift into ``mode`` at (w_e, w_out), both >= 0.
-
-        The oncoming clutch slips at the old mode's MG1 speed: 1 -> 2 it joins ring 2
-        (at rest) to the MG1 shaft, 2 -> 1 it holds ring 2 (turning with MG1) to the
-        housing. Closing a slip dw between inertias J_a, J_b dissipates 1/2 J_eq dw^2,
-        J_eq = J_a J_b / (J_a + J_b) (the housing: J_b infinite). The machines then
-        move the shafts to the new mode's speeds: they supply the rise in rotating
-        kinetic energy plus that loss; a drop larger than the loss is dissipated too
-        (the clutch takes it, nothing is given back), so the supply is never < 0."""
-        tp = self._tp
+        """(clutch loss, machine supply) of a shift into ``mode``: see ``shift_energy_j``."""
         (a1, b1), _ = self._kin[self._mode]
         slip = a1 * w_e + b1 * w_out
         events.append("mode_shift" if abs(slip) <= self._sync_tol else "mode_shift_off_sync")
-        j_mg1 = tp.mg1_inertia_kgm2 + tp.sun1_inertia_kgm2
-        j_r2 = tp.ring2_inertia_kgm2
-        j_eq = j_r2 * j_mg1 / (j_r2 + j_mg1) if mode == 2 else j_r2 + j_mg1
-        d_ke = self._ke_rot(mode, w_e, w_out) - self._ke_rot(self._mode, w_e, w_out)
-        loss = max(0.5 * j_eq * slip * slip, -d_ke)
-        return loss, d_ke + loss
+        loss, supply = shift_energy_j(self._mode, mode, w_e, w_out, self._tp)
+        return float(loss), float(supply)
 
     def _ke_rot(self, mode: int, w_e: float, w_out: float) -> float:
         (a1, b1), (a2, b2) = self._kin[mode]

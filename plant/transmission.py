@@ -150,3 +150,25 @@ def rotating_kinetic_energy_j(mode: int, w_e: F, w_out: F, p: TransmissionParams
     inert = lumped_inertias(p, mode)
     w1, w2 = mg_speeds(mode, w_e, w_out, p.i1, p.i2)
     return 0.5 * (inert.engine * w_e * w_e + inert.mg1 * w1 * w1 + inert.mg2 * w2 * w2)
+
+
+def shift_energy_j(old: int, new: int, w_e: F, w_out: F, p: TransmissionParams) -> tuple[F, F]:
+    """(clutch loss, machine supply) of a shift ``old`` -> ``new`` at (w_e, w_out), both >= 0.
+
+    The oncoming clutch slips at the old mode's MG1 speed: 1 -> 2 it joins ring 2 (at rest)
+    to the MG1 shaft, 2 -> 1 it holds ring 2 (turning with MG1) to the housing. Closing a
+    slip dw between inertias J_a, J_b dissipates 1/2 J_eq dw^2, J_eq = J_a J_b / (J_a + J_b)
+    (the housing: J_b infinite). The machines then move the shafts to the new mode's
+    speeds: they supply the rise in rotating kinetic energy plus that loss; a drop larger
+    than the loss is dissipated too (nothing is given back), so the supply is never < 0.
+    """
+    (a1, b1), _ = speed_coefficients(old, p.i1, p.i2)
+    slip = a1 * w_e + b1 * w_out
+    j_mg1 = p.mg1_inertia_kgm2 + p.sun1_inertia_kgm2
+    j_r2 = p.ring2_inertia_kgm2
+    j_eq = j_r2 * j_mg1 / (j_r2 + j_mg1) if new == 2 else j_r2 + j_mg1
+    d_ke = rotating_kinetic_energy_j(new, w_e, w_out, p) - rotating_kinetic_energy_j(
+        old, w_e, w_out, p
+    )
+    loss = np.maximum(0.5 * j_eq * slip * slip, -d_ke)
+    return loss, d_ke + loss

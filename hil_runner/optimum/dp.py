@@ -6,7 +6,10 @@ problem over the *same* plant model the runs use, then re-simulates it through t
 
 Problem (docs/optimum.md has the derivation and the measured figures):
 
-- state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``;
+- state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``, and the
+  engaged mode (a shift costs what the plant charges for it: the clutch's slip loss and the
+  shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
+  decision's engine speed);
 - stage: ``stage_s`` seconds (default 0.5 s = 5 control steps); the decision is held
   over the stage and evaluated on every control step in it;
 - decision: engine off (mode 1 or 2), or engine on in mode 1 or 2 at a grid point of
@@ -50,7 +53,12 @@ from plant.components import BatteryPack, Components, MotorMap, load_components
 from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.model import Command, Plant
-from plant.transmission import lumped_inertias, speed_coefficients, torque_coefficients
+from plant.transmission import (
+    lumped_inertias,
+    shift_energy_j,
+    speed_coefficients,
+    torque_coefficients,
+)
 from plant.vehicle import cycle_demand
 
 from ..results.atomic import json_safe, write_csv_atomic, write_json_atomic
@@ -129,6 +137,9 @@ class DpTables:
     dec_torque_nm: np.ndarray  # (decisions,)
     soc_nodes: np.ndarray  # (soc_nodes,)
     stage_steps: np.ndarray  # (stages,) control steps in each stage
+    #: (stages, engaged mode 1/2, decisions) float32: SOC drop of a shift into the
+    #: decision's mode at the stage start (0 where the mode stays)
+    shift_dsoc: np.ndarray
 
 
 @dataclass
@@ -136,7 +147,7 @@ class DpSolution:
     grid: DpGrid
     tables: DpTables
     soc_axis: np.ndarray
-    value: np.ndarray  # (stages + 1, soc_points) cost-to-go in g
+    value: np.ndarray  # (stages + 1, engaged mode 1/2, soc_points) cost-to-go in g
     soc_start: float
     soc_target: float
     fuel_predicted_g: float
@@ -382,6 +393,7 @@ def build_tables(
             fuel[sl, idx] = fuel_rate[idx][None, :] * st.dt * st.stage_steps[sl, None]
             _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
     fuel = np.where(feas, fuel, BIG)
+    shift_dsoc = _shift_dsoc(cfg, batt, st, on, mode, spd, bn)
     return DpTables(
         fuel_g=fuel,
         dsoc=dsoc,
@@ -392,7 +404,25 @@ def build_tables(
         dec_torque_nm=trq,
         soc_nodes=bn.nodes,
         stage_steps=st.stage_steps,
+        shift_dsoc=shift_dsoc,
     )
+
+
+def _shift_dsoc(cfg: PlantConfig, batt: BatteryPack, st: _Stages, on: np.ndarray,
+                mode: np.ndarray, spd: np.ndarray, bn: _BatteryNodes) -> np.ndarray:  # fmt: skip
+    """SOC drop of shifting into each decision's mode from each engaged mode at each stage
+    start (the plant's shift model, plant.transmission.shift_energy_j, paid from the pack at
+    its mean open-circuit voltage)."""
+    w_out = st.w_out[:, :1]  # (stages, 1)
+    w_e = np.where(on, spd * RPM_TO_RADPS, 0.0)[None, :]  # (1, decisions)
+    per_j = 1.0 / (float(np.mean(bn.voc)) * batt.capacity_c)
+    out = np.zeros((st.n_stage, 2, on.size), dtype=np.float32)
+    for old in (1, 2):
+        new = 3 - old
+        into = mode == new
+        _, supply = shift_energy_j(old, new, w_e[:, into], w_out, cfg.transmission)
+        out[:, old - 1, into] = -supply * per_j
+    return out
 
 
 def _node_weights(soc: np.ndarray, nodes: np.ndarray) -> np.ndarray:
@@ -436,7 +466,7 @@ def solve(
     h = float(soc[1] - soc[0])
     target = float(cfg.soc_init if soc_target is None else soc_target)
     n_stage = tab.fuel_g.shape[0]
-    value = np.empty((n_stage + 1, soc.size))
+    value = np.empty((n_stage + 1, 2, soc.size))
     dev = np.abs(soc - target)
     value[-1] = np.where(dev <= grid.soc_end_window, grid.terminal_weight_g * dev, BIG)
     wts = _node_weights(soc, tab.soc_nodes)  # (soc, nodes)
@@ -446,10 +476,17 @@ def solve(
             value[st] = BIG
             continue
         ds = wts @ tab.dsoc[st, d, :].astype(float).T  # (soc, d)
-        nxt = _interp_value(value[st + 1], soc[:, None] + ds, float(soc[0]), h)
-        value[st] = np.minimum((tab.fuel_g[st, d][None, :] + nxt).min(axis=1), BIG)
+        nxt_mode = tab.dec_mode[d] - 1
+        for engaged in (0, 1):
+            s1 = soc[:, None] + ds + tab.shift_dsoc[st, engaged, d][None, :]
+            nxt = np.empty_like(s1)
+            for m in (0, 1):
+                sel = nxt_mode == m
+                nxt[:, sel] = _interp_value(value[st + 1, m], s1[:, sel], float(soc[0]), h)
+            value[st, engaged] = np.minimum((tab.fuel_g[st, d][None, :] + nxt).min(axis=1), BIG)
     s_start = float(cfg.soc_init)
-    pred = float(_interp_value(value[0], np.array([s_start]), float(soc[0]), h)[0])
+    # the plant starts in mode 1
+    pred = float(_interp_value(value[0, 0], np.array([s_start]), float(soc[0]), h)[0])
     return DpSolution(
         grid=grid,
         tables=tab,
@@ -462,20 +499,32 @@ def solve(
     )
 
 
-def _decision_costs(sol: DpSolution, stage: int, soc: float) -> tuple[np.ndarray, np.ndarray]:
-    """(feasible decisions, their stage fuel + cost-to-go from ``soc``)."""
+def _decision_costs(
+    sol: DpSolution, stage: int, soc: float, mode: int, shift: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(feasible decisions, their stage fuel + cost-to-go from ``soc`` in engaged ``mode``).
+
+    ``shift``: each decision's shift SOC drop from the plant's actual state (the forward
+    pass knows the engine speed at the shift, which the tables only estimate)."""
     tab = sol.tables
     d = np.flatnonzero(tab.feasible[stage])
     w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
-    ds = tab.dsoc[stage, d, :].astype(float) @ w
+    sh = tab.shift_dsoc[stage, mode - 1, d] if shift is None else shift[d]
+    s1 = soc + tab.dsoc[stage, d, :].astype(float) @ w + sh
     s0 = float(sol.soc_axis[0])
     h = float(sol.soc_axis[1] - sol.soc_axis[0])
-    return d, tab.fuel_g[stage, d] + _interp_value(sol.value[stage + 1], soc + ds, s0, h)
+    nxt = np.empty_like(s1)
+    for m in (1, 2):
+        sel = tab.dec_mode[d] == m
+        nxt[sel] = _interp_value(sol.value[stage + 1, m - 1], s1[sel], s0, h)
+    return d, tab.fuel_g[stage, d] + nxt
 
 
-def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: bool = False) -> int:
-    """Index of the decision minimising stage fuel + cost-to-go from ``soc``."""
-    d, cost = _decision_costs(sol, stage, soc)
+def best_decision(sol: DpSolution, stage: int, soc: float, mode: int = 1, *,
+                  engine_off_only: bool = False,
+                  shift: np.ndarray | None = None) -> int:  # fmt: skip
+    """Index of the decision minimising stage fuel + cost-to-go from ``soc`` in ``mode``."""
+    d, cost = _decision_costs(sol, stage, soc, mode, shift)
     if engine_off_only:
         cost = np.where(sol.tables.dec_on[d], np.inf, cost)
     if d.size == 0 or not np.isfinite(cost).any():
@@ -483,10 +532,11 @@ def best_decision(sol: DpSolution, stage: int, soc: float, *, engine_off_only: b
     return int(d[int(np.argmin(cost))])
 
 
-def best_of_each_kind(sol: DpSolution, stage: int, soc: float) -> list[int]:
+def best_of_each_kind(sol: DpSolution, stage: int, soc: float, mode: int = 1,
+                      shift: np.ndarray | None = None) -> list[int]:  # fmt: skip
     """The cheapest decision of each kind (engine off/on x mode 1/2), cheapest kind first."""
     tab = sol.tables
-    d, cost = _decision_costs(sol, stage, soc)
+    d, cost = _decision_costs(sol, stage, soc, mode, shift)
     best: list[tuple[float, int]] = []
     for on in (False, True):
         for m in (1, 2):
@@ -548,7 +598,22 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
     return False
 
 
-def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int) -> int:
+def shift_dsoc_now(sol: DpSolution, plant: Plant) -> np.ndarray:
+    """Each decision's SOC drop for the shift it asks for, from the plant's state now."""
+    tab = sol.tables
+    m = plant.measured()
+    old = m.mode
+    w_e = m.eng_speed_rpm * RPM_TO_RADPS
+    cfg = plant.config
+    w_out = m.veh_speed_mps * cfg.transmission.final_drive / cfg.vehicle.tire_radius_m
+    batt = plant.components.battery
+    per_j = 1.0 / (float(batt.voc_lookup.at(plant.soc)) * batt.capacity_c)
+    _, supply = shift_energy_j(old, 3 - old, w_e, w_out, cfg.transmission)
+    return np.where(tab.dec_mode != old, -float(supply) * per_j, 0.0)
+
+
+def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int,
+             shift: np.ndarray | None = None) -> int:  # fmt: skip
     """The DP's decision ``d`` if the plant can carry its engine start or stop (or its mode
     shift while the engine turns), else the cheapest other kind (engine off/on x mode) it
     can carry (``d`` when none can).
@@ -563,7 +628,7 @@ def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int) -> int:
     if bool(tab.dec_on[d]) == m.engine_on and (same_mode or not spinning):
         return d
     n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
-    for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc) if k != d]:
+    for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc, m.mode, shift) if k != d]:
         stop = spinning and not bool(tab.dec_on[k])
         if not _trial_misses(plant, _command(tab, k), n_sub, n_stop if stop else 0):
             return k
@@ -580,7 +645,9 @@ def simulate(
     st = 0
     while not plant.done:
         n_sub = int(tab.stage_steps[st])
-        d = _carried(sol, plant, st, best_decision(sol, st, plant.soc), n_sub)
+        mode = plant.measured().mode
+        sh = shift_dsoc_now(sol, plant)
+        d = _carried(sol, plant, st, best_decision(sol, st, plant.soc, mode, shift=sh), n_sub, sh)
         chosen.append(d)
         cmd = _command(tab, d)
         for _ in range(n_sub):
