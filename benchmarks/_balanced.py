@@ -1,7 +1,8 @@
 """Charge-balanced runs for the results harnesses (attribution.py, engine_time.py).
 
 A variant is a plant change, a calibration change and optionally the pre-issue-15 cost-based
-ECMS mode choice (re-created in-process, see :func:`cost_based_mode`). Each run is balanced by
+ECMS mode choice (re-created in-process, see :func:`cost_based_mode`) or the pre-issue-19
+signed shift booking (:func:`signed_shift_booking`). Each run is balanced by
 SOC iteration (``hil_runner.optimum.balance.find_balance``, offline bus), then run once more
 from the balanced SOC when its time series is needed.
 """
@@ -22,6 +23,7 @@ from controller.powerflow import battery_state
 from hil_runner.calibrate import build_calibration
 from hil_runner.loop.session import RunResult, RunSpec, run_cycle
 from hil_runner.optimum.balance import Balance, find_balance
+from plant import model as _model
 from plant.config import PlantConfig
 
 Mods = dict[str, dict[str, Any]]
@@ -36,6 +38,8 @@ class Variant:
     plant: Mods = dc.field(default_factory=dict)
     cal: Mods = dc.field(default_factory=dict)
     cost_mode: bool = False
+    signed_shift: bool = False
+    band_reading: str = "output_shaft"
 
 
 def _cost_mode_plan(cal: Any, inputs: Any, memory: Any, may_shift: bool,
@@ -74,11 +78,32 @@ def cost_based_mode() -> Iterator[None]:
         _strategy.mode_plan = saved
 
 
+def _signed_shift(self: Any, mode: int, w_e: float, w_out: float,
+                  events: list[str]) -> tuple[float, float]:
+    """The pre-issue-19 booking (git show 36abeb7:plant/model.py): the jump in rotating
+    kinetic energy, old minus new, signed, as the shift's "loss"; nothing supplied."""
+    (a1, b1), _ = self._kin[self._mode]
+    slip = a1 * w_e + b1 * w_out
+    events.append("mode_shift" if abs(slip) <= self._sync_tol else "mode_shift_off_sync")
+    return self._ke_rot(self._mode, w_e, w_out) - self._ke_rot(mode, w_e, w_out), 0.0
+
+
+@contextlib.contextmanager
+def signed_shift_booking() -> Iterator[None]:
+    """Shifts booked as before issue 19: an off-sync shift could create energy."""
+    saved = _model.Plant._shift_energy
+    _model.Plant._shift_energy = _signed_shift  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        _model.Plant._shift_energy = saved  # type: ignore[method-assign]
+
+
 def make(v: Variant) -> tuple[PlantConfig, Any, Path]:
     cfg = PlantConfig.default()
     for sec, kv in v.plant.items():
         cfg = dc.replace(cfg, **{sec: dc.replace(getattr(cfg, sec), **kv)})
-    c = build_calibration(cfg)
+    c = build_calibration(cfg, band_reading=v.band_reading)
     for sec, kv in v.cal.items():
         c = dc.replace(c, **{sec: dc.replace(getattr(c, sec), **kv)})
     path = Path(tempfile.mkdtemp(prefix="ahs2-bench-")) / "cal.toml"
@@ -94,7 +119,11 @@ def balanced(v: Variant, cycle: str, strategy: str,
     mode rule in every variant."""
     cfg, c, path = make(v)
     cost = v.cost_mode and strategy == "ecms"
-    with cost_based_mode() if cost else contextlib.nullcontext():
+    with contextlib.ExitStack() as stack:
+        if cost:
+            stack.enter_context(cost_based_mode())
+        if v.signed_shift:
+            stack.enter_context(signed_shift_booking())
         b = find_balance(RunSpec(cycle, strategy), cfg, c, path)
         if not rerun:
             return b, None

@@ -1,4 +1,4 @@
-"""The issue-15 attribution and the charge-balanced figures of docs/results.md sections 1-4.
+"""The issue-15 and issue-19 attributions and the charge-balanced figures of docs/results.md.
 
 Every run is charge-balanced by SOC iteration (offline bus, ``find_balance``) and, where its
 time series is needed, run once more from the balanced start SOC. Prints, as markdown:
@@ -7,7 +7,9 @@ time series is needed, run once more from the balanced start SOC. Prints, as mar
   three together (the pre-issue-15 bench);
 * the A-ECMS rows of sections 1 and the charge-balance table (SOC start -> end, NEC);
 * the energy shares of the charge-balanced runs (plant energy audit);
-* UDDS and US06 (section 4), new defaults and pre-issue-15, with trace-miss steps.
+* UDDS and US06 (section 4), new defaults and pre-issue-15, with trace-miss steps;
+* ``--only issue19``: each issue-19 plant change turned back on its own (the 40 x 2 pack,
+  the signed shift booking) and Table 2 read on wheel torque.
 
 Usage (about 30 balances; ~10 min on 2 cores)::
 
@@ -37,6 +39,11 @@ OLD_S = {"ecms": {"s_dis": 1.2, "s_chg": 0.8, "soc_ref": 0.50}}
 FACTORS = Variant("ECMS factor: one 0.905, soc_ref 0.575 -> 1.2 / 0.8, soc_ref 0.50", cal=OLD_S)
 ALL_BACK = Variant("all three back (the pre-issue-15 bench)",
                    plant=ADVISOR.plant, cal=OLD_S, cost_mode=True)
+PACK_BACK = Variant("pack: 40 x 3 (60 kW) -> 40 x 2 (44 kW, preset nimh6_40s2p)",
+                    plant={"battery": {"strings_in_parallel": 2}})
+SHIFT_BACK = Variant("shifts: energy-conserving -> signed booking (pre-issue-19)",
+                     signed_shift=True)
+WHEEL = Variant("Table 2 band read on wheel torque (--band-reading wheel)", band_reading="wheel")
 STRATEGY = {"rb": "RB", "ecms": "ECMS", "aecms": "A-ECMS"}
 EPA = ("ftp75", "hwfet")
 
@@ -47,6 +54,8 @@ TABLES: dict[str, list[tuple[Variant, tuple[str, ...], tuple[str, ...]]]] = {
                     (ALL_BACK, ("rb", "ecms"), EPA)],
     "unseen": [(NEW, ("rb", "ecms", "aecms"), ("udds", "us06")),
                (ALL_BACK, ("rb", "ecms"), ("udds", "us06"))],
+    "issue19": [(NEW, ("rb", "ecms", "aecms"), EPA), (PACK_BACK, ("rb", "ecms", "aecms"), EPA),
+                (SHIFT_BACK, ("rb", "ecms", "aecms"), EPA), (WHEEL, ("rb",), EPA)],
 }
 
 Job = tuple[Variant, str, str]
@@ -75,10 +84,10 @@ def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.2f}"
 
 
-def _attribution(got: dict[tuple[str, str, str], dict[str, Any]]) -> None:
+def _attribution(got: dict[tuple[str, str, str], dict[str, Any]], table: str) -> None:
     print("| variant | strategy | FTP-75 | HWFET | composite | Δ composite vs new defaults |")
     print("|---|---|---|---|---|---|")
-    for v, strategies, _ in TABLES["attribution"]:
+    for v, strategies, _ in TABLES[table]:
         for s in strategies:
             c, h = got[(v.name, "ftp75", s)]["mpg0"], got[(v.name, "hwfet", s)]["mpg0"]
             comp = composite_mpg(c, h) if c and h else None
@@ -137,8 +146,10 @@ def main() -> int:
         res = list(pool.map(_job, jobs))
     got = {(r["variant"], r["cycle"], r["strategy"]): r for r in res}
     if "attribution" in args.only:
-        _attribution(got)
+        _attribution(got, "attribution")
         _balance_and_energy(got)
+    if "issue19" in args.only:
+        _attribution(got, "issue19")
     if "unseen" in args.only:
         _unseen(got)
     print(f"\nMPG at NEC = 0 (SOC iteration, offline). {len(jobs)} balances in "

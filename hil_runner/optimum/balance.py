@@ -7,7 +7,9 @@ test engineer does on a dynamometer, offline and in seconds:
 1. *SOC iteration* (zero-delta-SOC): run the cycle, start the next run at the SOC
    the previous one ended with, until ``|NEC| <= tol`` (the strategy's own
    equilibrium; RB ends near the engine switch's hysteresis band whatever it
-   starts from).
+   starts from). When it cycles instead (a start of 0.596 ending at 0.570 and 0.570
+   ending at 0.596: RB on HWFET with the 60 kW pack), the start SOC is bisected between
+   the two runs that bracket NEC = 0, up to ``MAX_BISECTIONS`` more runs.
 2. *NEC interpolation*: fuel is linear in NEC near zero, so the MPG at NEC = 0 is
    read off the line through two runs, preferably bracketing zero (J1711's
    regression method with two points). ``extrapolated`` says when they do not
@@ -39,6 +41,7 @@ SOC_MIN, SOC_MAX = 0.40, 0.60
 SOC_START_MAX = 0.70
 NEC_TOLERANCE = 0.005  # iterate to within half of J1711's 1 % so the bus run is clearly balanced
 MAX_ITERATIONS = 6
+MAX_BISECTIONS = 5
 #: extrapolate fuel to NEC = 0 only from runs this close to it (fuel is linear in NEC only near 0)
 MAX_EXTRAPOLATION = 0.05
 
@@ -144,9 +147,11 @@ def find_balance(
             converged = True
             break
         nxt = min(max(p.soc_end, SOC_MIN), SOC_START_MAX)
-        if abs(nxt - soc) < 1e-4:  # a fixed point that is still not balanced: stop, report it
-            break
+        if any(abs(nxt - q.soc_start) < 1e-4 for q in points):
+            break  # a fixed point or a cycle that is still not balanced: bisect, or report it
         soc = nxt
+    if not converged:
+        converged = _bisect(spec, plant_config, calibration, calibration_path, points, tolerance)
     best = min(points, key=lambda q: abs(q.nec_share)) if points else None
     mpg0, extrapolated = mpg_at_zero_nec(tuple(points))
     return Balance(
@@ -158,6 +163,30 @@ def find_balance(
         extrapolated=extrapolated,
         converged=converged,
     )
+
+
+def _bisect(spec: RunSpec, plant_config: PlantConfig, calibration: Calibration,
+            calibration_path: Path, points: list[BalancePoint], tolerance: float) -> bool:
+    """Bisect the start SOC between the closest runs on either side of NEC = 0 (appending
+    to ``points``); True when a run lands within ``tolerance``."""
+    for _ in range(MAX_BISECTIONS):
+        pos = [p for p in points if math.isfinite(p.nec_j) and p.nec_j >= 0]
+        neg = [p for p in points if math.isfinite(p.nec_j) and p.nec_j < 0]
+        if not (pos and neg):
+            return False
+        a, b = min(pos, key=lambda p: p.nec_j), max(neg, key=lambda p: p.nec_j)
+        soc = 0.5 * (a.soc_start + b.soc_start)
+        if abs(a.soc_start - b.soc_start) < 2e-4:
+            return False  # NEC jumps across zero here: the interpolation is what is left
+        res = run_cycle(replace(spec, soc_init=soc, realtime=False), None,
+                        plant_config=plant_config, calibration=calibration,
+                        calibration_path=calibration_path, out_dir=None)
+        if not res.complete:
+            return False
+        points.append(_point(res.summary))
+        if abs(points[-1].nec_share) <= tolerance:
+            return True
+    return False
 
 
 def _find_balance_job(args: tuple[RunSpec, PlantConfig, Path]) -> Balance:

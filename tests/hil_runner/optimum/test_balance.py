@@ -57,3 +57,30 @@ def test_soc_iteration_finds_a_charge_balanced_start(strategy: str, tmp_path: Pa
 
 def test_no_extrapolation_from_far_away_runs() -> None:
     assert mpg_at_zero_nec((pt(0.40, 0.9), pt(0.30, 0.8))) == (None, True)
+
+
+def test_a_cycling_iteration_is_bisected_to_a_balanced_start(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A strategy whose end SOC mirrors its start about 0.583 never settles by iteration
+    (0.570 -> 0.596 -> 0.570 ...); bisection between the bracketing starts finds 0.583."""
+    from types import SimpleNamespace
+
+    from hil_runner.optimum import balance
+
+    def fake_run(spec: RunSpec, *_: object, **__: object) -> SimpleNamespace:
+        s0 = float(spec.soc_init)
+        s1 = 0.583 - (s0 - 0.583)
+        nec_share = (s1 - s0) * 0.5  # NEC follows the SOC change
+        summary = {"soc_start": s0, "soc_end": s1, "fuel_kg": 0.8 - nec_share,
+                   "distance_km": 17.77, "nec_j": nec_share * FUEL_J, "nec_share": nec_share,
+                   "mpg": mpg_from(0.8 - nec_share, 17770.0)}
+        return SimpleNamespace(complete=True, summary=summary)
+
+    monkeypatch.setattr(balance, "run_cycle", fake_run)
+    cfg = PlantConfig.default().with_soc_init(0.570)
+    b = find_balance(RunSpec("hwfet", "rb"), cfg, None, tmp_path / "cal.toml")  # type: ignore[arg-type]
+    starts = [round(p.soc_start, 4) for p in b.points]
+    assert starts[:2] == [0.57, 0.596]  # the plain iteration would cycle: not run again
+    assert b.converged and abs(b.soc_start - 0.583) < 1e-3
+    assert abs(b.points[-1].nec_share) <= NEC_TOLERANCE
