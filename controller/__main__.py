@@ -111,6 +111,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "the wall clock (the bench waits between steps; default: wall clock)",
     )
     p.add_argument(
+        "--xcp",
+        action="store_true",
+        help="serve XCP on CAN (ids XCP_CMD / XCP_RES of the DBC): calibration page, "
+        "measurements, DAQ on the control step; see docs/xcp.md and 'hil-run a2l'",
+    )
+    p.add_argument(
         "--idle-exit-s",
         type=float,
         default=0.0,
@@ -176,6 +182,16 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
         except CCoreError as exc:
             raise _SetupError(str(exc)) from exc
         decide_fn = core.decide
+    xcp = None
+    if getattr(args, "xcp", False) and args.core == "c":
+        raise _SetupError("--xcp needs --core python: the C core's calibration is compiled "
+                          "in, so a DOWNLOAD could not reach it")
+    if getattr(args, "xcp", False):
+        from .xcp.endpoint import CMD_MESSAGE, RES_MESSAGE, XcpEndpoint
+
+        xcp = XcpEndpoint(calibration, db.get_message_by_name(CMD_MESSAGE).frame_id,
+                          db.get_message_by_name(RES_MESSAGE).frame_id,
+                          ident=f"AHS2 controller {args.strategy} ({args.core} core)")
     node = ControllerNode(
         calibration,
         args.strategy,
@@ -184,6 +200,7 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
         deadline_s=args.deadline_ms / 1000.0,
         decide_fn=decide_fn,
         step_clock_s=None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
+        xcp=xcp,
     )
     return node, spec
 
@@ -258,6 +275,8 @@ def run(args: argparse.Namespace) -> int:
             last_rx = now
             refused = node.stats.refused_starts
             for out in node.on_message(msg, now):
+                bus.send(out)
+            for out in node.poll_xcp():  # after the step's own frames: DAQ never delays them
                 bus.send(out)
             if node.stats.refused_starts != refused:
                 print(f"controller: {node.refusal}", file=sys.stderr)

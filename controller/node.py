@@ -14,7 +14,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -32,6 +32,9 @@ from .carcontroller import (
 from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
 from .interface import STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Inputs, Memory, decide
+
+if TYPE_CHECKING:
+    from .xcp.endpoint import XcpEndpoint
 
 #: ``decide``'s signature: the Python strategy or the C core (:mod:`controller.ccore`).
 DecideFn = Callable[[Inputs, Memory, Calibration, str], tuple[Decision, Memory]]
@@ -77,6 +80,7 @@ class ControllerNode:
         clock_ns: Callable[[], int] = time.perf_counter_ns,
         decide_fn: DecideFn = decide,
         step_clock_s: float | None = None,
+        xcp: XcpEndpoint | None = None,
     ) -> None:
         if strategy not in STRATEGIES:
             raise ValueError(f"unknown strategy {strategy!r}; expected one of {STRATEGIES}")
@@ -92,6 +96,8 @@ class ControllerNode:
         # clock in the controller process and in the offline runner.
         self._step_clock_s = step_clock_s
         self._cc = CarController(codec)
+        #: the XCP slave (calibration and measurement), None when the node offers none
+        self.xcp = xcp
         self._new_session()
         self.stats = NodeStats()
         self.shutdown_requested = False
@@ -117,6 +123,8 @@ class ControllerNode:
 
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         """Handle one received frame; return the frames to send in answer (maybe none)."""
+        if self.xcp is not None and self.xcp.handles(msg):
+            return self.xcp.on_frame(msg)  # between steps: the loop is single-threaded
         t0 = self._clock_ns()
         name = self._codec.name_of(msg.arbitration_id) if not msg.is_extended_id else None
         if name == "BENCH_CONTROL":
@@ -140,6 +148,8 @@ class ControllerNode:
         step_state = self._state.update(decoded)
         if step_state is None:
             return []
+        if self.xcp is not None:  # the step boundary: a DOWNLOAD takes effect here
+            self.calibration = self.xcp.commit(step_state.inputs.step)
         if step_state.stale:
             self.stats.stale_steps += 1
         too_old = step_state.max_age_steps > HOLD_STEPS or any(
@@ -170,7 +180,14 @@ class ControllerNode:
             self.stats.overruns,
             flags,
         )
+        if self.xcp is not None:
+            self.xcp.record(step_state.inputs, decision, self._memory, self.calibration,
+                            "safe" if too_old else self.strategy, exec_ns // 1000)
         return [command, diag]
+
+    def poll_xcp(self) -> list[can.Message]:
+        """The XCP step event's frames (DAQ), to send after the step's own frames."""
+        return self.xcp.poll() if self.xcp is not None else []
 
     def _step_time(self, msg: can.Message, name: str) -> int:
         """The step a plant frame belongs to, for the lock-step clock.
@@ -208,7 +225,7 @@ class ControllerNode:
             "old_demands": self._state.old_demands,  # this session's
             "bench_rx_errors": dict(s.rx_errors),
             "rx": self.rx.counters(),
-        }
+        } | ({"xcp": self.xcp.report()} if self.xcp is not None else {})
 
     def _fault_flags(self, stale: tuple[str, ...]) -> int:
         trackers = self.rx.trackers.values()

@@ -194,11 +194,24 @@ def _check_message(message: DbcMessage) -> _MessageSpec:
     return _MessageSpec(message)
 
 
+#: messages of a transport protocol with its own framing (XCP on CAN): the DBC declares their
+#: ids and bytes, they carry no E2E signals, and the codec neither encodes nor decodes them
+TRANSPORT_PREFIX = "XCP_"
+
+
+def is_transport(message: DbcMessage) -> bool:
+    return message.name.startswith(TRANSPORT_PREFIX)
+
+
 def check_database(db: Database) -> None:
     """Check the bench conventions the codec relies on; raise ``DbcError`` naming the problem."""
     seen: dict[int, str] = {}
     for m in db.messages:
-        _check_message(m)
+        if is_transport(m):
+            if m.is_extended_frame or m.frame_id > 0x7FF or m.length != FRAME_LENGTH:
+                raise DbcError(f"{m.name}: transport frames are 8-byte 11-bit frames")
+        else:
+            _check_message(m)
         if m.frame_id in seen:
             raise DbcError(f"{m.name}: id 0x{m.frame_id:X} already used by {seen[m.frame_id]}")
         seen[m.frame_id] = m.name
@@ -217,6 +230,8 @@ class Codec:
         self._by_name: dict[str, _MessageSpec] = {}
         self._by_id: dict[int, _MessageSpec] = {}
         for m in db.messages:
+            if is_transport(m):
+                continue
             spec = _MessageSpec(m)
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec

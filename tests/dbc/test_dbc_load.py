@@ -30,7 +30,7 @@ def test_load_is_cached_and_complete() -> None:
     names = {m.name for m in db.messages}
     assert names == {
         "BENCH_CONTROL", "CTRL_HELLO", "PLANT_DEMAND", "PLANT_BATTERY", "PLANT_POWERTRAIN",
-        "PLANT_MG", "CTRL_COMMAND", "CTRL_DIAG",
+        "PLANT_MG", "CTRL_COMMAND", "CTRL_DIAG", "XCP_CMD", "XCP_RES",
     }
 
 

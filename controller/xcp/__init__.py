@@ -1,0 +1,1 @@
+"""XCP on CAN for the controller node: the slave, its memory image and the A2L writer."""
