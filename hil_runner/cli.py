@@ -9,6 +9,7 @@ hil-run calibrate --out my_cal.toml
 hil-run report runs/paper
 hil-run timing runs/paper --max-misses 0 --junit timing.xml
 hil-run busload
+hil-run a2l --out ahs2.a2l
 """
 
 from __future__ import annotations
@@ -207,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_busload(sub)
     _add_timing(sub)
 
+    from .commands.a2l import add_a2l_parser
     from .commands.conformance.command import add_conformance_parser
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
@@ -216,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     add_sweep_parser(sub)
     add_conformance_parser(sub)
+    add_a2l_parser(sub)
     return parser
 
 
