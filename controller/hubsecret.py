@@ -64,6 +64,12 @@ def default_secret_file(port: int, env: Mapping[str, str] | None = None) -> Path
     return secret_dir(env) / f"hub-{port}.secret"
 
 
+def tool_secret_file(controller_file: Path) -> Path:
+    """Where the runner leaves the measurement tool's secret (an XCP master joining the run):
+    beside the controller's, ``hub-PORT.tool.secret``."""
+    return controller_file.with_name(controller_file.name.replace(".secret", ".tool.secret"))
+
+
 def check_private(st: os.stat_result, path: Path, *, folder: bool) -> None:
     """Refuse what is not ours alone: a link, another type, another owner, group/other bits."""
     kind = "folder" if folder else "file"

@@ -227,6 +227,8 @@ class Codec:
             db = load_database()
         self.db = db
         check_database(db)
+        #: ids of the transport-protocol frames (XCP) the DBC declares and the codec leaves alone
+        self.transport_ids = frozenset(m.frame_id for m in db.messages if is_transport(m))
         self._by_name: dict[str, _MessageSpec] = {}
         self._by_id: dict[int, _MessageSpec] = {}
         for m in db.messages:

@@ -200,6 +200,7 @@ class RxMonitor:
         self.on_recover = on_recover
         self.unknown_frames = 0  #: ids not in the DBC (or extended ids)
         self.ignored_frames = 0  #: DBC messages this monitor does not consume
+        self.transport_frames = 0  #: XCP frames (the DBC declares them; not this monitor's)
         self._valid: dict[str, bool] = {n: False for n in self.trackers}
 
     # ------------------------------------------------------------ receive
@@ -211,7 +212,9 @@ class RxMonitor:
         """
         tr = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if tr is None:
-            if not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) is not None:
+            if not msg.is_extended_id and msg.arbitration_id in self.codec.transport_ids:
+                self.transport_frames += 1
+            elif not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) is not None:
                 self.ignored_frames += 1
             else:
                 self.unknown_frames += 1
@@ -287,4 +290,6 @@ class RxMonitor:
         """Per-message counts plus ``"_bus"`` (unknown / ignored frames), for reports."""
         out = {n: tr.counters() for n, tr in self.trackers.items()}
         out["_bus"] = {"unknown": self.unknown_frames, "ignored": self.ignored_frames}
+        if self.transport_frames:
+            out["_bus"]["xcp"] = self.transport_frames
         return out

@@ -156,6 +156,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def _add_controller_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
+        "--xcp",
+        action="store_true",
+        help="the spawned controller serves XCP on CAN (python -m controller --xcp): an XCP "
+        "master can measure and calibrate during the run; run.json records every calibration "
+        "change (docs/xcp.md)",
+    )
+    p.add_argument(
         "--controller",
         choices=("spawned", "external"),
         default="spawned",

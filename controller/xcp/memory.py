@@ -8,7 +8,8 @@ running a calibration of the same shape. Byte order Intel; each item starts on 8
                floats ``f64``, ints ``i32``, bools and enums ``u8``, tables their raw
                ``i16`` / ``u16`` counts (physical = raw * scale + offset)
 ``MEAS_BASE``  the measurement area: the decoded inputs and the strategy internals of the
-               last control step (read-only)
+               last control step (read-only); floats as ``f32``, so that every value fits
+               one DAQ ODT entry on CAN (7 bytes)
 ``ID_BASE``    the GET_ID text
 
 Address extension 0 is the working page (RAM, what the node runs), 1 the reference page
@@ -37,7 +38,8 @@ ALIGN = 8
 
 #: struct code, A2L data type, byte size
 DTYPES: dict[str, tuple[str, str, int]] = {
-    "f64": ("d", "FLOAT64_IEEE", 8), "i32": ("i", "SLONG", 4), "u32": ("I", "ULONG", 4),
+    "f64": ("d", "FLOAT64_IEEE", 8), "f32": ("f", "FLOAT32_IEEE", 4),
+    "i32": ("i", "SLONG", 4), "u32": ("I", "ULONG", 4),
     "u8": ("B", "UBYTE", 1), "i16": ("h", "SWORD", 2), "u16": ("H", "UWORD", 2),
 }
 _TABLE_DTYPES = {"int16": "i16", "uint16": "u16"}
@@ -152,16 +154,16 @@ def calibration_items(cal: Calibration) -> list[Item]:
 #: the measurement area: name, dtype, unit, comment. The inputs follow from ``Inputs``.
 INTERNALS: tuple[tuple[str, str, str, str], ...] = (
     ("step", "u32", "", "control step the values belong to"),
-    ("strategy.s_dis", "f64", "", "equivalence factor (discharging) used this step; 0 for rb"),
-    ("strategy.s_chg", "f64", "", "equivalence factor (charging) used this step; 0 for rb"),
-    ("strategy.cost_gps", "f64", "g/s", "ECMS cost of the chosen point (fuel + equivalent)"),
+    ("strategy.s_dis", "f32", "", "equivalence factor (discharging) used this step; 0 for rb"),
+    ("strategy.s_chg", "f32", "", "equivalence factor (charging) used this step; 0 for rb"),
+    ("strategy.cost_gps", "f32", "g/s", "ECMS cost of the chosen point (fuel + equivalent)"),
     ("strategy.candidates_evaluated", "u32", "", "engine points ECMS evaluated this step"),
     ("strategy.candidates_feasible", "u32", "", "of those, feasible and commandable"),
-    ("strategy.aecms_integral", "f64", "s", "A-ECMS integrator of SOC error after this step"),
+    ("strategy.aecms_integral", "f32", "s", "A-ECMS integrator of SOC error after this step"),
     ("chosen.engine_on", "u8", "", "decision: engine on"),
     ("chosen.mode", "u8", "", "decision: eCVT mode"),
-    ("chosen.engine_speed_rpm", "f64", "rpm", "decision: engine speed set-point"),
-    ("chosen.engine_torque_nm", "f64", "Nm", "decision: engine torque set-point"),
+    ("chosen.engine_speed_rpm", "f32", "rpm", "decision: engine speed set-point"),
+    ("chosen.engine_torque_nm", "f32", "Nm", "decision: engine torque set-point"),
     ("chosen.fallback", "u8", "", "decision: no feasible point (least violation taken)"),
     ("node.exec_time_us", "u32", "us", "the step's execution time (as CTRL_DIAG.ExecTime)"),
 )
@@ -176,7 +178,7 @@ def measurement_items() -> list[Item]:
     for f in dataclasses.fields(Inputs):
         if f.name == "step":
             continue
-        dtype = "u8" if f.type in ("bool", "int") else "f64"
+        dtype = "u8" if f.type in ("bool", "int") else "f32"
         rows.append((f"in.{f.name}", dtype, _INPUT_UNITS.get(f.name, ""),
                      f"decoded input {f.name} of the step"))
     for name, dtype, unit, comment in rows:

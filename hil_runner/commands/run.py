@@ -67,6 +67,7 @@ def _specs(args: argparse.Namespace, strategy: str | None = None) -> list[RunSpe
         faults=tuple(getattr(args, "fault", None) or ()),
         seed=getattr(args, "seed", 0),
         core=args.core,
+        xcp=getattr(args, "xcp", False),
     )
     want = strategy or getattr(args, "strategy", None)
     if args.command == "paper":
@@ -101,6 +102,10 @@ def _check_controller_args(args: argparse.Namespace) -> None:
         raise InputError(f"--bus {args.bus}: a python-can virtual bus lives inside one process, "
                          "so no controller process can reach it; use --bus loopback (or "
                          "loopback:PORT for --controller external), or offline")
+    if getattr(args, "xcp", False) and (_external(args) or bus == "offline" or args.core == "c"):
+        raise InputError("--xcp: the bench's spawned Python controller serves XCP on a bus; "
+                         "offline there is no bus, --core c has its calibration compiled in, "
+                         "and an external controller is started with its own --xcp")
     if not _external(args):
         if args.command == "cycle" and args.strategy is None:
             raise RunnerError("hil-run cycle: --strategy is required (it is taken from the "

@@ -38,6 +38,7 @@ class ControllerProcess:
         python: str = sys.executable,
         core: str = "python",
         step_clock_ms: float | None = None,
+        xcp: bool = False,
     ) -> None:
         self.log_path = log_path
         self.session: SessionStart | None = None  #: the handshake's, once it is done
@@ -69,6 +70,8 @@ class ControllerProcess:
             cmd += ["--core", core]
         if step_clock_ms is not None:  # lock-step: freshness on step time, not wall time
             cmd += ["--step-clock-ms", str(step_clock_ms)]
+        if xcp:  # an XCP master (the run's measurement tool) may calibrate and measure
+            cmd += ["--xcp"]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.pop(HUB_SECRET_ENV, None)  # only this run's secret, never one the runner inherited
         if spec.secret is not None:

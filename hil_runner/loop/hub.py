@@ -11,11 +11,13 @@ request gets a bodiless error status and the connection is closed:
 - a malformed request or no WebSocket upgrade: 400; headers over 8 KiB: 431;
 - the role's peers all connected (after a short grace for one that is leaving): 409.
 
-Two secrets, two roles: the bench's own clients (the plant node; a handshake probe) and the
-controller. At most one controller at a time, so a second one -- a forgotten
-``--serve`` in another terminal -- cannot join a run, and the controllers can never crowd
-out the plant. Requests are read with a deadline and a size cap, and at most
-``MAX_PENDING`` connections may be mid-handshake, so a stray client ties up nothing for long.
+Three secrets, three roles: the bench's own clients (the plant node; a handshake probe), the
+controller, and one measurement tool (an XCP master such as pyxcp; its secret goes to
+``tool_secret_file`` beside the controller's). At most one controller at a time, so a
+second one -- a forgotten ``--serve`` in another terminal -- cannot join a run, and the
+controllers can never crowd out the plant. Requests are read with a deadline and a size
+cap, and at most ``MAX_PENDING`` connections may be mid-handshake, so a stray client ties
+up nothing for long.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from can_remote.server import RemoteServerProtocol
 from can_remote.websocket import WebSocket, get_accept_key
 
 from controller.busspec import LOOPBACK_HOST, BusSpec, loopback_spec
-from controller.hubsecret import HubSecretError, remove_secret, write_secret
+from controller.hubsecret import HubSecretError, remove_secret, tool_secret_file, write_secret
 
 from ..errors import BusOpenError
 
@@ -54,9 +56,10 @@ MAX_PENDING = 16
 #: a peer that just left may still hold its slot for a moment (its thread ends after the
 #: close); a newcomer waits this long for it
 ADMIT_GRACE_S = 3.0
-BENCH, CONTROLLER = "bench", "controller"
-#: plant node + one spare (a probe opened while the plant's bus closes); one controller
-ROLE_LIMITS = {BENCH: 2, CONTROLLER: 1}
+BENCH, CONTROLLER, TOOL = "bench", "controller", "tool"
+#: plant node + one spare (a probe opened while the plant's bus closes); one controller; one
+#: measurement/calibration tool (an XCP master)
+ROLE_LIMITS = {BENCH: 2, CONTROLLER: 1, TOOL: 1}
 WS_PROTOCOLS = ("can.binary+json.v1", "can.json.v1")
 
 
@@ -209,7 +212,7 @@ class LoopbackHub:
         """``port`` 0: an ephemeral one; else the port both terminals name (``loopback:PORT``).
         ``secret_file``: where to leave the controller's secret (0600) for a controller the
         runner does not start; removed again by :meth:`close`."""
-        self._tokens = {BENCH: secrets.token_urlsafe(32), CONTROLLER: secrets.token_urlsafe(32)}
+        self._tokens = {role: secrets.token_urlsafe(32) for role in ROLE_LIMITS}
         self._bus_config = {"interface": "virtual",
                             "channel": f"ahs2-bench-{uuid.uuid4().hex[:12]}",
                             "receive_own_messages": False}
@@ -230,6 +233,7 @@ class LoopbackHub:
         if secret_file is not None:  # after the bind: a port in use keeps its owner's file
             try:
                 write_secret(secret_file, self._tokens[CONTROLLER])
+                write_secret(tool_secret_file(secret_file), self._tokens[TOOL])
             except (OSError, HubSecretError) as exc:
                 self._server.server_close()
                 raise BusOpenError(f"cannot write the loopback hub's secret: {exc}") from exc
@@ -247,6 +251,11 @@ class LoopbackHub:
     def controller_spec(self) -> BusSpec:
         """The controller's address (its secret goes to the child's environment, not argv)."""
         return loopback_spec(self.port, self._tokens[CONTROLLER])
+
+    @property
+    def tool_spec(self) -> BusSpec:
+        """The measurement tool's address (an XCP master on the run's bus)."""
+        return loopback_spec(self.port, self._tokens[TOOL])
 
     def check(self, sock: socket.socket) -> tuple[str, str, str]:
         """Role, WebSocket key and sub-protocol of an acceptable upgrade; else ``Refused``."""
@@ -330,6 +339,7 @@ class LoopbackHub:
         self._thread.join(timeout=2.0)
         if self.secret_file is not None:
             remove_secret(self.secret_file, self._tokens[CONTROLLER])
+            remove_secret(tool_secret_file(self.secret_file), self._tokens[TOOL])
 
 
 def announce(hub: LoopbackHub) -> None:

@@ -309,6 +309,7 @@ class CycleRun:
             deadline_ms=spec.deadline_ms,
             core=spec.core,
             step_clock_ms=None if step_clock_s is None else step_clock_s * 1000.0,
+            xcp=spec.xcp,
         )
         if self.rt is not None:
             self.rt.pin_controller(self.proc.proc.pid)
@@ -511,6 +512,8 @@ class CycleRun:
         summary["faults"] = json_safe(
             fault_summary(self.plan, self.injector, self.receiver, controller_counts, ts, self.ev)
         )
+        if controller_counts and "xcp" in controller_counts:  # every calibration change
+            summary["xcp"] = json_safe(controller_counts["xcp"])
         if self.proc is not None:
             summary["controller_peak_rss_mb"] = self.proc.last_peak_rss_mb
         if self.external is not None:

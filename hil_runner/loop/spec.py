@@ -40,6 +40,9 @@ class RunSpec:
     #: the controller's decide(): "python" (controller/strategy.py) or "c" (the C firmware
     #: core through controller/ccore.py; same decisions, built by make -C controller/firmware)
     core: str = "python"
+    #: the spawned controller serves XCP (python -m controller --xcp); the run's summary
+    #: then carries its calibration changes
+    xcp: bool = False
 
 
 @dataclass

@@ -228,3 +228,13 @@ def test_stuck_counter_stays_stale_after_timeout() -> None:
     assert not mon.can_valid(1.0)
     d = mon.feed(battery(c, 9), 1.1)  # any new counter recovers
     assert d is not None and d.e2e_status is E2EStatus.INITIAL and mon.can_valid(1.1)
+
+
+def test_xcp_frames_are_counted_apart_from_foreign_ones() -> None:
+    c, mon = tx(), RxMonitor(tx(), ["PLANT_BATTERY"])
+    xcp_id = c.db.get_message_by_name("XCP_RES").frame_id
+    assert xcp_id in c.transport_ids and c.name_of(xcp_id) is None  # the codec leaves it
+    for _ in range(3):
+        assert mon.feed(can.Message(arbitration_id=xcp_id, data=bytes([0xFF] + [0] * 7),
+                                    is_extended_id=False), 0.0) is None
+    assert mon.counters()["_bus"] == {"unknown": 0, "ignored": 0, "xcp": 3}

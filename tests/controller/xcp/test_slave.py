@@ -167,7 +167,7 @@ def test_dynamic_daq_on_the_step_event(cal: Calibration) -> None:
     # 4 + 4 bytes do not fit the 7 of one CAN ODT: ERR_DAQ_CONFIG
     assert cmd(s, 0xE1, 0xFF, 4, 0, *struct.pack("<I", soc_addr))[:2] == bytes([0xFE, 0x2A])
     ok(s, 0xE2, 0, 0, 0, 0, 1)
-    ok(s, 0xE1, 0xFF, 3, 0, *struct.pack("<I", soc_addr + 5))  # top 3 bytes of the f64
+    ok(s, 0xE1, 0xFF, 3, 0, *struct.pack("<I", soc_addr + 1))  # top 3 bytes of the f32
     ok(s, 0xE0, 0, 0, 0, 0, 0, 1, 0)   # SET_DAQ_LIST_MODE list 0, event 0, prescaler 1
     assert ok(s, 0xDE, 2, 0, 0)[1] == 0  # select; first PID 0
     assert s.sample({"step": 1}) == []  # not started yet
@@ -175,6 +175,6 @@ def test_dynamic_daq_on_the_step_event(cal: Calibration) -> None:
     assert ok(s, 0xFD)[1] & 0x40
     (dto,) = s.sample({"step": 42, "in.soc": 0.5})
     assert dto[0] == 0 and struct.unpack_from("<I", dto, 1)[0] == 42
-    assert dto[5:8] == struct.pack("<d", 0.5)[5:]
+    assert dto[5:8] == struct.pack("<f", 0.5)[1:]
     ok(s, 0xDD, 0)
     assert s.sample({"step": 43}) == []

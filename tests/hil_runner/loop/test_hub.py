@@ -290,6 +290,30 @@ def test_loopback_port_leaves_a_private_secret_file_and_removes_it(
     assert not path.exists()
 
 
+def test_a_measurement_tool_joins_with_its_own_secret_beside_the_controllers(
+    private_runtime_dir: Path
+) -> None:
+    port = _free_port()
+    with bus_endpoint(f"loopback:{port}") as ep:
+        assert ep is not None
+        path = private_runtime_dir / "ahs2-bench" / f"hub-{port}.tool.secret"
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+        secret = read_secret(path)
+        assert secret not in (ep.controller_spec.secret, ep.spec.secret)
+        tool = connect(loopback_spec(port), path)  # an XCP master on the run's bus
+        plant = open_bus(ep.spec)
+        try:
+            plant.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+            got = tool.recv(timeout=5.0)
+            assert got is not None and got.arbitration_id == 0x123
+            with pytest.raises(OSError):  # one tool at a time
+                connect(loopback_spec(port), path)
+        finally:
+            tool.shutdown()
+            plant.shutdown()
+    assert not path.exists()
+
+
 def test_a_port_in_use_keeps_its_owners_secret_file(private_runtime_dir: Path) -> None:
     port = _free_port()
     with bus_endpoint(f"loopback:{port}") as ep:
