@@ -163,6 +163,12 @@ def _add_controller_options(p: argparse.ArgumentParser) -> None:
         "change (docs/xcp.md)",
     )
     p.add_argument(
+        "--xcp-set", action="append", default=None, metavar="STEP:NAME=VALUE",
+        help="with --xcp: the runner DOWNLOADs a scalar characteristic before step STEP, "
+        "e.g. 300:ecms.soc_ref=0.58 (repeatable); in lock-step the change acts from exactly "
+        "that step",
+    )
+    p.add_argument(
         "--controller",
         choices=("spawned", "external"),
         default="spawned",

@@ -68,6 +68,7 @@ def _specs(args: argparse.Namespace, strategy: str | None = None) -> list[RunSpe
         seed=getattr(args, "seed", 0),
         core=args.core,
         xcp=getattr(args, "xcp", False),
+        xcp_set=tuple(getattr(args, "xcp_set", None) or ()),
     )
     want = strategy or getattr(args, "strategy", None)
     if args.command == "paper":
@@ -106,6 +107,16 @@ def _check_controller_args(args: argparse.Namespace) -> None:
         raise InputError("--xcp: the bench's spawned Python controller serves XCP on a bus; "
                          "offline there is no bus, --core c has its calibration compiled in, "
                          "and an external controller is started with its own --xcp")
+    if getattr(args, "xcp_set", None):
+        if not getattr(args, "xcp", False):
+            raise InputError("--xcp-set needs --xcp (the controller must serve XCP)")
+        from controller.calibration import Calibration
+
+        from ..loop.xcp_script import parse_xcp_set
+
+        shape = Calibration.load_default()  # the page's layout; the run's has the same
+        for text in args.xcp_set:
+            parse_xcp_set(text, shape)
     if not _external(args):
         if args.command == "cycle" and args.strategy is None:
             raise RunnerError("hil-run cycle: --strategy is required (it is taken from the "

@@ -57,6 +57,7 @@ from .stop import INTERRUPTED_GRACE_S, RunInterrupted, interrupted_reason, is_in
 from .summary import build_run_summary, fault_summary, faults_line
 from .transport import BusTransport, OfflineTransport, Reply, Transport
 from .tsstream import TimeseriesStream
+from .xcp_script import XcpScript, parse_xcp_set
 
 __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / summary.py
     "ControllerLostError", "CycleRun", "RunInterrupted", "RunResult", "RunSpec", "decide_fn",
@@ -227,6 +228,9 @@ class CycleRun:
         self.proc: ControllerProcess | None = None
         self.cnode: ControllerNode | None = None
         self.bus: can.BusABC | None = None
+        #: --xcp-set: the runner's own XCP downloads, each before its step
+        self.xcp_script = XcpScript([parse_xcp_set(t, calibration) for t in spec.xcp_set],
+                                    self.db) if spec.xcp_set else None
         self.transport: Transport | None = None
         self.error: str | None = None
         self.bus_label = "offline"
@@ -394,6 +398,8 @@ class CycleRun:
             self.t_next += self.dt
         if self.proc is not None:
             self._process_faults(self.proc)
+        if self.xcp_script is not None and self.bus is not None:
+            self.xcp_script.before_step(self.k, self.bus, self.log)
         reply = self._exchange()
         self._apply(reply)
         self._record(reply)
@@ -514,6 +520,8 @@ class CycleRun:
         )
         if controller_counts and "xcp" in controller_counts:  # every calibration change
             summary["xcp"] = json_safe(controller_counts["xcp"])
+        if self.xcp_script is not None:
+            summary["xcp_script"] = self.xcp_script.done
         if self.proc is not None:
             summary["controller_peak_rss_mb"] = self.proc.last_peak_rss_mb
         if self.external is not None:

@@ -43,6 +43,8 @@ class RunSpec:
     #: the spawned controller serves XCP (python -m controller --xcp); the run's summary
     #: then carries its calibration changes
     xcp: bool = False
+    #: ``--xcp-set STEP:NAME=VALUE``: the runner DOWNLOADs these before their step (needs xcp)
+    xcp_set: tuple[str, ...] = ()
 
 
 @dataclass
