@@ -44,6 +44,7 @@ def internals(s: _Step) -> dict[str, Any]:
         "chosen.engine_speed_rpm": d.engine_speed_rpm,
         "chosen.engine_torque_nm": d.engine_torque_nm, "chosen.fallback": int(d.fallback),
         "node.exec_time_us": min(s.exec_us, 0xFFFFFFFF),
+        "node.calibration_crc": cal.hash,
         "strategy.aecms_integral": s.memory.soc_error_integral,
         "strategy.s_dis": 0.0, "strategy.s_chg": 0.0, "strategy.cost_gps": 0.0,
         "strategy.candidates_evaluated": 0, "strategy.candidates_feasible": 0,

@@ -166,6 +166,7 @@ INTERNALS: tuple[tuple[str, str, str, str], ...] = (
     ("chosen.engine_torque_nm", "f32", "Nm", "decision: engine torque set-point"),
     ("chosen.fallback", "u8", "", "decision: no feasible point (least violation taken)"),
     ("node.exec_time_us", "u32", "us", "the step's execution time (as CTRL_DIAG.ExecTime)"),
+    ("node.calibration_crc", "u32", "", "CRC-32 of the calibration the step ran (cal.hash)"),
 )
 _INPUT_UNITS = {"out_torque_req_nm": "Nm", "out_speed_radps": "rad/s", "veh_speed_mps": "m/s",
                 "batt_voltage_v": "V", "batt_current_a": "A", "eng_speed_rpm": "rpm"}

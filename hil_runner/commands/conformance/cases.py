@@ -38,6 +38,7 @@ from .verdict import (
     is_answer,
     ok,
 )
+from .xcp import XCP_CASES
 
 HELLO_DBC_MASK = 0xFFFFFF  #: CTRL_HELLO carries the low 24 bits of the DBC hash
 
@@ -310,6 +311,7 @@ CASES: tuple[Callable[[Trace, Contract, tuple[Episode, ...]], CaseResult], ...] 
     reaction_silent,
     recovery,
     shutdown,
+    *XCP_CASES,
 )
 
 

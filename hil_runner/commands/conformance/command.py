@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from controller.calibration import Calibration
 from controller.interface import STRATEGIES
 from dbc.codec import Codec
 
@@ -47,6 +48,12 @@ def add_conformance_parser(sub: Any) -> None:
                    "freshness on its own clock)")
     p.add_argument("--hello-timeout-s", type=float, default=30.0,
                    help="how long to wait for CTRL_HELLO (default 30 s)")
+    p.add_argument("--no-xcp", action="store_true",
+                   help="spawned only: start the controller without XCP (its XCP cases are "
+                   "then skipped, as for an ECU without XCP)")
+    p.add_argument("--calibration", type=Path, default=None,
+                   help="external only: the calibration file the ECU runs, for the XCP "
+                   "upload case (default: the shipped one)")
     p.add_argument("--junit", type=Path, default=None, help="write the cases as JUnit XML")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for conformance.json and controller.log")
@@ -60,12 +67,13 @@ def _spawned(args: argparse.Namespace, spec: Any, out: Path) -> Iterator[Control
     from ...calibrate import build_calibration
 
     cal_path = out / "calibration.toml"
-    build_calibration(PlantConfig.default()).save(cal_path)
+    args.built_calibration = build_calibration(PlantConfig.default())
+    args.built_calibration.save(cal_path)
     # lock-step: the controller judges freshness on step time, as in a run
     step_clock_ms = None if args.realtime else ConformanceConfig().control_period_s * 1000.0
     with ControllerProcess(strategy=args.strategy, calibration=cal_path, spec=spec,
                            log_path=out / "controller.log", deadline_ms=args.deadline_ms,
-                           step_clock_ms=step_clock_ms) as p:
+                           step_clock_ms=step_clock_ms, xcp=not args.no_xcp) as p:
         yield p
 
 
@@ -98,20 +106,26 @@ def conformance_main(args: argparse.Namespace) -> int:
                 who = f"python -m controller --strategy {args.strategy}"
             bus = open_bus(endpoint.spec)
             stack.callback(bus.shutdown)
-            session = ConformanceSession(bus, endpoint.label, cfg, exit_code=exit_code)
+            cal = getattr(args, "built_calibration", None) or (
+                Calibration.load(args.calibration) if args.calibration
+                else Calibration.load_default())
+            session = ConformanceSession(bus, endpoint.label, cfg, exit_code=exit_code,
+                                         calibration=cal)
             trace = session.run()
     results = judge(trace, Contract.from_codec(Codec(), args.deadline_ms), session.schedule)
     for r in results:
         print(r.text())
     passed = sum(r.passed for r in results)
+    skipped = sum(r.skipped for r in results)
     print(f"conformance: {passed} of {len(results)} cases passed against {who} on "
-          f"{endpoint.label}" + (f" (stopped early: {trace.aborted})" if trace.aborted else ""))
+          f"{endpoint.label}" + (f", {skipped} of them skipped (no XCP)" if skipped else "")
+          + (f" (stopped early: {trace.aborted})" if trace.aborted else ""))
     write_json_atomic(out / "conformance.json", json_safe({
         "controller": who, "bus": endpoint.label, "deadline_ms": args.deadline_ms,
         "mode": "realtime" if args.realtime else "lock-step", "aborted": trace.aborted,
         "passed": passed == len(results),
-        "cases": [{"name": r.name, "passed": r.passed, "error": r.error, "line": r.line}
-                  for r in results],
+        "cases": [{"name": r.name, "passed": r.passed, "error": r.error, "line": r.line,
+                   "skipped": r.skipped} for r in results],
     }))
     if args.junit is not None:
         tag = args.strategy if args.controller == "spawned" else "external"
@@ -127,7 +141,8 @@ def junit_suite(results: list[CaseResult], classname: str) -> Suite:
             classname=classname,
             failure=None if r.passed or r.error else r.line,
             error=r.line if r.error else None,
-            output=r.line if r.passed else "",
+            skipped=r.line if r.skipped else None,
+            output=r.line if r.passed and not r.skipped else "",
         )
         for r in results
     ]

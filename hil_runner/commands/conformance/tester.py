@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import can
 
+from controller.calibration import Calibration
 from dbc import dbc_hash, load_database
 from dbc.codec import Codec
 from dbc.errors import DecodeError, E2ECrcError
@@ -53,6 +54,7 @@ from .schedule import (
     total_steps,
 )
 from .trace import Rx, Trace, Window, first_hello
+from .xcp import DOWNLOAD_AFTER_STEP, XcpProbe
 
 #: XOR applied to the bench's DBC hash for the refusal probe (any other value would do).
 WRONG_HASH_XOR = 0x5A5A5A5A
@@ -95,6 +97,7 @@ class ConformanceSession:
         schedule: tuple[Episode, ...] | None = None,
         exit_code: Callable[[], int | None] | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        calibration: Calibration | None = None,
     ) -> None:
         self._bus = bus
         self._cfg = cfg
@@ -112,9 +115,21 @@ class ConformanceSession:
         h = dbc_hash()
         self.trace = Trace(label, h, cfg.deadline_ms, cfg.realtime, wrong_hash=h ^ WRONG_HASH_XOR,
                            hello_timeout_s=cfg.hello_timeout_s)
+        #: frames that come while the XCP probe waits for an answer go to this step's window
+        self._sink: list[Rx] = self.trace.rehello_rx
+        self._xcp = XcpProbe(bus, self._codec.db, calibration or Calibration.load_default(),
+                             self._other, clock)
 
     # -- bus helpers -------------------------------------------------------------------
+    def _other(self, msg: can.Message) -> None:
+        r = self._rx(msg, self._clock())
+        if r is not None and not self._late(r):
+            self._sink.append(r)
+
     def _rx(self, msg: can.Message, t: float) -> Rx | None:
+        if self._xcp.takes(msg):
+            self._xcp.on_frame(msg)
+            return None
         if msg.is_extended_id or msg.arbitration_id not in self._ecu:
             return None  # our own frames (if the bus echoes them), other traffic
         name = self._codec.name_of(msg.arbitration_id) or "?"
@@ -178,7 +193,10 @@ class ConformanceSession:
             self._probe(tr.bench_dbc_hash, UNKNOWN_VERSION, tr.version_rx, "version")
             tr.version_sent = True
             if self._handshake(tr.rehello_rx, self._nonce("rehello")):
+                tr.xcp = self._xcp.trace
+                self._xcp.setup()
                 self._steps()
+                self._xcp.stop()
         self._shutdown()
         return tr
 
@@ -274,6 +292,9 @@ class ConformanceSession:
                 self._owed[k % STEP_MODULO] = w
                 for old in [s for s in self._owed if (k - s) % STEP_MODULO > OWED_STEPS]:
                     del self._owed[old]
+            if k == DOWNLOAD_AFTER_STEP:
+                self._sink = w.rx
+                self._xcp.download(k)
             cmd = w.command()
             command = Plant.safe_command()
             if cmd is not None and cmd.decoded is not None:

@@ -47,6 +47,22 @@ class Window:
 
 
 @dataclass
+class XcpTrace:
+    """What the tester saw of the ECU's XCP."""
+
+    cmd_id: int = 0
+    res_id: int = 0
+    supported: bool | None = None  #: None: never asked (the session stopped before)
+    connect: bytes = b""
+    upload: bytes | None = None
+    upload_want: tuple[int, ...] = ()
+    daq_started: bool = False
+    dtos: list[tuple[int, bytes]] = field(default_factory=list)  #: (PID, data)
+    download_after_step: int | None = None
+    errors: list[str] = field(default_factory=list)
+
+
+@dataclass
 class Trace:
     """The whole session as seen on the bus."""
 
@@ -73,6 +89,7 @@ class Trace:
     exit_code: int | None = None
     exit_known: bool = False  #: the tester could see the process (spawned mode)
     aborted: str | None = None  #: why the schedule stopped early (one line), None if it ran out
+    xcp: XcpTrace | None = None  #: the XCP probe's record (conformance/xcp.py)
 
     def all_rx(self) -> list[Rx]:
         """Every frame from the controller, in arrival order."""

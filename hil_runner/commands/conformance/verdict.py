@@ -51,6 +51,14 @@ CASE_TEXT = {
     "fallback flags clear within 2 steps, and stays there",
     "shutdown": "after BENCH_CONTROL shutdown no plant frame is answered (a spawned "
     "controller also exits with code 0)",
+    "xcp.connect": "an ECU that answers XCP CONNECT on XCP_CMD gets the XCP cases (else all "
+    "four are SKIP and say so): MAX_CTO and MAX_DTO 8, the DAQ resource",
+    "xcp.upload": "UPLOAD of `tables.batt_voc` at its A2L address equals the calibration "
+    "file's raw values",
+    "xcp.daq": "a dynamic DAQ list on event 0 (the control step) gives one sample per "
+    "answered step, in order",
+    "xcp.download": "a DOWNLOAD of `limits.mg_speed_max_rpm` between steps k and k+1 changes "
+    "the measured calibration CRC from step k+1 on, once",
 }
 CASE_NAMES = tuple(CASE_TEXT)
 
@@ -62,9 +70,11 @@ class CaseResult:
     line: str  #: one line: the verdict and its evidence
     error: bool = False  #: could not be judged (no evidence), which is not a pass either
     output: str = ""  #: measured figures (JUnit system-out)
+    skipped: bool = False  #: not applicable to this ECU (passed, and the line says why)
 
     def text(self) -> str:
-        tag = "PASS" if self.passed else ("ERROR" if self.error else "FAIL")
+        tag = "SKIP" if self.skipped else (
+            "PASS" if self.passed else ("ERROR" if self.error else "FAIL"))
         return f"{tag} {self.name}: {self.line}"
 
 

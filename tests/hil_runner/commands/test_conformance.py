@@ -54,8 +54,10 @@ ALSO_FAILS = {
     # the good start after the probes is never answered with its nonce: no session, no steps
     "stale-nonce": {"handshake.wrong_dbc_refused", "e2e.counter", "step_echo", "deadline",
                     "command_ranges", "reaction.stale_frame", "reaction.corrupted_frame",
-                    "reaction.missing_frame", "reaction.silent_plant", "recovery"},
+                    "reaction.missing_frame", "reaction.silent_plant", "recovery",
+                    "xcp.connect", "xcp.upload", "xcp.daq", "xcp.download"},
 }
+XCP_CASES = [n for n in CASE_NAMES if n.startswith("xcp.")]
 
 
 @pytest.fixture()
@@ -98,6 +100,19 @@ def test_python_controller_passes_every_case(
     failed = [r.text() for r in results if not r.passed]
     assert not failed, failed
     assert all("\n" not in r.line for r in results)
+    # started without --xcp: the XCP cases say they did not apply, and why
+    skipped = [r for r in results if r.skipped]
+    assert [r.name for r in skipped] == XCP_CASES
+    assert all("offers no XCP" in r.line for r in skipped)
+
+
+def test_python_controller_with_xcp_passes_the_xcp_cases(hub: LoopbackHub, tmp_path: Path) -> None:
+    results = _conformance(
+        hub, [sys.executable, "-m", "controller", "--strategy", "ecms", "--xcp"], tmp_path)
+    by_name = {r.name: r for r in results}
+    failed = [r.text() for r in results if not r.passed or r.skipped]
+    assert not failed, failed
+    assert "from step 21 on" in by_name["xcp.download"].line
 
 
 @pytest.mark.parametrize("how", sorted(MISBEHAVIOURS))
