@@ -164,6 +164,9 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
     from .node import ControllerNode, DecideFn
     from .strategy import decide
 
+    if getattr(args, "xcp", False) and args.core == "c":
+        raise _SetupError("--xcp needs --core python: the C core's calibration is compiled "
+                          "in, so a DOWNLOAD could not reach it")
     try:
         db = load_database(args.dbc)
         calibration = (
@@ -183,9 +186,6 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
             raise _SetupError(str(exc)) from exc
         decide_fn = core.decide
     xcp = None
-    if getattr(args, "xcp", False) and args.core == "c":
-        raise _SetupError("--xcp needs --core python: the C core's calibration is compiled "
-                          "in, so a DOWNLOAD could not reach it")
     if getattr(args, "xcp", False):
         from .xcp.endpoint import CMD_MESSAGE, RES_MESSAGE, XcpEndpoint
 
