@@ -101,7 +101,9 @@ def _sections(cal: Calibration) -> list[str]:
             if dataclasses.is_dataclass(getattr(cal, f.name)) and f.name != "tables"]
 
 
-def _scalar_item(name: str, v: Any, addr: int) -> Item:
+def _scalar_item(name: str, v: Any, addr: int) -> Item | None:
+    """The page item of one calibration field; None for text without a known enum (a
+    string has no place in a memory page: it stays what the file says)."""
     field = name.split(".")[-1]
     if field in ENUMS:
         return Item(name, addr, "u8", lower=0, upper=len(ENUMS[field]) - 1, enum=ENUMS[field])
@@ -118,6 +120,8 @@ def _scalar_item(name: str, v: Any, addr: int) -> Item:
         is_int = all(isinstance(x, int) and not isinstance(x, bool) for x in flat)
         lo, hi = _limits_for(name)
         return Item(name, addr, "i32" if is_int else "f64", shape, lower=lo, upper=hi)
+    if isinstance(v, str):
+        return None
     raise CalibrationError(f"xcp memory map: {name} has a type the page cannot hold "
                            f"({type(v).__name__})")
 
@@ -136,10 +140,11 @@ def calibration_items(cal: Calibration) -> list[Item]:
     items: list[Item] = []
     addr = CAL_BASE
 
-    def add(it: Item) -> None:
+    def add(it: Item | None) -> None:
         nonlocal addr
-        items.append(it)
-        addr = _align(it.end)
+        if it is not None:
+            items.append(it)
+            addr = _align(it.end)
 
     add(_scalar_item("control_period_s", cal.control_period_s, addr))
     for sec in _sections(cal):

@@ -178,3 +178,17 @@ def test_dynamic_daq_on_the_step_event(cal: Calibration) -> None:
     assert dto[5:8] == struct.pack("<f", 0.5)[1:]
     ok(s, 0xDD, 0)
     assert s.sample({"step": 43}) == []
+
+
+def test_the_page_follows_the_calibrations_fields(cal: Calibration) -> None:
+    """Every section field is on the page (a new field joins it without code here), and
+    the page round-trips the calibration exactly."""
+    import dataclasses
+
+    page = CalibrationPage(cal)
+    names = {it.name for it in page.items}
+    for sec in ("powertrain", "limits", "switch", "mode", "rb", "ecms", "aecms"):
+        for f in dataclasses.fields(getattr(cal, sec)):
+            assert f"{sec}.{f.name}" in names
+    assert {f"tables.{n}" for n, _ in cal.tables.items()} <= names
+    assert page.decode(page.encode(cal), cal).hash == cal.hash
