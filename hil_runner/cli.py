@@ -9,6 +9,7 @@ hil-run calibrate --out my_cal.toml
 hil-run report runs/paper
 hil-run timing runs/paper --max-misses 0 --junit timing.xml
 hil-run busload
+hil-run a2l --out ahs2.a2l
 """
 
 from __future__ import annotations
@@ -155,6 +156,19 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def _add_controller_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
+        "--xcp",
+        action="store_true",
+        help="the spawned controller serves XCP on CAN (python -m controller --xcp): an XCP "
+        "master can measure and calibrate during the run; run.json records every calibration "
+        "change (docs/xcp.md)",
+    )
+    p.add_argument(
+        "--xcp-set", action="append", default=None, metavar="STEP:NAME=VALUE",
+        help="with --xcp: the runner DOWNLOADs a scalar characteristic before step STEP, "
+        "e.g. 300:ecms.soc_ref=0.58 (repeatable); in lock-step the change acts from exactly "
+        "that step",
+    )
+    p.add_argument(
         "--controller",
         choices=("spawned", "external"),
         default="spawned",
@@ -207,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_busload(sub)
     _add_timing(sub)
 
+    from .commands.a2l import add_a2l_parser
     from .commands.conformance.command import add_conformance_parser
     from .commands.dp import add_dp_parser
     from .commands.sweep import add_sweep_parser
@@ -216,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     add_sweep_parser(sub)
     add_conformance_parser(sub)
+    add_a2l_parser(sub)
     return parser
 
 
