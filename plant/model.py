@@ -22,9 +22,15 @@ own, and the event tag it leaves in the step's ``events``:
   aims back at the trace), the step counts a trace miss with the shortfall.
 - braking: the machines regenerate up to their limits and the battery's, the
   friction brakes take the rest (``friction_brake``; not a trace miss).
-- a mode shift away from the synchronous point (|w_mg1| > sync tolerance) is
-  done but tagged ``mode_shift_off_sync``; the jump in rotating kinetic energy is
-  booked as shift (clutch) energy in the audit. A synchronous one is ``mode_shift``.
+- a mode shift engages the commanded mode at the start of the step through the
+  oncoming clutch, whose slip is the old mode's MG1 speed: synchronous (|w_mg1| <=
+  sync tolerance) it is ``mode_shift``, otherwise ``mode_shift_off_sync``. The
+  clutch dissipates ``shift_loss_j`` >= 0 (its slip loss, or the whole drop in
+  rotating kinetic energy if that is larger) and the machines supply, from the
+  battery, whatever the new mode's kinetic energy plus that loss takes: no shift
+  creates energy (docs/model.md §4). They pay it at up to ``SHIFT_SUPPLY_SHARE`` of
+  the pack's discharge limit, so a large shift takes several steps; a further shift
+  commanded before it is paid is refused (mode held, ``mode_shift_pending``).
 - when no feasible split exists even at zero output torque (an MG over its speed
   limit, say), the engine speed is held for the step (``eng_speed_held``) and, if
   that is not enough, the step runs engine torque 0 / output torque 0 with the
@@ -52,6 +58,7 @@ from .transmission import (
     FixedGear,
     fixed_gear,
     lumped_inertias,
+    shift_energy_j,
     speed_coefficients,
     torque_coefficients,
 )
@@ -66,12 +73,16 @@ TIME_SERIES_COLUMNS: tuple[str, ...] = (
     "engine_torque_nm", "engine_power_w", "fuel_rate_gps", "fuel_g", "engine_bsfc_g_per_kwh",
     "engine_efficiency", "mg1_speed_rpm", "mg1_torque_nm", "mg1_elec_w", "mg1_efficiency",
     "mg2_speed_rpm", "mg2_torque_nm", "mg2_elec_w", "mg2_efficiency", "batt_power_w",
-    "batt_current_a", "batt_voltage_v", "soc", "friction_brake_w", "trace_miss", "shortfall_nm",
-    "events",
+    "batt_current_a", "batt_voltage_v", "soc", "friction_brake_w", "shift_loss_j", "trace_miss",
+    "shortfall_nm", "events",
 )  # fmt: skip
 
 #: a shortfall at or below this (output-shaft N m) is numerical noise, not a trace miss
 TRACE_MISS_TOLERANCE_NM = 1e-3
+#: share of the pack's discharge limit the machines may spend on bringing a shift's shafts
+#: to speed; the rest stays for traction. At 60 kW a typical off-sync shift (2-8 kJ) is
+#: paid in 1-3 steps, about the 0.2-0.5 s a clutch-to-clutch shift takes
+SHIFT_SUPPLY_SHARE = 0.5
 _TORQUE_SEARCH_TOL_NM = 1e-4
 _POWER_TOL_W = 1e-6
 
@@ -169,6 +180,7 @@ class StepRecord:
     batt_voltage_v: float
     soc: float
     friction_brake_w: float
+    shift_loss_j: float
     trace_miss: bool
     shortfall_nm: float
     events: str
@@ -185,7 +197,12 @@ class EnergyAudit:
     (``-battery_chemical_change_j``). Sinks: engine, machine, inverter and battery
     losses, friction brakes, road load (aero, rolling, grade), the change of
     vehicle kinetic energy (equivalent mass, eq 17) and of the rotating shafts, and
-    the energy of non-synchronous shifts. ``battery_limit_energy_j`` is nonzero only
+    the clutch loss of mode shifts (``shift_loss_j`` >= 0; the machines draw
+    ``shift_supply_j`` >= 0 from the battery for it and for the new mode's rotating
+    energy, docs/model.md §4). ``shift_supply_due_j`` is what they still owed the last
+    shift when the run stopped: the closure counts it as a source, since the shafts are
+    already at speed; it is 0 unless a run stops within a few steps of a shift.
+    ``battery_limit_energy_j`` is nonzero only
     after steps that ran past the limits with the pack empty (energy it could not have
     given, > 0) or full (energy it could not take, < 0); SOC is held at 0 or 1 then.
     ``closure_error`` is the residual over ``reference_j`` (fuel energy + gross
@@ -214,7 +231,9 @@ class EnergyAudit:
     road_load_j: float
     vehicle_kinetic_change_j: float
     rotating_kinetic_change_j: float
-    shift_energy_j: float
+    shift_loss_j: float
+    shift_supply_j: float
+    shift_supply_due_j: float
     soc_start: float
     soc_end: float
     trace_misses: int
@@ -330,10 +349,14 @@ class Plant:
         self._acc = dict.fromkeys(
             ("fuel_g", "engine_j", "mg1_loss_j", "mg2_loss_j", "inverter_loss_j", "batt_terminal_j",
              "batt_res_j", "batt_coul_j", "batt_dis_gross_j", "friction_j", "aero_j", "rolling_j",
-             "grade_j", "shift_j", "distance_m", "batt_limit_j"),
+             "grade_j", "shift_loss_j", "shift_supply_j", "distance_m", "batt_limit_j"),
             0.0,
         )  # fmt: skip
         self._misses = 0
+        #: battery power the machines draw this step to carry out its mode shift (W)
+        self._p_shift = 0.0
+        #: what the machines still owe the last shift (J): its supply is paid over steps
+        self._shift_due_j = 0.0
 
     # ------------------------------------------------------------------ public API
 
@@ -396,19 +419,24 @@ class Plant:
         events: list[str] = []
         mode = cmd.mode
         w_e0 = self._w_e
-        w_e0_new = w_e0
         if self._gears:
             mode = self._gear_mode(cmd, v0, v1, events)
-            if mode in self._gears:
-                w_e0_new = self._gears[mode].engine_ratio * v0 * opv  # the clutch locks
-        shift_j = 0.0
+        shift_loss = 0.0
         if mode != self._mode:
-            w_out0 = v0 * opv
-            (a1, b1), _ = self._kin[self._mode]
-            w1_old = a1 * w_e0 + b1 * w_out0
-            events.append("mode_shift" if abs(w1_old) <= self._sync_tol
-                          or self._clutch_ok(mode) else "mode_shift_off_sync")
-            shift_j = self._ke_rot(self._mode, w_e0, w_out0) - self._ke_rot(mode, w_e0_new, w_out0)
+            if self._shift_due_j > 0.0 and "fixed_gear_released" not in events:
+                # the last shift's shafts are still being brought to speed (a gear that has to
+                # open still opens: that costs nothing, see _shift_energy)
+                events.append("mode_shift_pending")
+                mode = self._mode
+            else:
+                shift_loss, supply = self._shift_energy(mode, w_e0, v0 * opv, events)
+                self._shift_due_j += supply
+        if self._shift_due_j > 0.0:
+            cap = SHIFT_SUPPLY_SHARE * max(self._power_window()[1], 0.0)
+            self._p_shift = min(self._shift_due_j / dt, cap)
+        w_e0_new = w_e0
+        if mode in self._gears:
+            w_e0_new = self._gears[mode].engine_ratio * v0 * opv  # the clutch locks
 
         # engine speed trajectory over the step
         if cmd.engine_on:
@@ -442,7 +470,7 @@ class Plant:
             res, w_e1 = self._attempt(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, events)
         if gear is not None:
             w_e1 = gear.engine_ratio * v1 * opv  # tied to where the car actually got
-        return self._commit(k, demand, cmd, res, v0, v1, w_e0, w_e1, mode, shift_j, events)
+        return self._commit(k, demand, cmd, res, v0, v1, w_e0, w_e1, mode, shift_loss, events)
 
     def results(self) -> pd.DataFrame:
         """All step records so far as a DataFrame with exactly ``TIME_SERIES_COLUMNS``."""
@@ -469,9 +497,9 @@ class Plant:
         road = a["aero_j"] + a["rolling_j"] + a["grade_j"]
         sinks = (
             a["mg1_loss_j"] + a["mg2_loss_j"] + a["inverter_loss_j"] + a["batt_res_j"]
-            + a["batt_coul_j"] + a["friction_j"] + road + ke_veh + ke_rot + a["shift_j"]
+            + a["batt_coul_j"] + a["friction_j"] + road + ke_veh + ke_rot + a["shift_loss_j"]
         )  # fmt: skip
-        residual = a["engine_j"] - chem + a["batt_limit_j"] - sinks
+        residual = a["engine_j"] - chem + a["batt_limit_j"] + self._shift_due_j - sinks
         reference = fuel_j + a["batt_dis_gross_j"]
         if reference <= 0.0:
             reference = abs(road) + abs(ke_veh) + a["friction_j"]
@@ -498,7 +526,9 @@ class Plant:
             road_load_j=road,
             vehicle_kinetic_change_j=ke_veh,
             rotating_kinetic_change_j=ke_rot,
-            shift_energy_j=a["shift_j"],
+            shift_loss_j=a["shift_loss_j"],
+            shift_supply_j=a["shift_supply_j"],
+            shift_supply_due_j=self._shift_due_j,
             soc_start=self._soc0,
             soc_end=self._soc,
             trace_misses=self._misses,
@@ -508,15 +538,6 @@ class Plant:
         )
 
     # ------------------------------------------------------------------ internals
-
-    def _clutch_ok(self, mode: int) -> bool:
-        """A fixed-gear shift with no slipping clutch: into a gear (``_gear_mode`` checked the
-        slip), out of one into its base mode, or out of FG2 (both mode clutches closed, MG1
-        braked) into either eCVT mode (those only open clutches)."""
-        if mode in self._gears:
-            return True
-        g = self._gears.get(self._mode)
-        return g is not None and (g.base_mode == mode or g.mg1_ratio == 0.0)
 
     def _gear_ok(self, gear: FixedGear, engine_on: bool, v0: float, v1: float) -> str:
         """Why ``gear`` cannot run this step ('' when it can): it needs the engine on and
@@ -561,6 +582,48 @@ class Plant:
                     events.append("fixed_gear_released")
                     want = gear.base_mode
         return want
+
+    def _base(self, mode: int) -> int:
+        gear = self._gears.get(mode)
+        return mode if gear is None else gear.base_mode
+
+    def _shift_energy(self, mode: int, w_e: float, w_out: float,
+                      events: list[str]) -> tuple[float, float]:  # fmt: skip
+        """(clutch loss, machine supply) of a shift into ``mode``, both >= 0.
+
+        A fixed gear is its base eCVT mode plus one more closed clutch (FG2: both mode
+        clutches, at the synchronous point), so a shift is taken in two parts: a gear being
+        left opens that clutch (no slip, no speed change: free), a change of base mode is
+        the eCVT shift of ``shift_energy_j`` (its slip tags the event), and a gear being
+        entered closes its clutch. That last jump moves the shafts to the gear's speeds
+        with the output held by the car's mass: it dissipates at least the kinetic energy
+        of the jump, 1/2 sum J_i dw_i^2 over the base mode's lumped shafts, or the whole
+        drop in rotating kinetic energy if that is larger; the machines supply the rise
+        plus that loss (docs/model.md, "Fixed gears").
+        """
+        old_b, new_b = self._base(self._mode), self._base(mode)
+        loss = supply = 0.0
+        slip = 0.0
+        if old_b != new_b:
+            (a1, b1), _ = self._kin[old_b]
+            slip = a1 * w_e + b1 * w_out
+            l_e, s_e = shift_energy_j(old_b, new_b, w_e, w_out, self._tp)
+            loss, supply = float(l_e), float(s_e)
+        events.append("mode_shift" if abs(slip) <= self._sync_tol else "mode_shift_off_sync")
+        gear = self._gears.get(mode)
+        if gear is not None:
+            w_lock = gear.engine_ratio * w_out
+            (a1, b1), (a2, b2) = self._kin[new_b]
+            inert = self._inert[new_b]
+            dw_e = w_lock - w_e
+            dw1 = gear.mg1_ratio * w_out - (a1 * w_e + b1 * w_out)
+            dw2 = gear.mg2_ratio * w_out - (a2 * w_e + b2 * w_out)
+            jump_j = 0.5 * (inert.engine * dw_e**2 + inert.mg1 * dw1**2 + inert.mg2 * dw2**2)
+            d_ke = self._ke_rot(mode, w_lock, w_out) - self._ke_rot(new_b, w_e, w_out)
+            l_g = max(jump_j, -d_ke, 0.0)
+            loss += l_g
+            supply += d_ke + l_g
+        return loss, max(supply, 0.0)
 
     def _ke_rot(self, mode: int, w_e: float, w_out: float) -> float:
         (a1, b1), (a2, b2) = self._kin[mode]
@@ -645,6 +708,9 @@ class Plant:
         else:
             te_cap = 0.0
         p_lo, p_hi = self._power_window()
+        # the machines' share: what the shift draws comes off the pack's window first
+        p_lo -= self._p_shift
+        p_hi -= self._p_shift
         r = _Pass()
         r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
         r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
@@ -834,7 +900,7 @@ class Plant:
         return res, v_lo, w_end
 
     def _commit(self, k: int, demand: Demand, cmd: Command, r: _Pass, v0: float, v1: float,
-                w_e0: float, w_e1: float, mode: int, shift_j: float,
+                w_e0: float, w_e1: float, mode: int, shift_loss: float,
                 events: list[str]) -> StepRecord:  # fmt: skip
         dt = self._dt
         comps = self.components
@@ -854,12 +920,18 @@ class Plant:
             bsfc = math.nan
             eta_e = 0.0
         # battery
-        p_batt = r.p1 + r.p2
+        # the shift's supply is booked on MG1, the machine that brings the clutch to speed
+        # (on MG2 in a gear that brakes MG1)
+        p_shift = self._p_shift
+        on_mg2 = r.fg is not None and r.fg.mg1_ratio == 0.0
+        p_mg1 = r.p1 + (0.0 if on_mg2 else p_shift)
+        p_mg2 = r.p2 + (p_shift if on_mg2 else 0.0)
+        p_batt = p_mg1 + p_mg2
         i_batt, voc, r_int = batt.current_at(p_batt, self._soc)
         v_batt = voc - r_int * i_batt
-        if abs(p_batt - r.p_hi) < 1.0 and p_batt > 0.0:
+        if abs(p_batt - p_shift - r.p_hi) < 1.0 and p_batt > 0.0:
             events.append("batt_discharge_limit")
-        elif abs(p_batt - r.p_lo) < 1.0 and p_batt < 0.0:
+        elif abs(p_batt - p_shift - r.p_lo) < 1.0 and p_batt < 0.0:
             events.append("batt_charge_limit")
         i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
         soc1 = self._soc - i_eff * dt / batt.capacity_c
@@ -886,7 +958,8 @@ class Plant:
         eta2 = _map_eff(r.t2 * r.w2, r.l2)
 
         self._accumulate(r, fuel_g=fuel_g, p_eng=p_eng, p_batt=p_batt, i_batt=i_batt,
-                         i_eff=i_eff, voc=voc, r_int=r_int, fric_w=fric_w, shift_j=shift_j)
+                         i_eff=i_eff, voc=voc, r_int=r_int, fric_w=fric_w, shift_loss=shift_loss,
+                         shift_supply=p_shift * dt)
 
         rec = StepRecord(
             step=k,
@@ -908,17 +981,18 @@ class Plant:
             engine_efficiency=eta_e,
             mg1_speed_rpm=r.w1 * RADPS_TO_RPM,
             mg1_torque_nm=r.t1,
-            mg1_elec_w=r.p1,
+            mg1_elec_w=p_mg1,
             mg1_efficiency=eta1,
             mg2_speed_rpm=r.w2 * RADPS_TO_RPM,
             mg2_torque_nm=r.t2,
-            mg2_elec_w=r.p2,
+            mg2_elec_w=p_mg2,
             mg2_efficiency=eta2,
             batt_power_w=p_batt,
             batt_current_a=i_batt,
             batt_voltage_v=v_batt,
             soc=soc1,
             friction_brake_w=fric_w,
+            shift_loss_j=shift_loss,
             trace_miss=miss,
             shortfall_nm=shortfall,
             events=";".join(events),
@@ -960,7 +1034,7 @@ class Plant:
 
     def _accumulate(self, r: _Pass, *, fuel_g: float, p_eng: float, p_batt: float,
                     i_batt: float, i_eff: float, voc: float, r_int: float, fric_w: float,
-                    shift_j: float) -> None:  # fmt: skip
+                    shift_loss: float, shift_supply: float) -> None:  # fmt: skip
         """The energy audit's accumulators for one committed step."""
         dt = self._dt
         acc = self._acc
@@ -981,7 +1055,8 @@ class Plant:
         acc["aero_j"] += load.aero_n * ds
         acc["rolling_j"] += load.rolling_n * ds
         acc["grade_j"] += load.grade_n * ds
-        acc["shift_j"] += shift_j
+        acc["shift_loss_j"] += shift_loss
+        acc["shift_supply_j"] += shift_supply
         acc["distance_m"] += ds
 
     def _advance(self, k: int, r: _Pass, *, v1: float, soc1: float, w_e1: float, mode: int,
@@ -1000,6 +1075,10 @@ class Plant:
         self._last_fric_wheel_nm = -t_fric * self._veh.kf if t_fric < 0.0 else 0.0
         self._last_miss = miss
         self._demand = None
+        due = self._shift_due_j - self._p_shift * self._dt
+        # below a microjoule it is rounding of due / dt * dt, not a debt
+        self._shift_due_j = due if due > 1e-6 else 0.0
+        self._p_shift = 0.0
 
 
 def _map_eff(p_mech: float, loss: float) -> float:

@@ -40,6 +40,11 @@ class RunSpec:
     #: the controller's decide(): "python" (controller/strategy.py) or "c" (the C firmware
     #: core through controller/ccore.py; same decisions, built by make -C controller/firmware)
     core: str = "python"
+    #: the spawned controller serves XCP (python -m controller --xcp); the run's summary
+    #: then carries its calibration changes
+    xcp: bool = False
+    #: ``--xcp-set STEP:NAME=VALUE``: the runner DOWNLOADs these before their step (needs xcp)
+    xcp_set: tuple[str, ...] = ()
 
 
 @dataclass

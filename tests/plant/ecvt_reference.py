@@ -1,7 +1,9 @@
 """The eCVT-only reference run: a digest of every step record of a scripted run.
 
-``tests/plant/data/ecvt_reference.json`` was written by this module on main 36abeb7, before the
-fixed gears existed (``python tests/plant/ecvt_reference.py``); test_model_gears.py reruns the
+``tests/plant/data/ecvt_reference.json`` was written by this module (``python
+tests/plant/ecvt_reference.py``) on the merge of the fixed gears with main 4b7f4e2 (the 60 kW
+pack and the energy-conserving shifts), gears off, after checking that main's own plant gives
+the same digest; test_model_gears.py reruns the
 same commands on today's plant with ``fixed_gears`` off and on and requires the same digest. The
 plant config is stored with the digest, so a later change of a default parameter does not
 move the reference; regenerate it (with a commit message saying why) only when the eCVT

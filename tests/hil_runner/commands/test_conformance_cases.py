@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 
 from dbc import dbc_hash
 from dbc.codec import Codec
+from hil_runner.commands.conformance import tester
 from hil_runner.commands.conformance.cases import (
     deadline,
     e2e_counter,
@@ -16,6 +18,7 @@ from hil_runner.commands.conformance.cases import (
 )
 from hil_runner.commands.conformance.reactions import reaction_missing, recovery
 from hil_runner.commands.conformance.schedule import MISSING, Episode
+from hil_runner.commands.conformance.tester import ConformanceConfig, ConformanceSession
 from hil_runner.commands.conformance.trace import Rx, Trace, Window
 from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 
@@ -172,3 +175,14 @@ def test_command_ranges_judges_fixed_gear_modes_against_the_bench_plant(
     assert res.passed is expect, res.line
     assert "5 FG3 x1" in res.line
     assert command_ranges(trace(_mode_windows([1, 2])), C, ()).passed
+
+
+def test_a_sessions_phases_never_share_a_nonce(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The source only avoids the last nonce; a session's four phases must all differ, or
+    the nonce case mistakes one phase's answer for another's."""
+    drawn = iter([0x21, 0x22, 0x21, 0x22, 0x23, 0x21, 0x22, 0x23, 0x24])
+    monkeypatch.setattr(tester.NONCES, "next", lambda: next(drawn))
+    with can.Bus(interface="virtual", channel="nonce-test", receive_own_messages=False) as bus:
+        s = ConformanceSession(bus, "t", ConformanceConfig())
+        got = [s._nonce(p) for p in ("hello", "probe", "version", "rehello")]
+    assert got == [0x21, 0x22, 0x23, 0x24]
