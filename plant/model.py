@@ -30,7 +30,10 @@ own, and the event tag it leaves in the step's ``events``:
   battery, whatever the new mode's kinetic energy plus that loss takes: no shift
   creates energy (docs/model.md §4). They pay it at up to ``SHIFT_SUPPLY_SHARE`` of
   the pack's discharge limit, so a large shift takes several steps; a further shift
-  commanded before it is paid is refused (mode held, ``mode_shift_pending``).
+  commanded before it is paid is refused (mode held, ``mode_shift_pending``). With the
+  fixed gears on, a gear entry (within the sync tolerance, else ``shift_refused``) and
+  exit are priced by the same rule (``_shift_energy``); a gear that must open
+  (``fixed_gear_released``) opens even while a shift is being paid.
 - when no feasible split exists even at zero output torque (an MG over its speed
   limit, say), the engine speed is held for the step (``eng_speed_held``) and, if
   that is not enough, the step runs engine torque 0 / output torque 0 with the

@@ -7,9 +7,9 @@ problem over the *same* plant model the runs use, then re-simulates it through t
 Problem (docs/optimum.md has the derivation and the measured figures):
 
 - state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``, and the
-  engaged mode (a shift costs what the plant charges for it: the clutch's slip loss and the
-  shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
-  decision's engine speed);
+  engaged eCVT mode (a shift costs what the plant charges for it: the clutch's slip loss and
+  the shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
+  decision's engine speed; a fixed gear counts as its base mode, ``base_modes``);
 - stage: ``stage_s`` seconds (default 0.5 s = 5 control steps); the decision is held
   over the stage and evaluated on every control step in it;
 - decision: engine off (mode 1 or 2), or engine on in mode 1 or 2 at a grid point of

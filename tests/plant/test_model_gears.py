@@ -13,7 +13,13 @@ from plant.config import PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.errors import CommandError, ConfigError
 from plant.model import Command, Plant, StepRecord
-from plant.transmission import FIXED_GEAR_MODES, fixed_gear, speed_coefficients
+from plant.transmission import (
+    FIXED_GEAR_MODES,
+    fixed_gear,
+    fixed_gear_inertia,
+    rotating_kinetic_energy_j,
+    speed_coefficients,
+)
 
 RPM = math.pi / 30.0
 HWFET = load_cycle("hwfet", dt_s=0.1).truncated(120.0)
@@ -159,3 +165,39 @@ def test_engine_off_releases_a_gear_into_its_base_mode() -> None:
     assert r.mode == 2 and "fixed_gear_released" in r.events.split(";")
     r = plant.step(Command(False, 6, 0.0, 0.0))  # not running: refused, mode held
     assert r.mode == 2 and "shift_refused" in r.events.split(";")
+
+
+@pytest.mark.parametrize("offset_rpm", [-30.0, 30.0])
+def test_a_gear_entry_off_the_tied_speed_pays_its_jump_and_creates_nothing(
+    offset_rpm: float,
+) -> None:
+    """FG3 entered with the engine ``offset_rpm`` off its tied speed (inside the tolerance):
+    the shafts jump to the gear's speeds. An engine too fast loses at least the kinetic
+    energy it drops, one too slow is brought up by the machines (supply >= the rise), and
+    either way the clutch loss is > 0."""
+    cfg = _gears_on(PlantConfig.default())
+    tp = cfg.transmission
+    g = fixed_gear(5, tp.i1, tp.i2)
+    opv = tp.final_drive / cfg.vehicle.tire_radius_m
+    plant = Plant(cfg, HWFET)
+    while plant.demand().time_s < 60.0:
+        d, m = plant.demand(), plant.measured()
+        tied = g.engine_ratio * max(2.0 * d.out_speed_radps - m.veh_speed_mps * opv, 0.0) / RPM
+        plant.step(Command(True, 2, tied + offset_rpm, 80.0))
+    m = plant.measured()
+    w_out = m.veh_speed_mps * opv
+    ke_old = rotating_kinetic_energy_j(2, m.eng_speed_rpm * RPM, w_out, tp)
+    ke_new = 0.5 * fixed_gear_inertia(tp, g) * w_out * w_out
+    supply0 = plant.audit().shift_supply_j
+    rec = plant.step(Command(True, 5, g.engine_ratio * w_out / RPM, 80.0))
+    assert rec.mode == 5 and "mode_shift" in rec.events.split(";")
+    assert abs(m.eng_speed_rpm - g.engine_ratio * w_out / RPM) > 0.5 * abs(offset_rpm)
+    assert rec.shift_loss_j > 0.0
+    if offset_rpm > 0.0:
+        assert ke_new < ke_old and rec.shift_loss_j >= ke_old - ke_new
+    else:
+        while not plant.done and plant.audit().shift_supply_due_j > 0.0:
+            plant.step(Command(True, 5, 2000.0, 80.0))
+        paid = plant.audit().shift_supply_j - supply0
+        assert ke_new > ke_old and paid >= ke_new - ke_old + rec.shift_loss_j - 1e-6
+    assert abs(plant.audit().closure_error) < 1e-5
