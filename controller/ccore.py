@@ -185,6 +185,7 @@ class CCore:
         self._mem = CMemory()
         self._dec = CDecision()
         self._next = CMemory()
+        self._checked: Calibration | None = None  #: the calibration last found to match
 
     def check_calibration(self, cal: Calibration) -> None:
         if cal.hash != self.calibration_crc32:
@@ -199,7 +200,9 @@ class CCore:
         if sid is None:
             raise CCoreError(f"C core: unknown strategy {strategy!r}; expected one of "
                              f"{tuple(STRATEGY_IDS)}")
-        self.check_calibration(cal)
+        if cal is not self._checked:  # frozen: one CRC over its tables per object, not per step
+            self.check_calibration(cal)
+            self._checked = cal
         c = self._in
         c.out_torque_req_nm = inputs.out_torque_req_nm
         c.out_speed_radps = inputs.out_speed_radps

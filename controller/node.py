@@ -18,7 +18,7 @@ from typing import Any
 
 import can
 
-from dbc.codec import Codec, DecodeError
+from dbc.codec import Codec, Decoded, DecodeError
 from dbc.tracker import RxMonitor
 
 from .calibration import Calibration
@@ -132,9 +132,16 @@ class ControllerNode:
             return []  # no session with a bench on another DBC: its frames mean something else
         if self.shutdown_requested:
             return []  # the session is over until the next start
+        # decoded once, for the lock-step clock and the receive checks alike
+        checked: Decoded | DecodeError
+        try:
+            checked = self._codec.decode(msg)
+        except DecodeError as exc:
+            checked = exc
         if self._step_clock_s is not None:
-            now_s = self._step_time(msg, name) * self._step_clock_s
-        decoded = self.rx.feed(msg, now_s)  # drops bad CRC / repeated / out-of-range frames
+            now_s = self._step_time(checked, name) * self._step_clock_s
+        # drops bad CRC / repeated / out-of-range frames
+        decoded = self.rx.feed_checked(msg, now_s, checked)
         if decoded is None:
             return []
         step_state = self._state.update(decoded)
@@ -172,7 +179,7 @@ class ControllerNode:
         )
         return [command, diag]
 
-    def _step_time(self, msg: can.Message, name: str) -> int:
+    def _step_time(self, dec: Decoded | DecodeError, name: str) -> int:
         """The step a plant frame belongs to, for the lock-step clock.
 
         A PLANT_DEMAND names its step (read here before any E2E check, only for the
@@ -182,9 +189,7 @@ class ControllerNode:
         the next step). So a silence advances the clock as it advances the plant.
         """
         last = self._clock_step
-        try:
-            dec = self._codec.decode(msg)
-        except DecodeError:
+        if isinstance(dec, DecodeError):
             return last + 1
         if name == "PLANT_DEMAND":
             raw = int(dec.signals["Step"])

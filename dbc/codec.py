@@ -207,7 +207,9 @@ def check_database(db: Database) -> None:
 class Codec:
     """Strict encoder / checking decoder for one DBC. Build once and keep it (it caches)."""
 
-    def __init__(self, db: Database | None = None) -> None:
+    def __init__(self, db: Database | None = None, *, compiled: bool = True) -> None:
+        """``compiled`` False: the generic per-signal loops only (the reference the generated
+        per-message functions of :mod:`dbc.compiled` are tested against)."""
         if db is None:
             from . import load_database
 
@@ -220,6 +222,12 @@ class Codec:
             spec = _MessageSpec(m)
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
+        self._encoders: dict[str, Any] = {}
+        self._checkers: dict[int, Any] = {}
+        if compiled:
+            from .compiled import compile_codec
+
+            self._encoders, self._checkers = compile_codec(self, self._by_name)
 
     # ---------------------------------------------------------------- lookups
 
@@ -273,6 +281,14 @@ class Codec:
         self, name: str, signals: Mapping[str, Value], counter: int | None = None
     ) -> can.Message:
         """Encode the payload ``signals`` of ``name``; counter and CRC are filled in here."""
+        fn = self._encoders.get(name)
+        if fn is not None:
+            return fn(signals, counter)
+        return self._encode_generic(name, signals, counter)
+
+    def _encode_generic(
+        self, name: str, signals: Mapping[str, Value], counter: int | None = None
+    ) -> can.Message:
         spec = self._by_name.get(name)
         if spec is None:
             raise UnknownMessageError(name)
@@ -345,7 +361,13 @@ class Codec:
     def decode(self, msg: can.Message) -> Decoded:
         """Decode one received frame or raise a :class:`DecodeError` subclass."""
         try:
-            spec, signals, counter = self._check(msg)
+            fn = self._checkers.get(msg.arbitration_id)
+            try:
+                spec, signals, counter = (self._check if fn is None else fn)(msg)
+            except DecodeError:
+                raise
+            except Exception:  # noqa: BLE001 - garbage: the generic checks word the error
+                spec, signals, counter = self._check(msg)
         except DecodeError:
             raise
         except Exception as exc:  # garbage the checks above did not foresee: still a DecodeError

@@ -209,18 +209,43 @@ class RxMonitor:
 
         Never raises on bad input: every failure is counted instead.
         """
+        tr = self._tracker(msg)
+        if tr is None:
+            return None
+        self._transition(tr, now_s)  # notice a silence before this frame ends it
+        try:
+            d = self.codec.decode(msg)
+        except DecodeError as exc:
+            return self._judge(tr, exc, now_s)
+        return self._judge(tr, d, now_s)
+
+    def feed_checked(
+        self, msg: can.Message, now_s: float, checked: Decoded | DecodeError
+    ) -> Decoded | None:
+        """:meth:`feed` for a frame the caller has already run through ``codec.decode``:
+        ``checked`` is what that gave (the frame decoded, or the ``DecodeError`` it raised).
+        The decode is pure, so this accounts the frame exactly as :meth:`feed` would."""
+        tr = self._tracker(msg)
+        if tr is None:
+            return None
+        self._transition(tr, now_s)
+        return self._judge(tr, checked, now_s)
+
+    def _tracker(self, msg: can.Message) -> MessageTracker | None:
+        """The frame's tracker; a frame without one is counted (ignored or unknown)."""
         tr = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if tr is None:
             if not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) is not None:
                 self.ignored_frames += 1
             else:
                 self.unknown_frames += 1
-            return None
-        self._transition(tr, now_s)  # notice a silence before this frame ends it
-        try:
-            d = self.codec.decode(msg)
-        except DecodeError as exc:
-            tr.on_error(exc, now_s)
+        return tr
+
+    def _judge(
+        self, tr: MessageTracker, d: Decoded | DecodeError, now_s: float
+    ) -> Decoded | None:
+        if isinstance(d, DecodeError):
+            tr.on_error(d, now_s)
             self._transition(tr, now_s)
             return None
         status = tr.on_checked(d.counter, now_s)

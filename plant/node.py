@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import can
 
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec, Decoded, DecodeError
 from dbc.tracker import RxMonitor
 
 from .model import Command, Demand, Measured
@@ -126,15 +126,18 @@ class CommandReceiver:
         self.wrong_step: dict[str, int] = {COMMAND_MESSAGE: 0, DIAG_MESSAGE: 0}
 
     def feed(
-        self, msg: can.Message, now_s: float, want_step: int, *, previous_diag: bool = False
+        self, msg: can.Message, now_s: float, want_step: int, *, previous_diag: bool = False,
+        checked: Decoded | DecodeError | None = None,
     ) -> Decoded | None:
         """An accepted CTRL_COMMAND or CTRL_DIAG for ``want_step``, else None (counted).
 
         ``previous_diag``: also accept the CTRL_DIAG of ``want_step - 1`` (it carries only
         timing and status, and in lock-step it may trail its command into the next step);
-        tell it apart with :func:`answered_step`.
+        tell it apart with :func:`answered_step`. ``checked``: what ``codec.decode(msg)``
+        gave, when the caller has it already (see :meth:`RxMonitor.feed_checked`).
         """
-        dec = self.rx.feed(msg, now_s)
+        dec = (self.rx.feed(msg, now_s) if checked is None
+               else self.rx.feed_checked(msg, now_s, checked))
         if dec is None:
             return None
         got = answered_step(dec)

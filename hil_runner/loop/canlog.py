@@ -6,6 +6,10 @@ are also kept in memory (``kept``) for the bus logging of ``run.mf4``, written a
 The candump file is flushed at least every ``flush_s`` seconds (and on close), so
 a run that dies -- controller crash, Ctrl-C, SIGTERM, a bug -- keeps its traffic so
 far; the BLF writer is closed in the runner's ``finally``.
+
+Plain classic data frames are formatted in batches at each flush (:mod:`.canlog_batch`:
+the same bytes python-can's writers give, without their per-frame Python overhead);
+any other frame first drains the batch and then goes through python-can's writers.
 """
 
 from __future__ import annotations
@@ -18,15 +22,18 @@ from pathlib import Path
 import can
 
 from ..results.mdf import Frames
+from .canlog_batch import Row, write_blf_rows, write_candump_rows
 
 FLUSH_S = 0.5
 
 
 class CanLog:
     def __init__(
-        self, directory: Path | None, *, flush_s: float = FLUSH_S, channel: str = "vcan0"
+        self, directory: Path | None, *, flush_s: float = FLUSH_S, channel: str = "vcan0",
+        batched: bool = True,
     ) -> None:
-        """``channel``: the interface name candump shows (vcan0, loopback, offline, can0)."""
+        """``channel``: the interface name candump shows (vcan0, loopback, offline, can0).
+        ``batched`` False: every frame through python-can's writers at once (the reference)."""
         self._writers: list[can.Listener] = []
         self._text: can.CanutilsLogWriter | None = None
         self.kept: Frames | None = None
@@ -39,6 +46,12 @@ class CanLog:
         self._flush_s = flush_s
         self._last_flush = time.monotonic()
         self._on_flush: list[Callable[[], None]] = []
+        self._blf: can.BLFWriter | None = None
+        if self._writers:
+            self._blf = self._writers[0]  # type: ignore[assignment]
+        #: plain frames not yet handed to the writers (written at the next flush)
+        self._pending: list[Row] = []
+        self.batched = batched
 
     def on_flush(self, fn: Callable[[], None]) -> None:
         """Also call ``fn`` whenever the candump file is flushed (e.g. the time series)."""
@@ -46,18 +59,35 @@ class CanLog:
 
     def write(self, msg: can.Message) -> None:
         self.frames += 1
-        if self.kept is not None:
-            self.kept.rows.append((msg.timestamp, msg.arbitration_id, msg.is_extended_id,
-                                   msg.is_rx, bytes(msg.data)))
-        for w in self._writers:
-            w.on_message_received(msg)
+        if self.kept is None:
+            return  # no folder: nothing is written (and no writers to feed)
+        data = bytes(msg.data)
+        ts, fid, ext, rx = msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_rx
+        self.kept.rows.append((ts, fid, ext, rx, data))
+        if (self.batched and msg.channel is None and msg.dlc == len(data) <= 8
+                and type(ts) is float and not (
+                    msg.is_remote_frame or msg.is_error_frame or msg.is_fd)):
+            self._pending.append((ts, fid, ext, rx, data, msg.dlc))
+        else:
+            self._drain()
+            for w in self._writers:
+                w.on_message_received(msg)
         if self._text is not None:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_s:
                 self.flush()
                 self._last_flush = now
 
+    def _drain(self) -> None:
+        """Hand the pending plain frames to the writers, in order."""
+        rows, self._pending = self._pending, []
+        if not rows or self._text is None or self._blf is None:
+            return
+        write_blf_rows(self._blf, rows)
+        write_candump_rows(self._text, rows)
+
     def flush(self) -> None:
+        self._drain()
         for fn in self._on_flush:
             fn()
         if self._text is not None:
@@ -66,6 +96,8 @@ class CanLog:
                 fh.flush()
 
     def close(self) -> None:
+        with contextlib.suppress(Exception):  # the writers are stopped below in any case
+            self._drain()
         for w in self._writers:
             with contextlib.suppress(Exception):  # one writer failing must not lose the other
                 w.stop()

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import can
 
-from dbc.codec import Codec
+from dbc.codec import Codec, Decoded
 from dbc.errors import DecodeError
 
 from ..errors import ForeignFrameError, SecondControllerError
@@ -62,17 +62,25 @@ class SessionGuard:
         self._seen: dict[tuple[str, int], tuple[int, bytes]] = {}
         self._commanded = False  #: the session's first CTRL_COMMAND has been seen
 
-    def observe(self, msg: can.Message, step: int) -> None:
-        """One frame off the wire while the plant has asked steps up to ``step`` (-1: none)."""
+    def observe(
+        self, msg: can.Message, step: int, checked: Decoded | DecodeError | None = None
+    ) -> None:
+        """One frame off the wire while the plant has asked steps up to ``step`` (-1: none).
+
+        ``checked``: what ``codec.decode(msg)`` gave, when the caller has it already."""
         if msg.is_extended_id:
             return
         fid = msg.arbitration_id
         if fid != self._hello_id and fid not in self._ids:
             return
-        try:
-            dec = self._codec.decode(msg)
-        except DecodeError:
+        if checked is None:
+            try:
+                checked = self._codec.decode(msg)
+            except DecodeError:
+                return
+        if isinstance(checked, DecodeError):
             return
+        dec = checked
         if fid == self._hello_id:
             self._hello(int(dec.signals["HelloSessionNonce"]), step)
             return

@@ -51,6 +51,7 @@ from .controller_proc import ControllerProcess
 from .external import ExternalController
 from .faults import FaultInjector
 from .guard import SessionGuard
+from .offline_fast import FastOfflineTransport
 from .rt import RtSession
 from .spec import RunResult, RunSpec, fault_plan, run_name
 from .stop import INTERRUPTED_GRACE_S, RunInterrupted, interrupted_reason, is_interrupted
@@ -66,6 +67,11 @@ __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / sum
 
 #: the loopback hub's threads share this process's GIL with the plant (see CycleRun._loop)
 LOOP_SWITCH_INTERVAL_S = 0.0005
+
+#: Internal switch, for the tests that prove the fast path changes nothing: False runs the
+#: reference path (generic codec loops, python-can's writers frame by frame, the offline
+#: transport's heap and fault layer also without faults). Same bytes either way.
+FAST_PATH = True
 
 
 class ControllerLostError(ControllerTimeoutError):
@@ -207,12 +213,13 @@ class CycleRun:
         self.plant = Plant(self.cfg, cycle)
         self.db = load_database()
         self.the_hash = dbc_hash()
-        self.codec = Codec(self.db)  # the plant side's
+        self.fast = FAST_PATH
+        self.codec = Codec(self.db, compiled=self.fast)  # the plant side's
         self.node = PlantNode(self.codec)
         self.dt = spec.control_period_s
         self.injector = FaultInjector(self.plan, self.codec, self.dt)
         self.receiver = CommandReceiver(self.codec, self.dt)
-        self.log = CanLog(out_dir, channel=_channel(endpoint))
+        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=self.fast)
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
         self.use_rtt = endpoint is not None or self.plan.has_delay
@@ -284,12 +291,18 @@ class CycleRun:
             self.cnode = ControllerNode(
                 self.calibration,
                 spec.strategy,
-                Codec(self.db),
+                Codec(self.db, compiled=self.fast),
                 dbc_hash=self.the_hash,
                 deadline_s=spec.deadline_ms / 1000.0,
                 decide_fn=decide_fn(spec.core, self.calibration),
                 step_clock_s=step_clock_s,
             )
+            if self.fast and self.plan.empty:
+                self.transport = FastOfflineTransport(
+                    self.cnode, self.codec, self.log, self.dt, receiver=self.receiver,
+                    response_timeout_s=self.timeout_s,
+                )
+                return
             self.transport = OfflineTransport(
                 self.cnode, self.codec, self.log, self.dt,
                 injector=self.injector, receiver=self.receiver, response_timeout_s=self.timeout_s,

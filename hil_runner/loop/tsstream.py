@@ -3,7 +3,8 @@
 Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever the
 candump log is (``CanLog.on_flush``); at the end of the run the complete table
 (with the columns only known then) replaces the file atomically. A folder whose
-runner died with SIGKILL therefore has every step up to the last flush.
+runner died with SIGKILL therefore has every step up to the last flush. Rows wait in
+memory until that flush and are written together (one ``writerows``, not one call each).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class TimeseriesStream:
         self._fh: IO[str] | None = None
         self._writer: Any = None
         self._n = len(columns)
+        self._pending: list[Sequence[Any]] = []
         if directory is None:
             return
         directory.mkdir(parents=True, exist_ok=True)
@@ -38,13 +40,24 @@ class TimeseriesStream:
             return
         if len(row) != self._n:
             raise ValueError(f"time-series row has {len(row)} values, header {self._n}")
-        self._writer.writerow(["" if isinstance(v, float) and math.isnan(v) else v for v in row])
+        self._pending.append(row)
         self.rows += 1
 
+    def _write_pending(self) -> None:
+        rows, self._pending = self._pending, []
+        if rows and self._fh is not None and not self._fh.closed:
+            # v != v only for NaN: the isinstance test runs for those alone
+            self._writer.writerows(
+                ["" if v != v and isinstance(v, float) and math.isnan(v) else v for v in row]
+                for row in rows
+            )
+
     def flush(self) -> None:
+        self._write_pending()
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
 
     def close(self) -> None:
         if self._fh is not None and not self._fh.closed:
+            self._write_pending()
             self._fh.close()

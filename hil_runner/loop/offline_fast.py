@@ -1,0 +1,118 @@
+"""The offline exchange without faults: :class:`~.transport.OfflineTransport`'s steps, less
+the machinery that only faults need.
+
+With an empty fault plan every frame arrives with delay 0, so the offline transport's
+time-ordered heap pops frames in the order they were pushed (times never decrease along
+it): a FIFO queue gives the same order. The fault layer hands every frame through
+unchanged and every step's demand goes out intact. Each controller answer is decoded
+once and that result is shared by the session guard and the plant's receiver (the
+receiver's copy carries the wire timestamp, as its own decode would). Every frame is still
+DBC-encoded, copied onto the wire, logged, decoded and checked (CRC, counter, ranges).
+
+``tests/hil_runner/loop/test_offline_fast.py`` runs the same cycles through both
+transports and compares the CAN logs, the time series, MPG and SOC byte for byte.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import can
+
+from controller.node import ControllerNode
+from dbc.codec import Codec, Decoded, DecodeError
+from plant.node import CommandReceiver
+
+from .canlog import CanLog
+from .faults import C2P, P2C
+from .guard import SessionGuard
+from .transport import DIAG_GRACE_S, Reply, _Answer, _copy_on_wire
+
+#: one frame on the way: (due time, direction, frame, the controller frame's decode or None)
+_Item = tuple[float, str, can.Message, "Decoded | DecodeError | None"]
+
+
+def _with_time(checked: Decoded | DecodeError, timestamp: float) -> Decoded | DecodeError:
+    """The decode of a copy of the frame stamped ``timestamp`` (decode keeps the stamp)."""
+    if isinstance(checked, DecodeError):
+        return checked
+    ts = float(timestamp) if timestamp else 0.0
+    if ts == checked.timestamp:
+        return checked
+    return Decoded(checked.name, checked.frame_id, checked.signals, checked.counter,
+                   checked.e2e_status, ts)
+
+
+class FastOfflineTransport:
+    """In-process, no fault plan: same frames, same order, same answers as OfflineTransport."""
+
+    label = "offline"
+
+    def __init__(
+        self,
+        node: ControllerNode,
+        codec: Codec,
+        log: CanLog,
+        dt_s: float,
+        *,
+        receiver: CommandReceiver | None = None,
+        response_timeout_s: float = 1.0,
+        guard: SessionGuard | None = None,
+    ) -> None:
+        self._node = node
+        self._guard = guard or SessionGuard(codec, self.label)
+        self._codec = codec
+        self._log = log
+        self._dt_s = dt_s
+        self.receiver = receiver or CommandReceiver(codec, dt_s)
+        self._timeout_s = response_timeout_s
+        self._queue: deque[_Item] = deque()
+        self._command_id = codec.frame_id("CTRL_COMMAND")
+
+    def _command_queued(self) -> bool:
+        cid = self._command_id
+        return any(d == C2P and m.arbitration_id == cid for _, d, m, _c in self._queue)
+
+    def exchange(self, step: int, frames: list[can.Message]) -> Reply:
+        t0 = step * self._dt_s
+        q, log, node, guard, decode = (self._queue, self._log, self._node, self._guard,
+                                       self._codec.decode)
+        feed = self.receiver.feed
+        for frame in frames:
+            q.append((t0 + 0.0, P2C, frame, None))
+        ans = _Answer(step)
+        end = t0 + self._timeout_s  # every demand goes out intact without faults
+        while q and q[0][0] <= end:
+            t, direction, frame, checked = q.popleft()
+            wire_msg = _copy_on_wire(frame, t)
+            log.write(wire_msg)
+            if direction == P2C:
+                answers = node.on_message(wire_msg, t)
+                decoded: list[Decoded | DecodeError] = []
+                for a in answers:
+                    try:
+                        c: Decoded | DecodeError = decode(a)
+                    except DecodeError as exc:
+                        c = exc
+                    decoded.append(c)
+                    guard.observe(a, step, c)
+                for a, c in zip(answers, decoded, strict=True):
+                    # the wire copy keeps id, bytes and DLC only: a flagged frame would
+                    # decode differently there, so the receiver decodes that one itself
+                    plain = not (a.is_remote_frame or a.is_error_frame or a.is_fd)
+                    q.append((t + 0.0, C2P, a, c if plain else None))
+                continue
+            dec = feed(wire_msg, t0, step, previous_diag=True,
+                       checked=None if checked is None else _with_time(checked, t))
+            if dec is None:
+                continue
+            had = ans.command
+            settled = ans.take(dec, self._command_queued())
+            if had is None and ans.command is not None:
+                end = min(end, t + DIAG_GRACE_S)
+            if settled:
+                break
+        return ans.reply(None)  # no delay fault: no simulated round trip
+
+    def close(self) -> None:
+        pass
