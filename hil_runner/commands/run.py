@@ -236,8 +236,11 @@ def _finish(
     # on disk until the report exists: not complete, and why
     summary.update(complete=False, reason=failed or "writing the report")
     write_json_atomic(out / "summary.json", summary)
+    t0 = time.perf_counter()
     try:
         report_md = write_report(out, summary=final)
+        if isinstance(final.get("phases_s"), dict):
+            final["phases_s"]["report"] = round(time.perf_counter() - t0, 3)
     except KeyboardInterrupt as exc:
         failed = f"{interrupted_reason(exc)} while the report was written"
         summary.update(complete=False, reason=failed, report=later)
@@ -268,11 +271,21 @@ def _job(
     calibration.save(cal_path)
     summary["calibration_file"] = str(cal_path)
     summary["band_reading"] = calibration.rb.band_reading
+    # the job's phases on the wall clock (imports and checks before them: the command's
+    # wall time minus these)
+    phases: dict[str, float] = summary.setdefault("phases_s", {})
+    t0 = time.perf_counter()
     balances, ext = _prepare(args, specs, endpoint, cfg, calibration.hash, cal_path, summary)
+    phases["balance"] = round(time.perf_counter() - t0, 3)
     write_json_atomic(out / "summary.json", summary)
-    return _run_all(
-        args, out, specs, endpoint, cfg, calibration, cal_path, summary, results, balances, ext,
-    )
+    t0 = time.perf_counter()
+    try:
+        return _run_all(
+            args, out, specs, endpoint, cfg, calibration, cal_path, summary, results, balances,
+            ext,
+        )
+    finally:
+        phases["runs"] = round(time.perf_counter() - t0, 3)
 
 
 def _prepare(

@@ -35,6 +35,10 @@ def test_complete_only_once_the_report_is_written(
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["complete"] is True and s["reason"] == "done"
     assert "complete: **yes**" in (tmp_path / "o" / "report.md").read_text()
+    # the job's phases are timed (no balance asked: that phase is next to nothing)
+    assert set(s["phases_s"]) == {"balance", "runs", "report"}
+    assert s["phases_s"]["runs"] > 0 and s["phases_s"]["report"] > 0
+    assert "phases_s" not in seen[0] or "report" not in seen[0]["phases_s"]
 
 
 def test_a_signal_while_the_report_is_written_is_not_complete(
