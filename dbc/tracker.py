@@ -121,8 +121,13 @@ class MessageTracker:
 
     def on_checked(self, counter: int, now_s: float) -> E2EStatus:
         """A frame passed the codec's checks (CRC, DLC, ranges): judge its counter."""
-        self.received += 1
         self.can_valid(now_s)  # a silence ended by this frame is still a timeout
+        return self.judge_counter(counter, now_s)
+
+    def judge_counter(self, counter: int, now_s: float) -> E2EStatus:
+        """:meth:`on_checked` once ``can_valid(now_s)`` has run (it is idempotent at one
+        ``now_s``: the timeout is counted and the receiver resynced by the first call)."""
+        self.received += 1
         status = self.receiver.check(counter)
         self.last_status = status
         if status is E2EStatus.OK:
@@ -248,14 +253,18 @@ class RxMonitor:
             tr.on_error(d, now_s)
             self._transition(tr, now_s)
             return None
-        status = tr.on_checked(d.counter, now_s)
-        if not status.usable:
-            self._transition(tr, now_s)
-            return None
+        # the caller's _transition ran can_valid at this now_s just before
+        status = tr.judge_counter(d.counter, now_s)
         if status is not E2EStatus.OK:
+            if not status.usable:
+                self._transition(tr, now_s)
+                return None
             d = Decoded(d.name, d.frame_id, d.signals, d.counter, status, d.timestamp)
         tr.latest = d
-        self._transition(tr, now_s)
+        # accepted: fresh at now_s (can_valid has nothing to count), so only a change of
+        # the valid flag is news
+        if not self._valid[tr.name]:
+            self._transition(tr, now_s)
         return d
 
     def _transition(self, tr: MessageTracker, now_s: float) -> bool:

@@ -32,15 +32,13 @@ from .transport import DIAG_GRACE_S, Reply, _Answer, _copy_on_wire
 _Item = tuple[float, str, can.Message, "Decoded | DecodeError | None"]
 
 
-def _with_time(checked: Decoded | DecodeError, timestamp: float) -> Decoded | DecodeError:
-    """The decode of a copy of the frame stamped ``timestamp`` (decode keeps the stamp)."""
-    if isinstance(checked, DecodeError):
-        return checked
-    ts = float(timestamp) if timestamp else 0.0
-    if ts == checked.timestamp:
-        return checked
-    return Decoded(checked.name, checked.frame_id, checked.signals, checked.counter,
-                   checked.e2e_status, ts)
+def _fresh(frame: can.Message) -> bool:
+    """A frame the wire copy would not change but for its timestamp: 8 data bytes, no
+    channel, no flags the copy drops (then it is what the copy would be, stamped)."""
+    return (frame.channel is None and frame.is_rx and frame.data is not None
+            and frame.dlc == len(frame.data)
+            and not (frame.is_remote_frame or frame.is_error_frame or frame.is_fd
+                     or frame.bitrate_switch or frame.error_state_indicator))
 
 
 class FastOfflineTransport:
@@ -84,12 +82,16 @@ class FastOfflineTransport:
         end = t0 + self._timeout_s  # every demand goes out intact without faults
         while q and q[0][0] <= end:
             t, direction, frame, checked = q.popleft()
-            wire_msg = _copy_on_wire(frame, t)
+            # the frames are this step's own (fresh from the encoders, held by nobody
+            # else): stamping the arrival time on them is the wire copy, without a copy
+            wire_msg = frame if _fresh(frame) else _copy_on_wire(frame, t)
+            wire_msg.timestamp = t
             log.write(wire_msg)
             if direction == P2C:
                 answers = node.on_message(wire_msg, t)
                 decoded: list[Decoded | DecodeError] = []
                 for a in answers:
+                    a.timestamp = t  # as on the wire copy the receiver decodes
                     try:
                         c: Decoded | DecodeError = decode(a)
                     except DecodeError as exc:
@@ -102,8 +104,7 @@ class FastOfflineTransport:
                     plain = not (a.is_remote_frame or a.is_error_frame or a.is_fd)
                     q.append((t + 0.0, C2P, a, c if plain else None))
                 continue
-            dec = feed(wire_msg, t0, step, previous_diag=True,
-                       checked=None if checked is None else _with_time(checked, t))
+            dec = feed(wire_msg, t0, step, previous_diag=True, checked=checked)
             if dec is None:
                 continue
             had = ans.command
