@@ -219,13 +219,17 @@ class CycleRun:
         self.dt = spec.control_period_s
         self.injector = FaultInjector(self.plan, self.codec, self.dt)
         self.receiver = CommandReceiver(self.codec, self.dt)
-        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=self.fast)
+        # batched files offline only: on a bus a flush inside a step's exchange would write
+        # 0.5 s of frames and rows at once and stall that step past its deadline
+        batched = self.fast and endpoint is None
+        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=batched)
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
         self.use_rtt = endpoint is not None or self.plan.has_delay
         # the time series as it goes, flushed with the candump log: a runner killed outright
         # leaves it (finish() replaces it with the complete table)
-        self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS])
+        self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS],
+                                       batched=batched)
         self.log.on_flush(self.stream.flush)
         self._row = attrgetter(*TIME_SERIES_COLUMNS)
         if out_dir is not None:  # the start record; finish() writes the run's summary over it

@@ -3,8 +3,9 @@
 Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever the
 candump log is (``CanLog.on_flush``); at the end of the run the complete table
 (with the columns only known then) replaces the file atomically. A folder whose
-runner died with SIGKILL therefore has every step up to the last flush. Rows wait in
-memory until that flush and are written together (one ``writerows``, not one call each).
+runner died with SIGKILL therefore has every step up to the last flush. Offline, rows
+wait in memory until that flush and are written together (one ``writerows``, not one call
+each); on a bus each row is written as it comes, so no step waits for a batch.
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ FILE = "timeseries.csv"
 class TimeseriesStream:
     """Append rows of ``columns`` to ``directory/timeseries.csv`` (nothing when None)."""
 
-    def __init__(self, directory: Path | None, columns: Sequence[str]) -> None:
+    def __init__(
+        self, directory: Path | None, columns: Sequence[str], *, batched: bool = True
+    ) -> None:
+        """``batched`` False: each row is written as it comes (bus runs: a flush that writes
+        hundreds of rows at once would stall a timed step)."""
+        self._batched = batched
         self.rows = 0
         self._fh: IO[str] | None = None
         self._writer: Any = None
@@ -42,6 +48,8 @@ class TimeseriesStream:
             raise ValueError(f"time-series row has {len(row)} values, header {self._n}")
         self._pending.append(row)
         self.rows += 1
+        if not self._batched:
+            self._write_pending()
 
     def _write_pending(self) -> None:
         rows, self._pending = self._pending, []

@@ -23,3 +23,15 @@ def test_no_folder_writes_nothing_and_a_bad_row_is_refused(tmp_path: Path) -> No
     with pytest.raises(ValueError, match="2"):
         s.write([1])
     s.close()
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_rows_wait_for_the_flush_only_when_batched(tmp_path: Path, batched: bool) -> None:
+    s = TimeseriesStream(tmp_path, ["step", "soc"], batched=batched)
+    s.write([0, 0.5])
+    s._fh.flush()  # type: ignore[union-attr]  # the file object only, not the stream's flush
+    lines = (tmp_path / "timeseries.csv").read_text().splitlines()
+    assert lines == (["step,soc"] if batched else ["step,soc", "0,0.5"])
+    s.flush()
+    assert (tmp_path / "timeseries.csv").read_text().splitlines() == ["step,soc", "0,0.5"]
+    s.close()
