@@ -157,9 +157,11 @@ class StepRecords:
 
     def extra_row(self, k: int, spec: RunSpec, use_rtt: bool) -> list[Any]:
         """Step k's runner columns as :meth:`add_to` gives them (for the streamed file)."""
-        timed = self.rtt_ms[k] if use_rtt else self.exec_us[k] / 1000.0
+        exec_us, rtt_ms = float(self.exec_us[k]), float(self.rtt_ms[k])
+        timed = rtt_ms if use_rtt else exec_us / 1000.0
         held = bool(self.held[k])
-        return [self.exec_us[k], self.rtt_ms[k], int(self.strategy_id[k]), held,
+        # Python floats: the csv module writes a numpy scalar the same, 8 us slower per row
+        return [exec_us, rtt_ms, int(self.strategy_id[k]), held,
                 held or bool(timed > spec.deadline_ms)]
 
     def add_to(self, ts: pd.DataFrame, spec: RunSpec, use_rtt: bool) -> None:

@@ -28,7 +28,8 @@ from plant.config import PlantConfig
 
 #: files that must be identical (run.mf4 carries its creation time; its frames are the
 #: CAN log's and its signals the time series')
-SAME_FILES = ("can.log", "can.blf", "timeseries.csv")
+STREAM_COPY = "streamed.csv"
+SAME_FILES = ("can.log", "can.blf", "timeseries.csv", STREAM_COPY)
 #: run.json entries that are timing of this process, not results
 TIMING_KEYS = ("wall_s", "timing", "files")
 
@@ -53,6 +54,8 @@ def _run(spec: RunSpec, fast: bool, out: Path, cfg: PlantConfig,
     run = CycleRun(spec, None, plant_config=cfg, calibration=cal[0], calibration_path=cal[1],
                    out_dir=out)
     run.drive()
+    # the streamed time series (a killed runner's file) before finish() replaces it
+    (out / STREAM_COPY).write_bytes((out / "timeseries.csv").read_bytes())
     res = run.finish()
     assert res.complete, res.error
     return type(run.transport)
