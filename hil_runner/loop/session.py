@@ -537,7 +537,7 @@ class CycleRun:
             summary["controller_peak_rss_mb"] = None  # not our process: absent, not invented
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            write_csv_atomic(out_dir / "timeseries.csv", ts)
+            write_csv_atomic(out_dir / "timeseries.csv", ts, pandas=not self.fast)
             t_mdf = time.perf_counter()
             mdf_error = _write_mdf(out_dir, ts, self.log, self.codec.frame_id("PLANT_DEMAND"))
             timing["mdf_write_s"] = round(time.perf_counter() - t_mdf, 3)

@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .csvfast import frame_csv_text
+
 
 def _write_via_temp(path: Path, writer: Callable[[Path], object], suffix: str = ".tmp") -> None:
     """``suffix``: of the temporary file, for writers that insist on their extension."""
@@ -53,6 +55,13 @@ def write_json_atomic(path: Path, data: Any) -> None:
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
-def write_csv_atomic(path: Path, frame: Any) -> None:
-    """Write a pandas DataFrame as CSV atomically."""
-    _write_via_temp(path, lambda tmp: frame.to_csv(tmp, index=False, float_format="%.6g"))
+def write_csv_atomic(path: Path, frame: Any, *, pandas: bool = False) -> None:
+    """Write a pandas DataFrame as CSV atomically (floats as ``%.6g``).
+
+    The text is formatted column-wise (:mod:`.csvfast`, pandas' bytes); ``pandas`` True, or
+    a column kind that module does not handle, writes with ``DataFrame.to_csv``."""
+    text = None if pandas else frame_csv_text(frame)
+    if text is None:
+        _write_via_temp(path, lambda tmp: frame.to_csv(tmp, index=False, float_format="%.6g"))
+        return
+    _write_via_temp(path, lambda tmp: tmp.write_text(text, encoding="utf-8", newline=""))
