@@ -49,21 +49,27 @@ def write_blf_rows(writer: can.BLFWriter, rows: Sequence[Row]) -> None:
     obj_size = _HEADER_SIZE + blf.CAN_MSG_STRUCT.size
     ext_flag, dir_flag = blf.CAN_MSG_EXT, blf.DIR
     kind, one_ns = blf.CAN_MESSAGE, blf.TIME_ONE_NANS
+    # the writer's state in locals, written back before each container flush and at the end
     buf = w._buffer  # type: ignore[attr-defined]
+    size = w._buffer_size  # type: ignore[attr-defined]
+    start = w.start_timestamp  # type: ignore[attr-defined]
+    count = w.object_count  # type: ignore[attr-defined]
     for ts, fid, ext, rx, data, dlc in rows:
-        start = w.start_timestamp  # type: ignore[attr-defined]
         if start is None:
             start = w.start_timestamp = int(ts * 1000) / 1000  # type: ignore[attr-defined]
-        w.stop_timestamp = ts  # type: ignore[attr-defined]
         t = int((ts - start) * 1e9)
         buf.append(pack(b"LOBJ", _HEADER_SIZE, 1, obj_size, kind, one_ns, 0, 0, max(t, 0),
                         channel, 0 if rx else dir_flag, dlc, fid | ext_flag if ext else fid,
                         data))
-        w._buffer_size += obj_size  # type: ignore[attr-defined]
-        w.object_count += 1  # type: ignore[attr-defined]
-        if w._buffer_size >= max_size:  # type: ignore[attr-defined]
+        size += obj_size
+        count += 1
+        if size >= max_size:
+            w._buffer_size, w.object_count, w.stop_timestamp = size, count, ts  # type: ignore[attr-defined]
             w._flush()  # type: ignore[attr-defined]
-            buf = w._buffer  # type: ignore[attr-defined]
+            buf, size = w._buffer, w._buffer_size  # type: ignore[attr-defined]
+    w._buffer_size, w.object_count = size, count  # type: ignore[attr-defined]
+    if rows:
+        w.stop_timestamp = rows[-1][0]  # type: ignore[attr-defined]
 
 
 def write_candump_rows(writer: can.CanutilsLogWriter, rows: Sequence[Row]) -> None:
