@@ -22,6 +22,7 @@ import argparse
 import json
 import logging
 import struct
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -35,6 +36,7 @@ from pyxcp.master import Master
 from controller.busspec import loopback_spec
 from controller.calibration import Calibration
 from controller.hubsecret import connect, default_secret_file, tool_secret_file
+from dbc.codec import Codec
 
 #: what the DAQ list measures (A2L MEASUREMENT names) and their pyxcp types
 DAQ = (("step", "U32"), ("strategy.s_dis", "F32"), ("strategy.cost_gps", "F32"),
@@ -89,6 +91,21 @@ def open_tool_bus(port: int, wait_s: float) -> can.BusABC:
             if time.monotonic() > t_end:
                 raise
             time.sleep(0.1)
+
+
+def wait_for_controller(bus: can.BusABC, wait_s: float) -> None:
+    """Until the controller's own frames are on the bus: a CONNECT sent before it has
+    joined goes unanswered, and pyxcp gives up its transport after two timeouts."""
+    codec = Codec()
+    t_end = time.monotonic() + wait_s
+    while time.monotonic() < t_end:
+        msg = bus.recv(timeout=0.2)
+        if msg is None or msg.is_extended_id:
+            continue
+        name = codec.name_of(msg.arbitration_id)
+        if name is not None and name.startswith("CTRL_"):
+            return
+    raise TimeoutError(f"no controller frame on the run's bus within {wait_s} s")
 
 
 def xcp_connect(x: Master, wait_s: float) -> None:
@@ -151,7 +168,8 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
     app = create_application_from_config({"Transport": {"CAN": {
         "can_id_master": args.cmd_id, "can_id_slave": args.res_id,
         "max_dlc_required": True}}}, log_level=logging.WARNING)
-    app.transport.timeout = 0.5  # s per command: the controller answers between steps
+    # s per command: the controller answers between steps, which a loaded machine stretches
+    app.transport.timeout = 2.0
     daq = [DaqList(name="step", event_num=0, stim=False, enable_timestamps=False,
                    measurements=[(n, objects[n][0], 0, t) for n, t in DAQ],
                    priority=0, prescaler=1)]
@@ -159,6 +177,7 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
     bus = open_tool_bus(args.port, args.wait_s)
     out: dict[str, Any] = {}
     try:
+        wait_for_controller(bus, args.wait_s)
         with Master("can", config=app, policy=samples, transport_layer_interface=bus) as x:
             xcp_connect(x, args.wait_s)
             addr, _ = objects["tables.batt_voc"]
@@ -178,7 +197,8 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
             samples.stop()
             x.disconnect()
     finally:
-        bus.shutdown()
+        with contextlib.suppress(OSError):  # pyxcp may have closed it already
+            bus.shutdown()
     out["daq_samples"] = len(samples.rows)
     out["s_dis_first_last"] = [samples.rows[0]["strategy.s_dis"],
                                samples.rows[-1]["strategy.s_dis"]]

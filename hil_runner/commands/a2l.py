@@ -25,12 +25,14 @@ def add_a2l_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
         "a2l", help="write the A2L (ASAM MCD-2 MC) of the Python controller's XCP memory"
     )
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.a2l")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.a2l",
+                   help="where to write the A2L (written atomically; an existing file is "
+                        "replaced)")
     p.add_argument("--calibration", type=Path, default=None,
                    help="calibration TOML (default: the one shipped with the controller)")
     p.add_argument("--dbc", type=Path, default=None, help="DBC with XCP_CMD / XCP_RES "
                    "(default: the packaged one)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="print errors only")
     p.set_defaults(func=a2l_main)
     return p
 
