@@ -19,10 +19,10 @@ Addresses come from the A2L (pya2ldb); see docs/xcp.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import struct
-import contextlib
 import sys
 import time
 from pathlib import Path
