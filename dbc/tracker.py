@@ -121,8 +121,13 @@ class MessageTracker:
 
     def on_checked(self, counter: int, now_s: float) -> E2EStatus:
         """A frame passed the codec's checks (CRC, DLC, ranges): judge its counter."""
-        self.received += 1
         self.can_valid(now_s)  # a silence ended by this frame is still a timeout
+        return self.judge_counter(counter, now_s)
+
+    def judge_counter(self, counter: int, now_s: float) -> E2EStatus:
+        """:meth:`on_checked` once ``can_valid(now_s)`` has run (it is idempotent at one
+        ``now_s``: the timeout is counted and the receiver resynced by the first call)."""
+        self.received += 1
         status = self.receiver.check(counter)
         self.last_status = status
         if status is E2EStatus.OK:
@@ -210,6 +215,30 @@ class RxMonitor:
 
         Never raises on bad input: every failure is counted instead.
         """
+        tr = self._tracker(msg)
+        if tr is None:
+            return None
+        self._transition(tr, now_s)  # notice a silence before this frame ends it
+        try:
+            d = self.codec.decode(msg)
+        except DecodeError as exc:
+            return self._judge(tr, exc, now_s)
+        return self._judge(tr, d, now_s)
+
+    def feed_checked(
+        self, msg: can.Message, now_s: float, checked: Decoded | DecodeError
+    ) -> Decoded | None:
+        """:meth:`feed` for a frame the caller has already run through ``codec.decode``:
+        ``checked`` is what that gave (the frame decoded, or the ``DecodeError`` it raised).
+        The decode is pure, so this accounts the frame exactly as :meth:`feed` would."""
+        tr = self._tracker(msg)
+        if tr is None:
+            return None
+        self._transition(tr, now_s)
+        return self._judge(tr, checked, now_s)
+
+    def _tracker(self, msg: can.Message) -> MessageTracker | None:
+        """The frame's tracker; a frame without one is counted (ignored or unknown)."""
         tr = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if tr is None:
             if not msg.is_extended_id and msg.arbitration_id in self.codec.transport_ids:
@@ -218,22 +247,27 @@ class RxMonitor:
                 self.ignored_frames += 1
             else:
                 self.unknown_frames += 1
-            return None
-        self._transition(tr, now_s)  # notice a silence before this frame ends it
-        try:
-            d = self.codec.decode(msg)
-        except DecodeError as exc:
-            tr.on_error(exc, now_s)
+        return tr
+
+    def _judge(
+        self, tr: MessageTracker, d: Decoded | DecodeError, now_s: float
+    ) -> Decoded | None:
+        if isinstance(d, DecodeError):
+            tr.on_error(d, now_s)
             self._transition(tr, now_s)
             return None
-        status = tr.on_checked(d.counter, now_s)
-        if not status.usable:
-            self._transition(tr, now_s)
-            return None
+        # the caller's _transition ran can_valid at this now_s just before
+        status = tr.judge_counter(d.counter, now_s)
         if status is not E2EStatus.OK:
+            if not status.usable:
+                self._transition(tr, now_s)
+                return None
             d = Decoded(d.name, d.frame_id, d.signals, d.counter, status, d.timestamp)
         tr.latest = d
-        self._transition(tr, now_s)
+        # accepted: fresh at now_s (can_valid has nothing to count), so only a change of
+        # the valid flag is news
+        if not self._valid[tr.name]:
+            self._transition(tr, now_s)
         return d
 
     def _transition(self, tr: MessageTracker, now_s: float) -> bool:

@@ -51,6 +51,7 @@ from .controller_proc import ControllerProcess
 from .external import ExternalController
 from .faults import FaultInjector
 from .guard import SessionGuard
+from .offline_fast import FastOfflineTransport
 from .rt import RtSession
 from .spec import RunResult, RunSpec, fault_plan, run_name
 from .stop import INTERRUPTED_GRACE_S, RunInterrupted, interrupted_reason, is_interrupted
@@ -67,6 +68,11 @@ __all__ = [  # the run's public face; RunSpec & co. are defined in spec.py / sum
 
 #: the loopback hub's threads share this process's GIL with the plant (see CycleRun._loop)
 LOOP_SWITCH_INTERVAL_S = 0.0005
+
+#: Internal switch, for the tests that prove the fast path changes nothing: False runs the
+#: reference path (generic codec loops, python-can's writers frame by frame, the offline
+#: transport's heap and fault layer also without faults). Same bytes either way.
+FAST_PATH = True
 
 
 class ControllerLostError(ControllerTimeoutError):
@@ -152,9 +158,11 @@ class StepRecords:
 
     def extra_row(self, k: int, spec: RunSpec, use_rtt: bool) -> list[Any]:
         """Step k's runner columns as :meth:`add_to` gives them (for the streamed file)."""
-        timed = self.rtt_ms[k] if use_rtt else self.exec_us[k] / 1000.0
+        exec_us, rtt_ms = float(self.exec_us[k]), float(self.rtt_ms[k])
+        timed = rtt_ms if use_rtt else exec_us / 1000.0
         held = bool(self.held[k])
-        return [self.exec_us[k], self.rtt_ms[k], int(self.strategy_id[k]), held,
+        # Python floats: the csv module writes a numpy scalar the same, 8 us slower per row
+        return [exec_us, rtt_ms, int(self.strategy_id[k]), held,
                 held or bool(timed > spec.deadline_ms)]
 
     def add_to(self, ts: pd.DataFrame, spec: RunSpec, use_rtt: bool) -> None:
@@ -208,18 +216,23 @@ class CycleRun:
         self.plant = Plant(self.cfg, cycle)
         self.db = load_database()
         self.the_hash = dbc_hash()
-        self.codec = Codec(self.db)  # the plant side's
+        self.fast = FAST_PATH
+        self.codec = Codec(self.db, compiled=self.fast)  # the plant side's
         self.node = PlantNode(self.codec)
         self.dt = spec.control_period_s
         self.injector = FaultInjector(self.plan, self.codec, self.dt)
         self.receiver = CommandReceiver(self.codec, self.dt)
-        self.log = CanLog(out_dir, channel=_channel(endpoint))
+        # batched files offline only: on a bus a flush inside a step's exchange would write
+        # 0.5 s of frames and rows at once and stall that step past its deadline
+        batched = self.fast and endpoint is None
+        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=batched)
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
         self.use_rtt = endpoint is not None or self.plan.has_delay
         # the time series as it goes, flushed with the candump log: a runner killed outright
         # leaves it (finish() replaces it with the complete table)
-        self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS])
+        self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS],
+                                       batched=batched)
         self.log.on_flush(self.stream.flush)
         self._row = attrgetter(*TIME_SERIES_COLUMNS)
         if out_dir is not None:  # the start record; finish() writes the run's summary over it
@@ -288,12 +301,18 @@ class CycleRun:
             self.cnode = ControllerNode(
                 self.calibration,
                 spec.strategy,
-                Codec(self.db),
+                Codec(self.db, compiled=self.fast),
                 dbc_hash=self.the_hash,
                 deadline_s=spec.deadline_ms / 1000.0,
                 decide_fn=decide_fn(spec.core, self.calibration),
                 step_clock_s=step_clock_s,
             )
+            if self.fast and self.plan.empty:
+                self.transport = FastOfflineTransport(
+                    self.cnode, self.codec, self.log, self.dt, receiver=self.receiver,
+                    response_timeout_s=self.timeout_s,
+                )
+                return
             self.transport = OfflineTransport(
                 self.cnode, self.codec, self.log, self.dt,
                 injector=self.injector, receiver=self.receiver, response_timeout_s=self.timeout_s,
@@ -529,7 +548,7 @@ class CycleRun:
             summary["controller_peak_rss_mb"] = None  # not our process: absent, not invented
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            write_csv_atomic(out_dir / "timeseries.csv", ts)
+            write_csv_atomic(out_dir / "timeseries.csv", ts, pandas=not self.fast)
             t_mdf = time.perf_counter()
             mdf_error = _write_mdf(out_dir, ts, self.log, self.codec.frame_id("PLANT_DEMAND"))
             timing["mdf_write_s"] = round(time.perf_counter() - t_mdf, 3)

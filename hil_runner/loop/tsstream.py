@@ -3,7 +3,9 @@
 Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever the
 candump log is (``CanLog.on_flush``); at the end of the run the complete table
 (with the columns only known then) replaces the file atomically. A folder whose
-runner died with SIGKILL therefore has every step up to the last flush.
+runner died with SIGKILL therefore has every step up to the last flush. Offline, rows
+wait in memory until that flush and are written together (one ``writerows``, not one call
+each); on a bus each row is written as it comes, so no step waits for a batch.
 """
 
 from __future__ import annotations
@@ -20,11 +22,17 @@ FILE = "timeseries.csv"
 class TimeseriesStream:
     """Append rows of ``columns`` to ``directory/timeseries.csv`` (nothing when None)."""
 
-    def __init__(self, directory: Path | None, columns: Sequence[str]) -> None:
+    def __init__(
+        self, directory: Path | None, columns: Sequence[str], *, batched: bool = True
+    ) -> None:
+        """``batched`` False: each row is written as it comes (bus runs: a flush that writes
+        hundreds of rows at once would stall a timed step)."""
+        self._batched = batched
         self.rows = 0
         self._fh: IO[str] | None = None
         self._writer: Any = None
         self._n = len(columns)
+        self._pending: list[Sequence[Any]] = []
         if directory is None:
             return
         directory.mkdir(parents=True, exist_ok=True)
@@ -38,13 +46,26 @@ class TimeseriesStream:
             return
         if len(row) != self._n:
             raise ValueError(f"time-series row has {len(row)} values, header {self._n}")
-        self._writer.writerow(["" if isinstance(v, float) and math.isnan(v) else v for v in row])
+        self._pending.append(row)
         self.rows += 1
+        if not self._batched:
+            self._write_pending()
+
+    def _write_pending(self) -> None:
+        rows, self._pending = self._pending, []
+        if rows and self._fh is not None and not self._fh.closed:
+            # v != v only for NaN: the isinstance test runs for those alone
+            self._writer.writerows(
+                ["" if v != v and isinstance(v, float) and math.isnan(v) else v for v in row]
+                for row in rows
+            )
 
     def flush(self) -> None:
+        self._write_pending()
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
 
     def close(self) -> None:
         if self._fh is not None and not self._fh.closed:
+            self._write_pending()
             self._fh.close()

@@ -13,6 +13,7 @@ physics is meant to change.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import struct
 import sys
@@ -23,9 +24,16 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import HandController, run_cycle  # noqa: E402
+# this directory's conftest by path: a bare ``import conftest`` gets whichever conftest a
+# pytest worker imported first (tests/hil_runner's, when both directories run together)
+_spec = importlib.util.spec_from_file_location(
+    "plant_tests_conftest", Path(__file__).resolve().parent / "conftest.py"
+)
+assert _spec is not None and _spec.loader is not None
+_conftest = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_conftest)
+HandController, run_cycle = _conftest.HandController, _conftest.run_cycle
 
 from plant.config import PlantConfig  # noqa: E402
 from plant.cycles import load_cycle  # noqa: E402
