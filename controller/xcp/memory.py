@@ -166,7 +166,7 @@ INTERNALS: tuple[tuple[str, str, str, str], ...] = (
     ("strategy.candidates_feasible", "u32", "", "of those, feasible and commandable"),
     ("strategy.aecms_integral", "f32", "s", "A-ECMS integrator of SOC error after this step"),
     ("chosen.engine_on", "u8", "", "decision: engine on"),
-    ("chosen.mode", "u8", "", "decision: eCVT mode"),
+    ("chosen.mode", "u8", "", "decision: mode (1-2 eCVT, 3-6 FG1-FG4)"),
     ("chosen.engine_speed_rpm", "f32", "rpm", "decision: engine speed set-point"),
     ("chosen.engine_torque_nm", "f32", "Nm", "decision: engine torque set-point"),
     ("chosen.fallback", "u8", "", "decision: no feasible point (least violation taken)"),

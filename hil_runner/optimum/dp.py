@@ -7,9 +7,9 @@ problem over the *same* plant model the runs use, then re-simulates it through t
 Problem (docs/optimum.md has the derivation and the measured figures):
 
 - state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``, and the
-  engaged mode (a shift costs what the plant charges for it: the clutch's slip loss and the
-  shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
-  decision's engine speed);
+  engaged eCVT mode (a shift costs what the plant charges for it: the clutch's slip loss and
+  the shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
+  decision's engine speed; a fixed gear counts as its base mode, ``base_modes``);
 - stage: ``stage_s`` seconds (default 0.5 s = 5 control steps); the decision is held
   over the stage and evaluated on every control step in it;
 - decision: engine off (mode 1 or 2), or engine on in mode 1 or 2 at a grid point of
@@ -54,6 +54,9 @@ from plant.config import RPM_TO_RADPS, PlantConfig
 from plant.cycles import Cycle, load_cycle
 from plant.model import Command, Plant
 from plant.transmission import (
+    FIXED_GEAR_MODES,
+    fixed_gear,
+    fixed_gear_inertia,
     lumped_inertias,
     shift_energy_j,
     speed_coefficients,
@@ -174,7 +177,71 @@ def _decisions(comps: Components, cfg: PlantConfig, grid: DpGrid) -> tuple[np.nd
     mode = np.concatenate([[1, 2], np.full(k, 1), np.full(k, 2)]).astype(np.int64)
     spd = np.concatenate([[0.0, 0.0], spd_pts, spd_pts])
     trq = np.concatenate([[0.0, 0.0], trq_pts, trq_pts])
+    if cfg.transmission.fixed_gears:
+        # a gear ties the engine speed to the car's: its decisions are engine torques only,
+        # torque_points of them up to the engine's peak torque (each step checks its curve)
+        t_top = float(np.max(comps.engine.max_torque_nm(np.unique(spd_pts))))
+        g_trq = t_top * np.arange(1, grid.torque_points + 1) / grid.torque_points
+        n_g = len(FIXED_GEAR_MODES) * g_trq.size
+        on = np.concatenate([on, np.ones(n_g, dtype=bool)])
+        mode = np.concatenate([mode, np.repeat(np.array(FIXED_GEAR_MODES), g_trq.size)])
+        spd = np.concatenate([spd, np.zeros(n_g)])  # the plant uses the tied speed
+        trq = np.concatenate([trq, np.tile(g_trq, len(FIXED_GEAR_MODES))])
     return on, mode, spd, trq
+
+
+#: a fixed gear's base eCVT mode (plant.transmission.FixedGear.base_mode: FG1 -> 1, FG2-FG4 ->
+#: 2; FG2 closes both mode clutches at the synchronous point, where a shift between the eCVT
+#: modes costs nothing, and the plant opens it into mode 2). The DP's mode state is the base
+#: mode: a gear shares its base mode's kinematics, so leaving it for that mode is free and
+#: a change of base mode is the eCVT shift the plant charges
+_BASE_MODE = {1: 1, 2: 2} | {m: fixed_gear(m, 2.0, 2.0).base_mode for m in FIXED_GEAR_MODES}
+
+
+def base_modes(mode: np.ndarray) -> np.ndarray:
+    """The base eCVT mode (1/2) of each decision or measured mode (1-6)."""
+    return np.vectorize(_BASE_MODE.__getitem__, otypes=[np.int64])(mode)
+
+
+def _gear_block(
+    cfg: PlantConfig, comps: Components, m: int, st: _Stages, sl: slice, te: np.ndarray,
+    bn: _BatteryNodes,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(battery power, feasible, fuel g) of fixed gear ``m``'s torques ``te`` at every step of
+    the stages ``sl``, shape (stages, sub, decisions): the plant's statics (docs/model.md)."""
+    tp, motor, engine = cfg.transmission, comps.motor, comps.engine
+    g = fixed_gear(m, tp.i1, tp.i2)
+    W = st.w_out[sl, :, None]
+    n_e = g.engine_ratio * W * RADPS_TO_RPM
+    x = (st.t_req[sl, :, None] + fixed_gear_inertia(tp, g) * st.dw_out[sl][:, :, None]
+         - g.engine_ratio * te[None, None, :])
+    ratios = (g.mg1_ratio, g.mg2_ratio)
+    free = g.free - 1
+    w = [r * W for r in ratios]
+    lim = [motor.max_torque_nm(np.abs(wi) * RADPS_TO_RPM) for wi in w]
+    t = [np.zeros_like(x), np.zeros_like(x)]
+    t[free] = np.clip(x / ratios[free], -lim[free], lim[free])
+    rest = x - ratios[free] * t[free]
+    other = 1 - free
+    ok = np.ones(x.shape, dtype=bool)
+    if ratios[other] > 0.0:
+        t[other] = rest / ratios[other]
+        ok &= np.abs(t[other]) <= lim[other] + _TORQUE_EPS_NM
+    else:
+        ok &= np.abs(rest) <= _TORQUE_EPS_NM
+    p = np.zeros(x.shape)
+    for j in (0, 1):
+        if ratios[j] > 0.0:
+            ok &= np.abs(w[j]) <= motor.max_speed_radps
+            p = p + motor.elec_power_w(np.broadcast_to(w[j], x.shape) * RADPS_TO_RPM, t[j])
+    eng = cfg.engine
+    ok &= (n_e >= eng.min_running_speed_rpm) & (n_e <= eng.max_speed_rpm)
+    ok &= te[None, None, :] <= engine.max_torque_nm(n_e) + _TORQUE_EPS_NM
+    ok &= (p >= bn.p_lo - 1e-6) & (p <= bn.p_hi + 1e-6)
+    n_b = np.broadcast_to(n_e, x.shape)
+    fuel = np.where(ok, engine.fuel_rate_gps(n_b, np.broadcast_to(te[None, None, :], x.shape)),
+                    0.0) * st.dt
+    return p, ok, fuel
 
 
 @dataclass(frozen=True)
@@ -392,6 +459,14 @@ def build_tables(
             feas[sl, idx] = ok.all(axis=1)
             fuel[sl, idx] = fuel_rate[idx][None, :] * st.dt * st.stage_steps[sl, None]
             _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
+        for m in FIXED_GEAR_MODES if cfg.transmission.fixed_gears else ():
+            idx = np.flatnonzero(mode == m)
+            p, ok, f_step = _gear_block(cfg, comps, m, st, sl, trq[idx], bn)
+            ok |= ~valid
+            p = np.where(valid, p, 0.0)
+            feas[sl, idx] = ok.all(axis=1)
+            fuel[sl, idx] = np.where(valid, f_step, 0.0).sum(axis=1)
+            _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
     fuel = np.where(feas, fuel, BIG)
     shift_dsoc = _shift_dsoc(cfg, batt, st, on, mode, spd, bn)
     return DpTables(
@@ -412,15 +487,22 @@ def _shift_dsoc(cfg: PlantConfig, batt: BatteryPack, st: _Stages, on: np.ndarray
                 mode: np.ndarray, spd: np.ndarray, bn: _BatteryNodes) -> np.ndarray:  # fmt: skip
     """SOC drop of shifting into each decision's mode from each engaged mode at each stage
     start (the plant's shift model, plant.transmission.shift_energy_j, paid from the pack at
-    its mean open-circuit voltage)."""
+    its mean open-circuit voltage). A gear decision pays the shift into its base mode at
+    its tied engine speed; closing the gear's own clutch is not charged (the plant enters a
+    gear only within the sync tolerance: a few J, docs/optimum.md)."""
     w_out = st.w_out[:, :1]  # (stages, 1)
-    w_e = np.where(on, spd * RPM_TO_RADPS, 0.0)[None, :]  # (1, decisions)
+    w_e = np.broadcast_to(np.where(on, spd * RPM_TO_RADPS, 0.0)[None, :],
+                          (st.n_stage, on.size)).copy()  # fmt: skip
+    tp = cfg.transmission
+    for m in FIXED_GEAR_MODES if tp.fixed_gears else ():
+        w_e[:, mode == m] = fixed_gear(m, tp.i1, tp.i2).engine_ratio * w_out
+    base = base_modes(mode)
     per_j = 1.0 / (float(np.mean(bn.voc)) * batt.capacity_c)
     out = np.zeros((st.n_stage, 2, on.size), dtype=np.float32)
     for old in (1, 2):
         new = 3 - old
-        into = mode == new
-        _, supply = shift_energy_j(old, new, w_e[:, into], w_out, cfg.transmission)
+        into = base == new
+        _, supply = shift_energy_j(old, new, w_e[:, into], w_out, tp)
         out[:, old - 1, into] = -supply * per_j
     return out
 
@@ -476,7 +558,7 @@ def solve(
             value[st] = BIG
             continue
         ds = wts @ tab.dsoc[st, d, :].astype(float).T  # (soc, d)
-        nxt_mode = tab.dec_mode[d] - 1
+        nxt_mode = base_modes(tab.dec_mode[d]) - 1
         for engaged in (0, 1):
             s1 = soc[:, None] + ds + tab.shift_dsoc[st, engaged, d][None, :]
             nxt = np.empty_like(s1)
@@ -502,20 +584,23 @@ def solve(
 def _decision_costs(
     sol: DpSolution, stage: int, soc: float, mode: int, shift: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(feasible decisions, their stage fuel + cost-to-go from ``soc`` in engaged ``mode``).
+    """(feasible decisions, their stage fuel + cost-to-go from ``soc`` in engaged ``mode``,
+    1-6: a fixed gear counts as its base eCVT mode).
 
     ``shift``: each decision's shift SOC drop from the plant's actual state (the forward
     pass knows the engine speed at the shift, which the tables only estimate)."""
     tab = sol.tables
     d = np.flatnonzero(tab.feasible[stage])
     w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
-    sh = tab.shift_dsoc[stage, mode - 1, d] if shift is None else shift[d]
+    engaged = _BASE_MODE[mode]
+    sh = tab.shift_dsoc[stage, engaged - 1, d] if shift is None else shift[d]
     s1 = soc + tab.dsoc[stage, d, :].astype(float) @ w + sh
     s0 = float(sol.soc_axis[0])
     h = float(sol.soc_axis[1] - sol.soc_axis[0])
     nxt = np.empty_like(s1)
+    nxt_mode = base_modes(tab.dec_mode[d])
     for m in (1, 2):
-        sel = tab.dec_mode[d] == m
+        sel = nxt_mode == m
         nxt[sel] = _interp_value(sol.value[stage + 1, m - 1], s1[sel], s0, h)
     return d, tab.fuel_g[stage, d] + nxt
 
@@ -567,6 +652,12 @@ ADJUSTMENT_EVENTS = ("eng_speed_held",)
 _TRIAL_REJECTS = LIMIT_EVENTS + ADJUSTMENT_EVENTS
 
 
+def gear_share(ts: pd.DataFrame) -> float:
+    """Share of the engine-on steps run in a fixed gear (modes 3-6)."""
+    on = ts["engine_on"].to_numpy().astype(bool)
+    return float((ts["mode"].to_numpy()[on] >= 3).mean()) if on.any() else 0.0
+
+
 def adjustments(ts: pd.DataFrame) -> dict[str, int]:
     """Counts of the plant's adjustments to the commands (valid physics; reported only)."""
     ev = ts["events"].fillna("").astype(str)
@@ -575,6 +666,27 @@ def adjustments(ts: pd.DataFrame) -> dict[str, int]:
 #: an engine stop is tried (on a copy of the plant) until the engine has run down, at most this
 #: long: at speed, MG1 reacts the run-down inertia and may need more than the battery gives
 STOP_TRIAL_S = 3.0
+
+
+def gear_steered(cmd: Command, plant: Plant) -> Command:
+    """A DP decision for the plant's state now: a fixed gear is commanded once the engine
+    turns at its tied speed (the plant refuses it before), until then the engine is steered
+    there in the gear's eCVT mode; anything else unchanged."""
+    tp = plant.config.transmission
+    if cmd.mode not in FIXED_GEAR_MODES:
+        return cmd
+    g = fixed_gear(cmd.mode, tp.i1, tp.i2)
+    m, dem = plant.measured(), plant.demand()
+    w0 = m.veh_speed_mps * tp.final_drive / plant.config.vehicle.tire_radius_m
+    n_end = g.engine_ratio * max(2.0 * dem.out_speed_radps - w0, 0.0) * RADPS_TO_RPM
+    base_ok = m.mode == g.base_mode or (m.mode in (1, 2) and g.mg1_ratio == 0.0)
+    n_out = w0 * RADPS_TO_RPM  # every clutch the gear closes, as the plant judges the entry
+    slip = max(abs(m.eng_speed_rpm - g.engine_ratio * n_out),
+               abs(m.mg1_speed_rpm - g.mg1_ratio * n_out),
+               abs(m.mg2_speed_rpm - g.mg2_ratio * n_out))
+    if m.mode == cmd.mode or (m.engine_on and base_ok and slip <= 0.5 * tp.sync_tolerance_rpm):
+        return dataclasses.replace(cmd, engine_speed_rpm=n_end)
+    return Command(True, m.mode if base_ok else g.base_mode, n_end, cmd.engine_torque_nm)
 
 
 def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
@@ -590,7 +702,7 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
     for i in range(max(n, n_stop)):
         if trial.done:
             break
-        rec = trial.step(cmd)
+        rec = trial.step(gear_steered(cmd, trial))
         if rec.trace_miss or any(e in rec.events for e in _TRIAL_REJECTS):
             return True
         if i >= n - 1 and trial.measured().eng_speed_rpm <= 0.0:
@@ -599,17 +711,18 @@ def _trial_misses(plant: Plant, cmd: Command, n: int, n_stop: int = 0) -> bool:
 
 
 def shift_dsoc_now(sol: DpSolution, plant: Plant) -> np.ndarray:
-    """Each decision's SOC drop for the shift it asks for, from the plant's state now."""
+    """Each decision's SOC drop for the shift it asks for, from the plant's state now: the
+    change of base eCVT mode, if any (a gear's own clutch is not charged, as in the tables)."""
     tab = sol.tables
     m = plant.measured()
-    old = m.mode
+    old = _BASE_MODE[m.mode]
     w_e = m.eng_speed_rpm * RPM_TO_RADPS
     cfg = plant.config
     w_out = m.veh_speed_mps * cfg.transmission.final_drive / cfg.vehicle.tire_radius_m
     batt = plant.components.battery
     per_j = 1.0 / (float(batt.voc_lookup.at(plant.soc)) * batt.capacity_c)
     _, supply = shift_energy_j(old, 3 - old, w_e, w_out, cfg.transmission)
-    return np.where(tab.dec_mode != old, -float(supply) * per_j, 0.0)
+    return np.where(base_modes(tab.dec_mode) != old, -float(supply) * per_j, 0.0)
 
 
 def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int,
@@ -624,7 +737,8 @@ def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int,
     tab = sol.tables
     m = plant.measured()
     spinning = m.eng_speed_rpm > 0.0  # running, or stopped and still running down
-    same_mode = int(tab.dec_mode[d]) == m.mode
+    # a gear is entered at its tied speed (gear_steered): only a change of base mode shifts
+    same_mode = _BASE_MODE[int(tab.dec_mode[d])] == _BASE_MODE[m.mode]
     if bool(tab.dec_on[d]) == m.engine_on and (same_mode or not spinning):
         return d
     n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
@@ -653,7 +767,7 @@ def simulate(
         for _ in range(n_sub):
             if plant.done:
                 break
-            plant.step(cmd)
+            plant.step(gear_steered(cmd, plant))
         st += 1
     return plant, run_timeseries(plant), chosen
 
@@ -764,7 +878,8 @@ def run_dp(
     plant, ts, _ = simulate(sol, cycle, cfg, comps)
     info = {
         "grid": asdict(grid),
-        "decisions": grid.decisions,
+        "decisions": int(sol.tables.dec_on.size),
+        "fixed_gear_share_engine_on": gear_share(ts),
         "stages": int(sol.tables.fuel_g.shape[0]),
         "soc_target": sol.soc_target,
         "fuel_predicted_g": sol.fuel_predicted_g,

@@ -25,7 +25,7 @@ def step(node: ControllerNode, codec: Codec, k: int) -> list[can.Message]:
         codec.encode("PLANT_POWERTRAIN", {"EngineOn": 1, "ModeActual": 1, "TraceMiss": 0,
                                           "EngSpeed": 2000.0, "VehSpeed": 12.0,
                                           "EngTorque": 80.0}, counter=c),
-        codec.encode("PLANT_MG", {"Mg1Speed": 1000.0, "Mg2Speed": 3000.0,
+        codec.encode("PLANT_MG", {"GearActual": 0, "Mg1Speed": 1000.0, "Mg2Speed": 3000.0,
                                   "FrictionBrakeTorque": 0.0}, counter=c),
         codec.encode("PLANT_DEMAND", {"Step": k, "OutTorqueReq": 400.0, "OutSpeed": 60.0},
                      counter=c),
