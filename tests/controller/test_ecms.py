@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import make_inputs
+from controller_inputs import make_inputs
 
 from controller.calibration import Calibration
 from controller.ecms import (

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from conftest import make_inputs
+from controller_inputs import make_inputs
 
 from controller.calibration import Calibration, CalibrationError, FixedGearCal
 from controller.gears import gear_point

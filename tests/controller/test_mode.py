@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import make_inputs
+from controller_inputs import make_inputs
 
 from controller.calibration import Calibration
 from controller.interface import Memory

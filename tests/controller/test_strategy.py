@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import make_inputs
+from controller_inputs import make_inputs
 
 from controller.calibration import Calibration
 from controller.errors import StrategyError
