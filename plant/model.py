@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from operator import attrgetter
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -906,45 +906,14 @@ class Plant:
                 w_e0: float, w_e1: float, mode: int, shift_loss: float,
                 events: list[str]) -> StepRecord:  # fmt: skip
         dt = self._dt
-        comps = self.components
-        batt = comps.battery
-        acc = self._acc
         load = r.load
         te, w_e = r.te, r.w_e
         self._engine_events(cmd, r, events)
-        # engine
-        fuel_rate = comps.engine.fuel_lookup.at(w_e, te) if r.running else 0.0
-        p_eng = te * w_e
+        fuel_rate, p_eng, bsfc, eta_e = self._engine_figures(r)
         fuel_g = fuel_rate * dt
-        if p_eng > 0.0 and fuel_rate > 0.0:
-            bsfc = fuel_rate * 3.6e6 / p_eng
-            eta_e = p_eng / (fuel_rate * 1e-3 * self._lhv)
-        else:
-            bsfc = math.nan
-            eta_e = 0.0
-        # battery
-        # the shift's supply is booked on MG1, the machine that brings the clutch to speed
-        # (on MG2 in a gear that brakes MG1)
         p_shift = self._p_shift
-        on_mg2 = r.fg is not None and r.fg.mg1_ratio == 0.0
-        p_mg1 = r.p1 + (0.0 if on_mg2 else p_shift)
-        p_mg2 = r.p2 + (p_shift if on_mg2 else 0.0)
+        p_mg1, p_mg2, b = self._battery_step(r, events)
         p_batt = p_mg1 + p_mg2
-        i_batt, voc, r_int = batt.current_at(p_batt, self._soc)
-        v_batt = voc - r_int * i_batt
-        if abs(p_batt - p_shift - r.p_hi) < 1.0 and p_batt > 0.0:
-            events.append("batt_discharge_limit")
-        elif abs(p_batt - p_shift - r.p_lo) < 1.0 and p_batt < 0.0:
-            events.append("batt_charge_limit")
-        i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
-        soc1 = self._soc - i_eff * dt / batt.capacity_c
-        if soc1 < 0.0 or soc1 > 1.0:
-            # only reachable in a step that ran past the limits (mg_limit_exceeded): SOC stays
-            # physical and the charge that was not there is booked in the audit
-            edge = 0.0 if soc1 < 0.0 else 1.0
-            acc["batt_limit_j"] += voc * (edge - soc1) * batt.capacity_c
-            events.append("batt_empty" if edge == 0.0 else "batt_full")
-            soc1 = edge
         # friction brakes and trace
         t_fric = load.out_torque_nm - r.t_pt  # <= 0 when braking
         fric_w = -t_fric * r.w_out if t_fric < 0.0 else 0.0
@@ -960,9 +929,9 @@ class Plant:
         eta1 = _map_eff(r.t1 * r.w1, r.l1)
         eta2 = _map_eff(r.t2 * r.w2, r.l2)
 
-        self._accumulate(r, fuel_g=fuel_g, p_eng=p_eng, p_batt=p_batt, i_batt=i_batt,
-                         i_eff=i_eff, voc=voc, r_int=r_int, fric_w=fric_w, shift_loss=shift_loss,
-                         shift_supply=p_shift * dt)
+        self._accumulate(r, fuel_g=fuel_g, p_eng=p_eng, p_batt=p_batt, i_batt=b.i_batt,
+                         i_eff=b.i_eff, voc=b.voc, r_int=b.r_int, fric_w=fric_w,
+                         shift_loss=shift_loss, shift_supply=p_shift * dt)
 
         rec = StepRecord(
             step=k,
@@ -991,9 +960,9 @@ class Plant:
             mg2_elec_w=p_mg2,
             mg2_efficiency=eta2,
             batt_power_w=p_batt,
-            batt_current_a=i_batt,
-            batt_voltage_v=v_batt,
-            soc=soc1,
+            batt_current_a=b.i_batt,
+            batt_voltage_v=b.v_batt,
+            soc=b.soc1,
             friction_brake_w=fric_w,
             shift_loss_j=shift_loss,
             trace_miss=miss,
@@ -1001,9 +970,46 @@ class Plant:
             events=";".join(events),
         )
         self._records.append(rec)
-        self._advance(k, r, v1=v1, soc1=soc1, w_e1=w_e1, mode=mode, v_batt=v_batt,
-                      i_batt=i_batt, te=te, t_fric=t_fric, miss=miss)
+        self._advance(k, r, v1=v1, soc1=b.soc1, w_e1=w_e1, mode=mode, v_batt=b.v_batt,
+                      i_batt=b.i_batt, te=te, t_fric=t_fric, miss=miss)
         return rec
+
+    def _engine_figures(self, r: _Pass) -> tuple[float, float, float, float]:
+        """(fuel rate g/s, brake power W, BSFC g/kWh or NaN, brake efficiency) of the step."""
+        te, w_e = r.te, r.w_e
+        fuel_rate = self.components.engine.fuel_lookup.at(w_e, te) if r.running else 0.0
+        p_eng = te * w_e
+        if p_eng > 0.0 and fuel_rate > 0.0:
+            eta_e = p_eng / (fuel_rate * 1e-3 * self._lhv)
+            return fuel_rate, p_eng, fuel_rate * 3.6e6 / p_eng, eta_e
+        return fuel_rate, p_eng, math.nan, 0.0
+
+    def _battery_step(self, r: _Pass, events: list[str]) -> tuple[float, float, _BattStep]:
+        """MG1 and MG2 electrical power with the shift's supply, and the pack over the step."""
+        batt = self.components.battery
+        # the shift's supply is booked on MG1, the machine that brings the clutch to speed
+        # (on MG2 in a gear that brakes MG1)
+        p_shift = self._p_shift
+        on_mg2 = r.fg is not None and r.fg.mg1_ratio == 0.0
+        p_mg1 = r.p1 + (0.0 if on_mg2 else p_shift)
+        p_mg2 = r.p2 + (p_shift if on_mg2 else 0.0)
+        p_batt = p_mg1 + p_mg2
+        i_batt, voc, r_int = batt.current_at(p_batt, self._soc)
+        v_batt = voc - r_int * i_batt
+        if abs(p_batt - p_shift - r.p_hi) < 1.0 and p_batt > 0.0:
+            events.append("batt_discharge_limit")
+        elif abs(p_batt - p_shift - r.p_lo) < 1.0 and p_batt < 0.0:
+            events.append("batt_charge_limit")
+        i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
+        soc1 = self._soc - i_eff * self._dt / batt.capacity_c
+        if soc1 < 0.0 or soc1 > 1.0:
+            # only reachable in a step that ran past the limits (mg_limit_exceeded): SOC stays
+            # physical and the charge that was not there is booked in the audit
+            edge = 0.0 if soc1 < 0.0 else 1.0
+            self._acc["batt_limit_j"] += voc * (edge - soc1) * batt.capacity_c
+            events.append("batt_empty" if edge == 0.0 else "batt_full")
+            soc1 = edge
+        return p_mg1, p_mg2, _BattStep(i_batt, voc, r_int, v_batt, i_eff, soc1)
 
     def _engine_events(self, cmd: Command, r: _Pass, events: list[str]) -> None:
         """Cranking, and a torque request the engine clamped or could not give."""
@@ -1082,6 +1088,18 @@ class Plant:
         # below a microjoule it is rounding of due / dt * dt, not a debt
         self._shift_due_j = due if due > 1e-6 else 0.0
         self._p_shift = 0.0
+
+
+class _BattStep(NamedTuple):
+    """The pack over one step: current, open-circuit voltage, resistance, terminal voltage,
+    the current that moves charge (coulombic efficiency applied) and the SOC at the end."""
+
+    i_batt: float
+    voc: float
+    r_int: float
+    v_batt: float
+    i_eff: float
+    soc1: float
 
 
 def _map_eff(p_mech: float, loss: float) -> float:
