@@ -26,7 +26,7 @@ from plant.node import CommandReceiver
 from .canlog import CanLog
 from .faults import C2P, P2C
 from .guard import SessionGuard
-from .transport import DIAG_GRACE_S, Reply, _Answer, _copy_on_wire
+from .transport import DIAG_GRACE_S, InProcessTransport, Reply, _Answer, _copy_on_wire
 
 #: one frame on the way: (due time, direction, frame, the controller frame's decode or None)
 _Item = tuple[float, str, can.Message, "Decoded | DecodeError | None"]
@@ -41,10 +41,8 @@ def _fresh(frame: can.Message) -> bool:
                      or frame.bitrate_switch or frame.error_state_indicator))
 
 
-class FastOfflineTransport:
+class FastOfflineTransport(InProcessTransport):
     """In-process, no fault plan: same frames, same order, same answers as OfflineTransport."""
-
-    label = "offline"
 
     def __init__(
         self,
@@ -57,15 +55,9 @@ class FastOfflineTransport:
         response_timeout_s: float = 1.0,
         guard: SessionGuard | None = None,
     ) -> None:
-        self._node = node
-        self._guard = guard or SessionGuard(codec, self.label)
-        self._codec = codec
-        self._log = log
-        self._dt_s = dt_s
-        self.receiver = receiver or CommandReceiver(codec, dt_s)
-        self._timeout_s = response_timeout_s
+        super().__init__(node, codec, log, dt_s, receiver=receiver,
+                         response_timeout_s=response_timeout_s, guard=guard)
         self._queue: deque[_Item] = deque()
-        self._command_id = codec.frame_id("CTRL_COMMAND")
 
     def _command_queued(self) -> bool:
         cid = self._command_id
@@ -114,6 +106,3 @@ class FastOfflineTransport:
             if settled:
                 break
         return ans.reply(None)  # no delay fault: no simulated round trip
-
-    def close(self) -> None:
-        pass

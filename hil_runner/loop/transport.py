@@ -129,7 +129,37 @@ class _Answer:
                      None if self.command is not None else self.why)
 
 
-class OfflineTransport:
+class InProcessTransport:
+    """What the two in-process transports share: the controller node called directly, the
+    session guard, the CAN log and the plant's command receiver, on simulated time."""
+
+    label = "offline"
+
+    def __init__(
+        self,
+        node: ControllerNode,
+        codec: Codec,
+        log: CanLog,
+        dt_s: float,
+        *,
+        receiver: CommandReceiver | None = None,
+        response_timeout_s: float = 1.0,
+        guard: SessionGuard | None = None,
+    ) -> None:
+        self._node = node
+        self._guard = guard or SessionGuard(codec, self.label)
+        self._codec = codec
+        self._log = log
+        self._dt_s = dt_s
+        self.receiver = receiver or CommandReceiver(codec, dt_s)
+        self._timeout_s = response_timeout_s
+        self._command_id = codec.frame_id("CTRL_COMMAND")
+
+    def close(self) -> None:
+        pass
+
+
+class OfflineTransport(InProcessTransport):
     """In-process: every frame still goes through DBC encode -> bytes -> decode.
 
     Time is simulated: step k starts at ``k * dt_s``; a delayed frame arrives that much
@@ -138,8 +168,6 @@ class OfflineTransport:
     earlier: the command and its diag came, the diag came alone (command lost), or the
     step's PLANT_DEMAND never went out intact.
     """
-
-    label = "offline"
 
     def __init__(
         self,
@@ -153,18 +181,12 @@ class OfflineTransport:
         response_timeout_s: float = 1.0,
         guard: SessionGuard | None = None,
     ) -> None:
-        self._node = node
-        self._guard = guard or SessionGuard(codec, self.label)
-        self._codec = codec
-        self._log = log
-        self._dt_s = dt_s
+        super().__init__(node, codec, log, dt_s, receiver=receiver,
+                         response_timeout_s=response_timeout_s, guard=guard)
         self._inj = injector or _no_faults(codec, dt_s)
-        self.receiver = receiver or CommandReceiver(codec, dt_s)
-        self._timeout_s = response_timeout_s
         self._queue: list[tuple[float, int, str, can.Message]] = []
         self._seq = itertools.count()
         self._demand_id = codec.frame_id("PLANT_DEMAND")
-        self._command_id = codec.frame_id("CTRL_COMMAND")
 
     def _command_queued(self) -> bool:
         return any(d == C2P and m.arbitration_id == self._command_id for _, _, d, m in self._queue)
@@ -203,9 +225,6 @@ class OfflineTransport:
         if self._inj.plan.has_delay and t_cmd is not None:
             rtt = (t_cmd - t0) * 1000.0
         return ans.reply(rtt, None if sent else "unsent")
-
-    def close(self) -> None:
-        pass
 
 
 class BusTransport:
