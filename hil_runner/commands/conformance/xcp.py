@@ -9,6 +9,7 @@ fails the upload and DAQ cases with the address it refused.
 
 from __future__ import annotations
 
+import functools
 import struct
 import time
 from collections.abc import Callable
@@ -144,6 +145,25 @@ def _skip(name: str, x: XcpTrace | None) -> CaseResult | None:
     return None
 
 
+#: an XCP case judged on the session's XCP record (its name, the record, the whole trace)
+_Judge = Callable[[str, XcpTrace, Trace], CaseResult]
+_Case = Callable[[Trace, Contract, tuple[Episode, ...]], CaseResult]
+
+
+def _xcp_case(name: str) -> Callable[[_Judge], _Case]:
+    """A conformance case that needs the ECU's XCP: skipped (and said so) when it has none."""
+    def wrap(judge: _Judge) -> _Case:
+        @functools.wraps(judge)
+        def case(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:
+            x = trace.xcp
+            if (s := _skip(name, x)) is not None:
+                return s
+            assert x is not None
+            return judge(name, x, trace)
+        return case
+    return wrap
+
+
 def _samples(x: XcpTrace) -> list[tuple[int, int]]:
     """(step, calibration CRC) per DAQ sample: ODT 0 carries the step, ODT 1 the CRC."""
     out, step = [], None
@@ -156,11 +176,8 @@ def _samples(x: XcpTrace) -> list[tuple[int, int]]:
     return out
 
 
-def xcp_connect(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:
-    name, x = "xcp.connect", trace.xcp
-    if (s := _skip(name, x)) is not None:
-        return s
-    assert x is not None
+@_xcp_case("xcp.connect")
+def xcp_connect(name: str, x: XcpTrace, trace: Trace) -> CaseResult:
     r = x.connect
     if len(r) < 8 or r[3] != 8 or struct.unpack_from("<H", r, 4)[0] != 8:
         return fail(name, f"CONNECT response {r.hex(' ')}: want MAX_CTO 8 and MAX_DTO 8 "
@@ -172,11 +189,8 @@ def xcp_connect(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> Cas
                     f"{'Motorola' if r[2] & 1 else 'Intel'})")
 
 
-def xcp_upload(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:
-    name, x = "xcp.upload", trace.xcp
-    if (s := _skip(name, x)) is not None:
-        return s
-    assert x is not None
+@_xcp_case("xcp.upload")
+def xcp_upload(name: str, x: XcpTrace, trace: Trace) -> CaseResult:
     if x.upload is None:
         return fail(name, f"UPLOAD of {UPLOAD_TABLE}: {x.errors[0] if x.errors else 'none'}")
     got = struct.unpack(f"<{len(x.upload) // 2}H", x.upload)
@@ -189,11 +203,8 @@ def xcp_upload(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> Case
                     "file")
 
 
-def xcp_daq(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:
-    name, x = "xcp.daq", trace.xcp
-    if (s := _skip(name, x)) is not None:
-        return s
-    assert x is not None
+@_xcp_case("xcp.daq")
+def xcp_daq(name: str, x: XcpTrace, trace: Trace) -> CaseResult:
     if not x.daq_started:
         return fail(name, f"DAQ list not started: {x.errors[0] if x.errors else 'unknown'}")
     steps = [s for s, _ in _samples(x)]
@@ -211,11 +222,8 @@ def xcp_daq(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseRes
                     "calibration CRC)")
 
 
-def xcp_download(trace: Trace, c: Contract, schedule: tuple[Episode, ...]) -> CaseResult:
-    name, x = "xcp.download", trace.xcp
-    if (s := _skip(name, x)) is not None:
-        return s
-    assert x is not None
+@_xcp_case("xcp.download")
+def xcp_download(name: str, x: XcpTrace, trace: Trace) -> CaseResult:
     k = x.download_after_step
     if k is None:
         return fail(name, f"DOWNLOAD of {DOWNLOAD_NAME}: "
