@@ -28,6 +28,7 @@ The rule (:func:`gear_decision`), after the eCVT choice of the step is made:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -177,6 +178,23 @@ def _in_window(cal: Calibration, n_rpm: float) -> bool:
     return lim.eng_speed_min_rpm + m <= n_rpm <= lim.eng_speed_max_rpm - m
 
 
+def _reachable(cal: Calibration, inputs: Inputs, mode: int,
+               may_shift: bool) -> Iterator[tuple[int, float]]:
+    """(gear index, engine-to-output ratio) of each gear engaged or enterable now whose tied
+    engine speed stays inside the running window over the whole step."""
+    fg = cal.fixed_gears
+    w_s = out_speed_start_radps(cal, inputs)
+    w_end = out_speed_end_radps(cal, inputs)
+    for k in range(4):
+        engaged = inputs.mode == FIRST_GEAR_MODE + k
+        if not engaged and not (may_shift and fg.enterable_from(k, mode)):
+            continue
+        g = fg.engine_ratio[k]
+        if (_in_window(cal, g * w_s * RPM_PER_RADPS)
+                and _in_window(cal, g * w_end * RPM_PER_RADPS)):
+            yield k, g
+
+
 def _steer(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, n: float,
            inv_t_ref: float, factors: tuple[float, float]) -> tuple[float, float] | None:
     """(cost, torque) of the cheapest feasible torque at engine speed ``n`` in eCVT ``mode``
@@ -206,17 +224,8 @@ def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: in
     if not fg.enabled or ecvt.fallback or ecvt.steering:
         return d
     inv_t_ref = 1.0 / max(float(cal.tables.mg_max_torque.values().max()), 1e-9)
-    w_s = out_speed_start_radps(cal, inputs)
-    w_end = out_speed_end_radps(cal, inputs)
     best_k, best = -1, GearPoint(0.0, 0.0, False)
-    for k in range(4):
-        engaged = inputs.mode == FIRST_GEAR_MODE + k
-        if not engaged and not (may_shift and fg.enterable_from(k, mode)):
-            continue
-        g = fg.engine_ratio[k]
-        if not (_in_window(cal, g * w_s * RPM_PER_RADPS)
-                and _in_window(cal, g * w_end * RPM_PER_RADPS)):
-            continue
+    for k, _g in _reachable(cal, inputs, mode, may_shift):
         pt = gear_point(cal, batt, inputs, k, factors, inv_t_ref)
         if pt.feasible and (best_k < 0 or pt.cost_gps < best.cost_gps):
             best_k, best = k, pt
@@ -228,7 +237,7 @@ def gear_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: in
     if not (best.cost_gps <= ecvt.cost_gps + margin if engaged
             else best.cost_gps < ecvt.cost_gps - margin):
         return d
-    n_end = fg.engine_ratio[best_k] * w_end * RPM_PER_RADPS
+    n_end = fg.engine_ratio[best_k] * out_speed_end_radps(cal, inputs) * RPM_PER_RADPS
     n0 = inputs.eng_speed_rpm
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
     if engaged or (running and slip_rpm(cal, inputs, best_k) <= fg.slip_tolerance_rpm):
@@ -257,22 +266,14 @@ def rb_gear_decision(cal: Calibration, inputs: Inputs, mode: int, may_shift: boo
     fg, lim = cal.fixed_gears, cal.limits
     if not fg.enabled or "+steer" in d.reason:
         return d
-    w_s = out_speed_start_radps(cal, inputs)
-    w_end = out_speed_end_radps(cal, inputs)
     n_rule, p_rule = d.engine_speed_rpm, d.engine_torque_nm * d.engine_speed_rpm
     best_k, best_dev = -1, 0.0
-    for k in range(4):
-        engaged = inputs.mode == FIRST_GEAR_MODE + k
-        if not engaged and not (may_shift and fg.enterable_from(k, mode)):
-            continue
-        g = fg.engine_ratio[k]
-        if not (_in_window(cal, g * w_s * RPM_PER_RADPS)
-                and _in_window(cal, g * w_end * RPM_PER_RADPS)):
-            continue
+    for k, g in _reachable(cal, inputs, mode, may_shift):
         n = g * inputs.out_speed_radps * RPM_PER_RADPS
         if p_rule / n > cal.tables.engine_max_torque.lookup(n):
             continue
         dev = abs(n - n_rule) / n_rule
+        engaged = inputs.mode == FIRST_GEAR_MODE + k
         band = fg.rb_speed_band + (fg.rb_band_hysteresis if engaged else 0.0)
         if dev <= band and (best_k < 0 or dev < best_dev):
             best_k, best_dev = k, dev
@@ -280,7 +281,7 @@ def rb_gear_decision(cal: Calibration, inputs: Inputs, mode: int, may_shift: boo
         return d
     gear = FIRST_GEAR_MODE + best_k
     g = fg.engine_ratio[best_k]
-    n_end = g * w_end * RPM_PER_RADPS
+    n_end = g * out_speed_end_radps(cal, inputs) * RPM_PER_RADPS
     n_mean = g * inputs.out_speed_radps * RPM_PER_RADPS
     n0 = inputs.eng_speed_rpm
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
