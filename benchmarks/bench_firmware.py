@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "controller" / "firmware"))
 
+from _machine import cpu_model  # noqa: E402
 from firmware_loop import run_loop  # noqa: E402
 
 from controller import ccore  # noqa: E402
@@ -45,14 +46,7 @@ CORE_OBJECTS = ("ahs2_core", "ahs2_e2e")
 
 
 def machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model(platform.processor() or "?")
     import os
 
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())

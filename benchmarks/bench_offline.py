@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import cpu_model
+
 from hil_runner.calibrate import build_calibration
 from hil_runner.loop import session
 from hil_runner.loop.session import RunSpec, run_cycle
@@ -36,14 +38,7 @@ from plant.config import PlantConfig
 
 
 def machine() -> str:
-    cpu = "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{platform.node()}, {os.cpu_count()} CPUs ({cpu}), Python "
             f"{platform.python_version()}, load {load:.2f} at start")
