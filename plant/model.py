@@ -437,9 +437,6 @@ class Plant:
         if self._shift_due_j > 0.0:
             cap = SHIFT_SUPPLY_SHARE * max(self._power_window()[1], 0.0)
             self._p_shift = min(self._shift_due_j / dt, cap)
-        w_e0_new = w_e0
-        if mode in self._gears:
-            w_e0_new = self._gears[mode].engine_ratio * v0 * opv  # the clutch locks
 
         # engine speed trajectory over the step
         if cmd.engine_on:
@@ -460,7 +457,7 @@ class Plant:
         on = cmd.engine_on
         gear = self._gears.get(mode)
         if gear is not None:
-            w_e0 = w_e0_new
+            w_e0 = gear.engine_ratio * v0 * opv  # the clutch locks
             w_e1 = gear.engine_ratio * v1 * opv
             if abs(cmd.engine_speed_rpm * RPM_TO_RADPS - w_e1) > self._sync_tol:
                 events.append("eng_speed_tied")
