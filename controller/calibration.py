@@ -295,6 +295,38 @@ class AecmsCal:
 
 
 @dataclass(frozen=True)
+class EcmsFreeCal:
+    """ecms-free (:mod:`controller.ecms_free`): engine on/off, mode and point in one minimisation.
+
+    The factor is A-ECMS's PI form with these gains; a start is worth it when the engine-on
+    advantage over EV, held ``horizon_s``, repays the crank energy ``engine_inertia_kgm2
+    w_min^2 / 2`` (at the factor) plus ``start_hysteresis_g``; a stop likewise. The gains are
+    chosen once for every cycle (docs/controller.md). The section may be absent: these defaults.
+    """
+
+    s0: float = 1.0
+    kp: float = 4.0
+    ki: float = 0.02
+    integral_max: float = 15.0
+    s_min: float = 0.5
+    s_max: float = 2.0
+    engine_inertia_kgm2: float = 0.2   # the cranked inertia (engine side)
+    horizon_s: float = 5.0             # how long a start's advantage is counted on
+    start_hysteresis_g: float = 0.2    # fuel-equivalent margin on a start or a stop
+    mode_hysteresis_gps: float = 0.02  # a mode change must save this much
+
+    def __post_init__(self) -> None:
+        for k in ("s0", "s_max", "horizon_s"):
+            _positive(self, k)
+        for k in ("kp", "ki", "integral_max", "s_min", "engine_inertia_kgm2",
+                  "start_hysteresis_g", "mode_hysteresis_gps"):
+            if not getattr(self, k) >= 0.0:
+                raise CalibrationError(f"ecms_free: {k} must be >= 0")
+        if not self.s_min <= self.s0 <= self.s_max:
+            raise CalibrationError("ecms_free: need s_min <= s0 <= s_max")
+
+
+@dataclass(frozen=True)
 class FixedGearCal:
     """The fixed gears FG1-FG4 (commanded as modes 3-6), index 0..3 = FG1..FG4.
 
@@ -406,6 +438,7 @@ class Calibration:
     ecms: EcmsCal = EcmsCal()
     aecms: AecmsCal = AecmsCal()
     fixed_gears: FixedGearCal = FixedGearCal()
+    ecms_free: EcmsFreeCal = EcmsFreeCal()
     control_period_s: float = 0.1
     version: int = VERSION
     metadata: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -428,6 +461,8 @@ class Calibration:
             out[sec] = _section_to_dict(getattr(self, sec))
         if self.fixed_gears != FixedGearCal():  # absent at the default: old hashes hold
             out["fixed_gears"] = _section_to_dict(self.fixed_gears)
+        if self.ecms_free != EcmsFreeCal():  # likewise
+            out["ecms_free"] = _section_to_dict(self.ecms_free)
         out["tables"] = {name: t.to_dict() for name, t in self.tables.items()}
         return out
 
@@ -641,7 +676,7 @@ def _read_table(name: str, d: Any) -> Table1D | Table2D:
 
 
 def _from_dict(data: Mapping[str, Any]) -> Calibration:
-    _keys(data, "", ("calibration", "tables") + _SECTIONS, ("metadata", "fixed_gears"))
+    _keys(data, "", ("calibration", "tables") + _SECTIONS, ("metadata", "fixed_gears", "ecms_free"))
     head = data["calibration"]
     _keys(head, "calibration", ("format", "version", "control_period_s"), ("content_hash",))
     if head["format"] != FORMAT:
@@ -653,6 +688,8 @@ def _from_dict(data: Mapping[str, Any]) -> Calibration:
     sections = {s: _read_section(_SECTION_TYPES[s], data[s], s) for s in _SECTIONS}
     if "fixed_gears" in data:
         sections["fixed_gears"] = _read_section(FixedGearCal, data["fixed_gears"], "fixed_gears")
+    if "ecms_free" in data:
+        sections["ecms_free"] = _read_section(EcmsFreeCal, data["ecms_free"], "ecms_free")
     tdata = data["tables"]
     _keys(tdata, "tables", TABLE_NAMES)
     read = {n: _read_table(n, tdata[n]) for n in TABLE_NAMES}

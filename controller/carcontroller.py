@@ -8,7 +8,7 @@ from dbc.codec import Codec
 
 from .strategy import Decision
 
-STRATEGY_IDS = {"rb": 1, "ecms": 2, "safe": 3, "aecms": 4}
+STRATEGY_IDS = {"rb": 1, "ecms": 2, "safe": 3, "aecms": 4, "ecms-free": 6}
 #: CTRL_HELLO.HelloStrategyId of a hello that refuses the session (wrong DBC, unknown version)
 REFUSED_ID = 0
 #: the DBC's id for a strategy the bench does not have (a third-party ECU's own)

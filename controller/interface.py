@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 STEPS_SATURATED = 1_000_000   # step counters saturate here ("long ago")
 #: the strategies ``controller.strategy.decide`` runs (the runner and the CLI list these)
-STRATEGIES = ("rb", "ecms", "aecms")
+STRATEGIES = ("rb", "ecms", "aecms", "ecms-free")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ import numpy as np
 
 from .calibration import Calibration
 from .ecms import aecms_factor, aecms_integral_next, ecms_factors, ecms_point
+from .ecms_free import free_decision, free_integral_next
 from .errors import StrategyError
 from .gears import base_mode, gear_decision, is_gear, rb_gear_decision
 from .interface import STEPS_SATURATED, STRATEGIES, Decision, Inputs, Memory
@@ -88,6 +89,8 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
     integral = memory.soc_error_integral
     if strategy == "aecms":
         integral = aecms_integral_next(cal, inputs.soc, integral)
+    elif strategy == "ecms-free":
+        integral = free_integral_next(cal, inputs.soc, integral)
     full_memory = memory
     if is_gear(memory.mode):  # the eCVT rules see the gear's base mode
         memory = replace(memory, mode=base_mode(cal, memory.mode))
@@ -101,6 +104,9 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
     traction = t_out > cal.switch.zero_demand_torque_nm
     ev_ok = ev.feasible & (ev.p_batt_w <= cal.switch.ev_power_margin * batt.p_max_w)
     ev_feasible = (not traction) or bool(ev_ok.any())
+    if strategy == "ecms-free":
+        fc = free_decision(cal, batt, inputs, memory, ev, ev_feasible, may_shift, integral)
+        return fc.decision, _next_memory(full_memory, fc.decision, False, integral)
     sw = engine_switch(cal, inputs, memory, ev_feasible)
 
     if not sw.engine_on:
