@@ -314,6 +314,8 @@ class EcmsFreeCal:
     horizon_s: float = 5.0             # how long a start's advantage is counted on
     start_hysteresis_g: float = 0.2    # fuel-equivalent margin on a start or a stop
     mode_hysteresis_gps: float = 0.02  # a mode change must save this much
+    start_power_share: float = 0.75    # EV above this share of the discharge limit: start
+    start_torque_share: float = 0.85   # EV above this share of a machine's torque limit: start
 
     def __post_init__(self) -> None:
         for k in ("s0", "s_max", "horizon_s"):
@@ -322,6 +324,10 @@ class EcmsFreeCal:
                   "start_hysteresis_g", "mode_hysteresis_gps"):
             if not getattr(self, k) >= 0.0:
                 raise CalibrationError(f"ecms_free: {k} must be >= 0")
+        for k in ("start_power_share", "start_torque_share"):
+            v = getattr(self, k)
+            if not 0.0 < v <= 1.0:
+                raise CalibrationError(f"ecms_free: {k} must be in (0, 1], got {v!r}")
         if not self.s_min <= self.s0 <= self.s_max:
             raise CalibrationError("ecms_free: need s_min <= s0 <= s_max")
 

@@ -22,8 +22,15 @@ factor's g/J, ``h`` the hysteresis ``start_hysteresis_g``). Stopping is judged t
 amortised start cost: dwell is cost, not a timer.
 
 **Hard cases.** EV infeasible (demand beyond the machines or the battery) starts the engine at
-once. A start already commanded is not cancelled while the engine cranks (it cannot deliver
-anything yet, and stopping mid-crank wastes the energy spent).
+once. So does EV without headroom (:func:`headroom_ok`: the next crank step,
+:func:`crank_flow`, above ``start_power_share`` of the discharge limit or
+``start_torque_share`` of a machine's torque limit), and it keeps a running engine on: the
+crank takes ``ceil(n_min / (rate dt) + 1/2) - 1`` = 3 steps without engine torque, and a
+demand that rises meanwhile would fall short of the trace. These are the strategy's
+departures from its cost rule made for drivability (reason ``ev_headroom``, counted in the
+node's report). The engine starts in a mode that can crank it (:func:`start_mode`: mode 1
+at speed cannot, MG1 turns near its speed limit). A start already commanded is not
+cancelled while the engine cranks (it delivers nothing yet; stopping wastes the crank).
 
 **Mode.** With the engine on, the mode whose best candidate is cheaper by
 ``mode_hysteresis_gps`` is wanted; a shift is made only when synchronous, otherwise the engine
@@ -38,12 +45,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .calibration import Calibration
 from .ecms import EcmsResult, ecms_point
 from .gears import gear_decision
 from .interface import Decision, Inputs, Memory
+from .kinematics import RADPS_PER_RPM, RPM_PER_RADPS
 from .mode import ev_mode, is_synchronous
-from .powerflow import BatteryState, PowerFlow
+from .powerflow import BatteryState, PowerFlow, evaluate
 
 
 @dataclass(frozen=True)
@@ -81,13 +91,55 @@ def _ev_cost(cal: Calibration, ev: PowerFlow, idx: int, s: float) -> float:
     return s * cal.ecms.bsfc_ref_g_per_kwh / 3.6e6 * p
 
 
+def crank_flow(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int) -> PowerFlow:
+    """The machines and the battery over the next crank step in ``mode``: the engine at that
+    step's mean speed (up from its speed now at the rate limit), taking ``J_e alpha`` from the
+    gear train, while the demand is met (mode 1 at speed cannot do it: MG1 near its speed
+    limit has no torque left to spin the engine up)."""
+    lim = cal.limits
+    rate = lim.eng_speed_rate_max_rpm_per_s
+    n = max(inputs.eng_speed_rpm, 0.0) + 0.5 * rate * cal.control_period_s
+    t_crank = -cal.ecms_free.engine_inertia_kgm2 * rate * RADPS_PER_RPM
+    return evaluate(cal, batt, np.array([mode]), n * RADPS_PER_RPM, t_crank,
+                    inputs.out_speed_radps, inputs.out_torque_req_nm)
+
+
+def start_mode(cal: Calibration, batt: BatteryState, inputs: Inputs,
+               mode: int) -> tuple[int, PowerFlow]:
+    """(mode, crank flow) to start the engine in: the engaged one if it can crank, else the
+    other if that can (an off-sync shift, paid by the plant), else the engaged one."""
+    fl = crank_flow(cal, batt, inputs, mode)
+    if fl.violation[0] <= 0.0:
+        return mode, fl
+    alt = crank_flow(cal, batt, inputs, 3 - mode)
+    return (3 - mode, alt) if alt.violation[0] <= 0.0 else (mode, fl)
+
+
+def headroom_ok(cal: Calibration, batt: BatteryState, fl: PowerFlow) -> bool:
+    """Does the crank step ``fl`` leave headroom? A start takes ``crank_steps`` steps in which
+    the demand may rise while only the battery and the machines carry it: the crank must be
+    feasible within ``start_power_share`` of the discharge limit and ``start_torque_share``
+    of each machine's torque limit."""
+    f, tab = cal.ecms_free, cal.tables
+    if not fl.violation[0] <= 0.0 or float(fl.p_batt_w[0]) > f.start_power_share * batt.p_max_w:
+        return False
+    for w, t in ((fl.w_mg1_radps[0], fl.t_mg1_nm[0]), (fl.w_mg2_radps[0], fl.t_mg2_nm[0])):
+        t_max = tab.mg_max_torque.lookup(abs(float(w)) * RPM_PER_RADPS)
+        if abs(float(t)) > f.start_torque_share * t_max:
+            return False
+    return True
+
+
 def _engine_on(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: Memory,
-               may_shift: bool, s: float) -> tuple[int, EcmsResult]:
+               may_shift: bool, s: float, mode_start: int) -> tuple[int, EcmsResult]:
+    """(mode, cheapest engine-on candidate) of this step."""
+    if not inputs.engine_on:
+        # an engine at rest or cranking: it runs in the mode it can be cranked in
+        best = ecms_point(cal, batt, inputs, mode_start, False, (s, s))
+        return mode_start, best
     cur = memory.mode
     best = ecms_point(cal, batt, inputs, cur, False, (s, s))
-    # an engine at rest starts in the engaged mode (EV shifts are ev_mode's): the other
-    # mode is weighed only while the engine turns
-    if not (may_shift and memory.engine_on):
+    if not may_shift:
         return cur, best
     other = 3 - cur
     alt = ecms_point(cal, batt, inputs, other, False, (s, s))
@@ -102,20 +154,22 @@ def free_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: 
                   ev: PowerFlow, ev_feasible: bool, may_shift: bool,
                   integral: float) -> FreeChoice:
     s = factor(cal, inputs.soc, integral)
-    cur = memory.mode - 1
     sync = may_shift and is_synchronous(cal, inputs, memory.mode)
     ev_m = ev_mode((float(ev.p_batt_w[0]), float(ev.p_batt_w[1])),
                    (float(ev.violation[0]), float(ev.violation[1])), memory.mode, sync,
                    may_shift, cal.mode.ev_shift_gain_w)
     j_ev = _ev_cost(cal, ev, ev_m - 1, s) if ev_feasible else math.inf
-    del cur
-    mode, on = _engine_on(cal, batt, inputs, memory, may_shift, s)
+    mode_start, crank = start_mode(cal, batt, inputs, memory.mode)
+    mode, on = _engine_on(cal, batt, inputs, memory, may_shift, s, mode_start)
     j_on = on.cost_gps if not on.fallback else math.inf
-    cranking = memory.engine_on and inputs.eng_speed_rpm < cal.limits.eng_speed_min_rpm
+    cranking = memory.engine_on and not inputs.engine_on
     band = start_cost_g(cal, s) / cal.ecms_free.horizon_s
+    traction = inputs.out_torque_req_nm > cal.switch.zero_demand_torque_nm
     if not ev_feasible:
         want, reason = True, "ev_infeasible"
-    elif memory.engine_on and cranking:
+    elif traction and not headroom_ok(cal, batt, crank):
+        want, reason = True, "ev_headroom"
+    elif cranking:
         want, reason = True, "cranking"
     elif memory.engine_on:
         want = not (j_ev < j_on - band)

@@ -8,6 +8,10 @@ from dataclasses import dataclass
 STEPS_SATURATED = 1_000_000   # step counters saturate here ("long ago")
 #: the strategies ``controller.strategy.decide`` runs (the runner and the CLI list these)
 STRATEGIES = ("rb", "ecms", "aecms", "ecms-free")
+#: Decision reasons where a drivability rule overrode the strategy's own engine on/off rule:
+#: EV cannot carry the demand (every strategy), or EV leaves no headroom for the crank
+#: (ecms-free). Counted per run (docs/controller.md, "Drivability").
+DRIVABILITY_REASONS = ("ev_infeasible", "ev_headroom")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from .carcontroller import (
     CarController,
 )
 from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
-from .interface import STEPS_SATURATED, STRATEGIES
+from .interface import DRIVABILITY_REASONS, STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Inputs, Memory, decide
 
 if TYPE_CHECKING:
@@ -66,6 +66,8 @@ class NodeStats:
     fallback_steps: int = 0  #: steps commanded by the safe strategy
     fallback_entries: int = 0  #: transitions normal -> safe strategy
     refused_starts: int = 0  #: BENCH_CONTROL starts refused (another DBC hash or version)
+    #: steps whose engine state a drivability rule set against the strategy's own rule
+    drivability_overrides: Counter[str] = field(default_factory=Counter)
 
 
 class ControllerNode:
@@ -174,6 +176,9 @@ class ControllerNode:
             decision, self._memory = self._decide(
                 step_state.inputs, self._memory, self.calibration, self.strategy
             )
+            base = decision.reason.split("+", 1)[0]
+            if base in DRIVABILITY_REASONS:
+                self.stats.drivability_overrides[base] += 1
         command = self._cc.command(step_state.inputs.step, decision)
         exec_ns = self._clock_ns() - t0
         self.stats.steps += 1
@@ -227,6 +232,7 @@ class ControllerNode:
             "fallback_steps": s.fallback_steps,
             "fallback_entries": s.fallback_entries,
             "refused_starts": s.refused_starts,
+            "drivability_overrides": dict(sorted(s.drivability_overrides.items())),
             "old_demands": self._state.old_demands,  # this session's
             "bench_rx_errors": dict(s.rx_errors),
             "rx": self.rx.counters(),

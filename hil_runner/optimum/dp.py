@@ -6,10 +6,13 @@ problem over the *same* plant model the runs use, then re-simulates it through t
 
 Problem (docs/optimum.md has the derivation and the measured figures):
 
-- state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``, and the
+- state: battery SOC on a uniform grid over the SOC window ``[soc_min, soc_max]``, the
   engaged eCVT mode (a shift costs what the plant charges for it: the clutch's slip loss and
   the shafts' kinetic energy, drawn from the battery, estimated at the stage start with the
-  decision's engine speed; a fixed gear counts as its base mode, ``base_modes``);
+  decision's engine speed; a fixed gear counts as its base mode, ``base_modes``), and whether
+  the engine runs. A start costs what the plant charges (:class:`StartCost`): the crank's
+  kinetic energy from the pack, and ``crank_steps`` steps without fuel or engine torque
+  (the stage's first steps run as EV in the decision's base mode);
 - stage: ``stage_s`` seconds (default 0.5 s = 5 control steps); the decision is held
   over the stage and evaluated on every control step in it;
 - decision: engine off (mode 1 or 2), or engine on in mode 1 or 2 at a grid point of
@@ -143,6 +146,31 @@ class DpTables:
     #: (stages, engaged mode 1/2, decisions) float32: SOC drop of a shift into the
     #: decision's mode at the stage start (0 where the mode stays)
     shift_dsoc: np.ndarray
+    start: StartCost
+
+
+@dataclass(frozen=True)
+class StartCost:
+    """What an engine start costs in the plant (plant/model.py: cranked at the speed-rate limit
+    from rest, unfuelled and without torque until its step-mean speed reaches the running
+    speed; MG1 supplies the engine's kinetic energy from the pack)."""
+
+    crank_steps: int     #: steps without fuel or engine torque
+    dsoc: float          #: SOC drop of the crank energy (negative)
+    fraction: np.ndarray  #: (stages,) share of each stage's steps spent cranking
+
+    @staticmethod
+    def of(cfg: PlantConfig, batt: BatteryPack, stage_steps: np.ndarray, dt: float,
+           voc_v: float) -> StartCost:  # fmt: skip
+        eng = cfg.engine
+        per_step = eng.speed_rate_limit_rpm_per_s * dt
+        # the step-mean speed of step k (1-based) from rest is per_step * (k - 1/2)
+        n = max(0, math.ceil(eng.min_running_speed_rpm / per_step + 0.5) - 1)
+        inertia = lumped_inertias(cfg.transmission, 1).engine
+        w = eng.min_running_speed_rpm * RPM_TO_RADPS
+        e_j = 0.5 * inertia * w * w
+        frac = np.minimum(n, stage_steps) / np.maximum(stage_steps, 1)
+        return StartCost(n, -e_j / (voc_v * batt.capacity_c), frac.astype(float))
 
 
 @dataclass
@@ -150,7 +178,7 @@ class DpSolution:
     grid: DpGrid
     tables: DpTables
     soc_axis: np.ndarray
-    value: np.ndarray  # (stages + 1, engaged mode 1/2, soc_points) cost-to-go in g
+    value: np.ndarray  # (stages + 1, engaged mode 1/2, engine off/on, soc_points) g to go
     soc_start: float
     soc_target: float
     fuel_predicted_g: float
@@ -469,6 +497,7 @@ def build_tables(
             _store_dsoc(dsoc, sl, idx, p, bn, batt, st.dt)
     fuel = np.where(feas, fuel, BIG)
     shift_dsoc = _shift_dsoc(cfg, batt, st, on, mode, spd, bn)
+    start = StartCost.of(cfg, batt, st.stage_steps, st.dt, float(np.mean(bn.voc)))
     return DpTables(
         fuel_g=fuel,
         dsoc=dsoc,
@@ -480,6 +509,7 @@ def build_tables(
         soc_nodes=bn.nodes,
         stage_steps=st.stage_steps,
         shift_dsoc=shift_dsoc,
+        start=start,
     )
 
 
@@ -531,6 +561,24 @@ def _interp_value(v: np.ndarray, s: np.ndarray, s0: float, h: float) -> np.ndarr
     return np.where(out_of, BIG, val)
 
 
+def _stage_terms(tab: DpTables, st: int, d: np.ndarray, ds: np.ndarray, wts: np.ndarray,
+                 was_on: bool) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(fuel g (d,), SOC change (soc, d)) of decisions ``d`` in stage ``st`` with the engine
+    off (``was_on`` False) or running at the stage start: from rest an engine-on decision
+    first cranks, its stage's first ``crank_steps`` run as EV in its base mode (the two EV
+    decisions are 0 and 1), unfuelled, and the crank energy comes off the pack."""
+    fuel = tab.fuel_g[st, d]
+    if was_on:
+        return fuel, ds
+    f = float(tab.start.fraction[st])
+    on = tab.dec_on[d]
+    ev = wts @ tab.dsoc[st, :2, :].astype(float).T  # (soc, 2)
+    ev_of = base_modes(tab.dec_mode[d]) - 1
+    ds_start = (1.0 - f) * ds + f * ev[:, ev_of] + tab.start.dsoc
+    return (np.where(on & (fuel < BIG), (1.0 - f) * fuel, fuel),
+            np.where(on[None, :], ds_start, ds))
+
+
 def solve(
     cycle: Cycle,
     cfg: PlantConfig,
@@ -548,7 +596,7 @@ def solve(
     h = float(soc[1] - soc[0])
     target = float(cfg.soc_init if soc_target is None else soc_target)
     n_stage = tab.fuel_g.shape[0]
-    value = np.empty((n_stage + 1, 2, soc.size))
+    value = np.empty((n_stage + 1, 2, 2, soc.size))
     dev = np.abs(soc - target)
     value[-1] = np.where(dev <= grid.soc_end_window, grid.terminal_weight_g * dev, BIG)
     wts = _node_weights(soc, tab.soc_nodes)  # (soc, nodes)
@@ -559,16 +607,21 @@ def solve(
             continue
         ds = wts @ tab.dsoc[st, d, :].astype(float).T  # (soc, d)
         nxt_mode = base_modes(tab.dec_mode[d]) - 1
-        for engaged in (0, 1):
-            s1 = soc[:, None] + ds + tab.shift_dsoc[st, engaged, d][None, :]
-            nxt = np.empty_like(s1)
-            for m in (0, 1):
-                sel = nxt_mode == m
-                nxt[:, sel] = _interp_value(value[st + 1, m], s1[:, sel], float(soc[0]), h)
-            value[st, engaged] = np.minimum((tab.fuel_g[st, d][None, :] + nxt).min(axis=1), BIG)
+        nxt_on = tab.dec_on[d].astype(np.int64)
+        for was_on in (0, 1):
+            fuel, ds_e = _stage_terms(tab, st, d, ds, wts, bool(was_on))
+            for engaged in (0, 1):
+                s1 = soc[:, None] + ds_e + tab.shift_dsoc[st, engaged, d][None, :]
+                nxt = np.empty_like(s1)
+                for m in (0, 1):
+                    for e in (0, 1):
+                        sel = (nxt_mode == m) & (nxt_on == e)
+                        nxt[:, sel] = _interp_value(value[st + 1, m, e], s1[:, sel],
+                                                    float(soc[0]), h)
+                value[st, engaged, was_on] = np.minimum((fuel[None, :] + nxt).min(axis=1), BIG)
     s_start = float(cfg.soc_init)
-    # the plant starts in mode 1
-    pred = float(_interp_value(value[0, 0], np.array([s_start]), float(soc[0]), h)[0])
+    # the plant starts in mode 1, engine off
+    pred = float(_interp_value(value[0, 0, 0], np.array([s_start]), float(soc[0]), h)[0])
     return DpSolution(
         grid=grid,
         tables=tab,
@@ -582,34 +635,39 @@ def solve(
 
 
 def _decision_costs(
-    sol: DpSolution, stage: int, soc: float, mode: int, shift: np.ndarray | None = None
+    sol: DpSolution, stage: int, soc: float, mode: int, shift: np.ndarray | None = None,
+    engine_on: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(feasible decisions, their stage fuel + cost-to-go from ``soc`` in engaged ``mode``,
-    1-6: a fixed gear counts as its base eCVT mode).
+    1-6: a fixed gear counts as its base eCVT mode, with the engine running or not).
 
     ``shift``: each decision's shift SOC drop from the plant's actual state (the forward
     pass knows the engine speed at the shift, which the tables only estimate)."""
     tab = sol.tables
     d = np.flatnonzero(tab.feasible[stage])
-    w = _node_weights(np.array([soc]), tab.soc_nodes)[0]
+    w = _node_weights(np.array([soc]), tab.soc_nodes)
     engaged = _BASE_MODE[mode]
     sh = tab.shift_dsoc[stage, engaged - 1, d] if shift is None else shift[d]
-    s1 = soc + tab.dsoc[stage, d, :].astype(float) @ w + sh
+    ds = w @ tab.dsoc[stage, d, :].astype(float).T  # (1, d)
+    fuel, ds = _stage_terms(tab, stage, d, ds, w, engine_on)
+    s1 = soc + ds[0] + sh
     s0 = float(sol.soc_axis[0])
     h = float(sol.soc_axis[1] - sol.soc_axis[0])
     nxt = np.empty_like(s1)
     nxt_mode = base_modes(tab.dec_mode[d])
+    nxt_on = tab.dec_on[d]
     for m in (1, 2):
-        sel = nxt_mode == m
-        nxt[sel] = _interp_value(sol.value[stage + 1, m - 1], s1[sel], s0, h)
-    return d, tab.fuel_g[stage, d] + nxt
+        for e in (False, True):
+            sel = (nxt_mode == m) & (nxt_on == e)
+            nxt[sel] = _interp_value(sol.value[stage + 1, m - 1, int(e)], s1[sel], s0, h)
+    return d, fuel + nxt
 
 
 def best_decision(sol: DpSolution, stage: int, soc: float, mode: int = 1, *,
-                  engine_off_only: bool = False,
-                  shift: np.ndarray | None = None) -> int:  # fmt: skip
+                  engine_off_only: bool = False, shift: np.ndarray | None = None,
+                  engine_on: bool = False) -> int:  # fmt: skip
     """Index of the decision minimising stage fuel + cost-to-go from ``soc`` in ``mode``."""
-    d, cost = _decision_costs(sol, stage, soc, mode, shift)
+    d, cost = _decision_costs(sol, stage, soc, mode, shift, engine_on)
     if engine_off_only:
         cost = np.where(sol.tables.dec_on[d], np.inf, cost)
     if d.size == 0 or not np.isfinite(cost).any():
@@ -618,10 +676,11 @@ def best_decision(sol: DpSolution, stage: int, soc: float, mode: int = 1, *,
 
 
 def best_of_each_kind(sol: DpSolution, stage: int, soc: float, mode: int = 1,
-                      shift: np.ndarray | None = None) -> list[int]:  # fmt: skip
+                      shift: np.ndarray | None = None,
+                      engine_on: bool = False) -> list[int]:  # fmt: skip
     """The cheapest decision of each kind (engine off/on x mode 1/2), cheapest kind first."""
     tab = sol.tables
-    d, cost = _decision_costs(sol, stage, soc, mode, shift)
+    d, cost = _decision_costs(sol, stage, soc, mode, shift, engine_on)
     best: list[tuple[float, int]] = []
     for on in (False, True):
         for m in (1, 2):
@@ -742,7 +801,8 @@ def _carried(sol: DpSolution, plant: Plant, st: int, d: int, n_sub: int,
     if bool(tab.dec_on[d]) == m.engine_on and (same_mode or not spinning):
         return d
     n_stop = int(round(STOP_TRIAL_S / plant.cycle.dt_s))
-    for k in [d] + [k for k in best_of_each_kind(sol, st, plant.soc, m.mode, shift) if k != d]:
+    kinds = best_of_each_kind(sol, st, plant.soc, m.mode, shift, m.engine_on)
+    for k in [d] + [k for k in kinds if k != d]:
         stop = spinning and not bool(tab.dec_on[k])
         if not _trial_misses(plant, _command(tab, k), n_sub, n_stop if stop else 0):
             return k
@@ -761,7 +821,9 @@ def simulate(
         n_sub = int(tab.stage_steps[st])
         mode = plant.measured().mode
         sh = shift_dsoc_now(sol, plant)
-        d = _carried(sol, plant, st, best_decision(sol, st, plant.soc, mode, shift=sh), n_sub, sh)
+        on = plant.measured().engine_on
+        best = best_decision(sol, st, plant.soc, mode, shift=sh, engine_on=on)
+        d = _carried(sol, plant, st, best, n_sub, sh)
         chosen.append(d)
         cmd = _command(tab, d)
         for _ in range(n_sub):
