@@ -111,8 +111,8 @@ def make(v: Variant) -> tuple[PlantConfig, Any, Path]:
     return cfg, c, path
 
 
-def balanced(v: Variant, cycle: str, strategy: str,
-             rerun: bool = False) -> tuple[Balance, RunResult | None]:
+def balanced(v: Variant, cycle: str, strategy: str, rerun: bool = False,
+             core: str = "python") -> tuple[Balance, RunResult | None]:
     """The balance of one run; with ``rerun`` also the run from the balanced start SOC.
 
     The cost-based mode choice was ECMS's only: RB (and A-ECMS, which came later) keep the
@@ -124,9 +124,10 @@ def balanced(v: Variant, cycle: str, strategy: str,
             stack.enter_context(cost_based_mode())
         if v.signed_shift:
             stack.enter_context(signed_shift_booking())
-        b = find_balance(RunSpec(cycle, strategy), cfg, c, path)
+        b = find_balance(RunSpec(cycle, strategy, core=core), cfg, c, path)
         if not rerun:
             return b, None
-        r = run_cycle(RunSpec(cycle, strategy, soc_init=b.soc_start), None, plant_config=cfg,
+        r = run_cycle(RunSpec(cycle, strategy, soc_init=b.soc_start, core=core), None,
+                      plant_config=cfg,
                       calibration=c, calibration_path=path, out_dir=None)
     return b, r

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..ecms import aecms_factor, ecms_factors, ecms_point
+from ..ecms_free import factor as free_factor
 from ..interface import Decision, Inputs, Memory
 from ..powerflow import battery_state
 from .slave import XcpSlave
@@ -52,9 +53,14 @@ def internals(s: _Step) -> dict[str, Any]:
     for k, v in vars(i).items():
         if k != "step":
             out[f"in.{k}"] = int(v) if isinstance(v, bool | int) else float(v)
-    if s.strategy in ("ecms", "aecms") and i.finite():
-        factors = ((aecms_factor(cal, i.soc, s.memory.soc_error_integral),) * 2
-                   if s.strategy == "aecms" else ecms_factors(cal, i.soc))
+    if s.strategy in ("ecms", "aecms", "ecms-free") and i.finite():
+        integral = s.memory.soc_error_integral  # this step's (the memory is the next one)
+        if s.strategy == "aecms":
+            factors = (aecms_factor(cal, i.soc, integral),) * 2
+        elif s.strategy == "ecms-free":
+            factors = (free_factor(cal, i.soc, integral),) * 2
+        else:
+            factors = ecms_factors(cal, i.soc)
         out["strategy.s_dis"], out["strategy.s_chg"] = factors
         if d.engine_on and not d.reason.startswith("safe"):
             # the candidate search of this step again, after the command went out: its
