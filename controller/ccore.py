@@ -35,10 +35,12 @@ LIB_NAME = "libahs2core.so"
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 #: every input of ``make lib`` besides the compiler: what the cache key hashes
 BUILD_INPUTS = ("Makefile", "gen.py", "src/*.c", "src/*.h")
-STRATEGY_IDS = {"rb": 1, "ecms": 2, "aecms": 4}  # = carcontroller.STRATEGY_IDS
+STRATEGY_IDS = {"rb": 1, "ecms": 2, "aecms": 4, "ecms-free": 6}  # = carcontroller.STRATEGY_IDS
 C_STEPS_SATURATED = 1_000_000
+#: enum ahs2_reason of ahs2_core.h, in its order
 REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode1_high_speed",
-           "zero_demand", "ev_infeasible", "bad_inputs")
+           "zero_demand", "ev_infeasible", "bad_inputs",
+           "cost_on", "cost_stop", "cost_start", "cost_ev", "cranking")
 FLAG_HELD, FLAG_STEER, FLAG_GEAR, FLAG_GEAR_STEER = 0x01, 0x02, 0x04, 0x08
 
 

@@ -5,7 +5,8 @@ scale, offset and each axis' x0 / shift / n / unit scale, plus a ``static inline
 function per table that does exactly the integer arithmetic of
 :meth:`controller.tables.Table1D.lookup_int` / :meth:`~controller.tables.Table2D.lookup_int`
 (the header's reference interpolation; a test compiles it with gcc and compares). The
-constants (gear ratios, limits, switch thresholds, Table 2, ECMS factors and grid) follow as
+constants (gear ratios, limits, switch thresholds, Table 2, ECMS factors and grid, ecms-free
+gains) follow as
 ``#define``s and arrays with their units.
 """
 
@@ -143,7 +144,7 @@ def _table_2d(name: str, t: Table2D) -> list[str]:
 def _constants(cal: Calibration) -> list[str]:
     out = ["/* ---- constants (units in the names; see docs/controller.md) */",
            f"#define {PREFIX}_CONTROL_PERIOD_S {_c_float(cal.control_period_s)}"]
-    for sec in ("powertrain", "limits", "switch", "mode", "ecms", "aecms"):
+    for sec in ("powertrain", "limits", "switch", "mode", "ecms", "aecms", "ecms_free"):
         obj = getattr(cal, sec)
         for f in dataclasses.fields(obj):
             v = getattr(obj, f.name)

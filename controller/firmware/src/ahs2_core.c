@@ -569,8 +569,9 @@ static void choice_offer(choice_t *c, int32_t idx, int32_t s, bool commandable, 
 }
 
 /* Steering target: among the commandable feasible speeds, those nearest the next
- * synchronous speed (within 1e-6 rpm), the cheapest point there. */
-static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], double n_sync)
+ * synchronous speed (within 1e-6 rpm), the cheapest point there (its cost in *cost). */
+static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], double n_sync,
+                          double *cost)
 {
     double dist_min = 0.0;
     bool any = false;
@@ -590,12 +591,14 @@ static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], doub
             pick_offer(&near, c->steer[s].cost, c->steer[s].idx);
         }
     }
+    *cost = near.cost;
     return near.idx;
 }
 
 /* ecms.ecms_point: the cheapest feasible commandable (speed, torque) in the given mode.
  * With the engine running only the grid speeds it reaches this step are evaluated (plus
- * the four step-dependent ones); while it cranks, every grid speed. */
+ * the four step-dependent ones); while it cranks, every grid speed. *best_cost: the cost of
+ * the point taken (EcmsResult.cost_gps: the steering or fallback point's when it is one). */
 static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, bool steer,
                           const factors_t *factors, ahs2_decision_t *d, double *best_cost)
 {
@@ -662,16 +665,20 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     best = c.best.idx;
     *best_cost = c.best.cost;
     if (best >= 0 && running && steer) {
-        int32_t pick = steer_pick(&c, speeds, n_sync);
+        double pick_cost = 0.0;
+        int32_t pick = steer_pick(&c, speeds, n_sync, &pick_cost);
         if (pick >= 0) {
             best = pick;
+            *best_cost = pick_cost;
             steering = true;
         }
     }
     d->fallback = 0u;
     if (best < 0) {
+        const pick_t *pool = (c.pool_cmd.pick.idx >= 0) ? &c.pool_cmd.pick : &c.pool_all.pick;
         d->fallback = 1u;
-        best = (c.pool_cmd.pick.idx >= 0) ? c.pool_cmd.pick.idx : c.pool_all.pick.idx;
+        best = pool->idx;
+        *best_cost = pool->cost;
     }
     d->engine_on = 1u;
     d->mode = mode;
@@ -996,6 +1003,121 @@ static void ecms_branch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const
     gear_decision(in, b, mode, may_shift, factors, cost, d);
 }
 
+/* ------------------------------------------------------------------ ecms_free.py */
+
+/* ecms_free.free_integral_next: I + (soc_ref - SOC) dt, clamped (its own anti-windup). */
+static double free_integral_next(double soc, double integral)
+{
+    double i = integral + (AHS2_ECMS_SOC_REF - soc) * AHS2_CONTROL_PERIOD_S;
+    return dmin(dmax(i, -AHS2_ECMS_FREE_INTEGRAL_MAX), AHS2_ECMS_FREE_INTEGRAL_MAX);
+}
+
+/* ecms_free.factor: A-ECMS's PI form with the ecms-free gains. */
+static double free_factor(double soc, double integral)
+{
+    double s = AHS2_ECMS_FREE_S0 + AHS2_ECMS_FREE_KP * (AHS2_ECMS_SOC_REF - soc)
+               + AHS2_ECMS_FREE_KI * integral;
+    return dmin(dmax(s, AHS2_ECMS_FREE_S_MIN), AHS2_ECMS_FREE_S_MAX);
+}
+
+/* ecms_free.start_cost_g: the crank's kinetic energy at factor s, plus the hysteresis
+ * (Python's left-to-right order: ((s * bsfc) / 3.6e6) * E, not s * (bsfc / 3.6e6) * E). */
+static double start_cost_g(double s)
+{
+    const double w = AHS2_LIMITS_ENG_SPEED_MIN_RPM * PI / 30.0;
+    const double e_j = 0.5 * AHS2_ECMS_FREE_ENGINE_INERTIA_KGM2 * w * w;
+    return s * AHS2_ECMS_BSFC_REF_G_PER_KWH / 3.6e6 * e_j + AHS2_ECMS_FREE_START_HYSTERESIS_G;
+}
+
+/* ecms_free._ev_cost: EV's equivalent fuel rate in mode index idx, inf if infeasible. */
+static double free_ev_cost(const battery_t *b, const flow_t ev[2], int32_t idx, double s)
+{
+    if (!(ev[idx].violation <= 0.0)) {
+        return (double)INFINITY;
+    }
+    return s * AHS2_ECMS_BSFC_REF_G_PER_KWH / 3.6e6 * chemical_power(b, ev[idx].p_batt_w);
+}
+
+/* One ecms_point result: the decision it gives and its cost_gps. */
+typedef struct {
+    ahs2_decision_t d;
+    double cost;
+} free_point_t;
+
+static free_point_t free_point(const ahs2_inputs_t *in, const battery_t *b, int32_t mode,
+                               bool steer, const factors_t *f)
+{
+    free_point_t p;
+    memset(&p, 0, sizeof p);
+    ecms_decision(in, b, mode, steer, f, &p.d, &p.cost);
+    return p;
+}
+
+/* ecms_free._engine_on: the engaged mode's best point, or the other mode's while the engine
+ * turns and a shift is allowed (steering to it while not synchronous). */
+static free_point_t free_engine_on(const ahs2_inputs_t *in, const ahs2_memory_t *mem,
+                                   const battery_t *b, bool may_shift, const factors_t *f)
+{
+    const int32_t cur = mem->mode;
+    free_point_t best = free_point(in, b, cur, false, f);
+    free_point_t alt;
+    if (!(may_shift && mem->engine_on != 0u)) {
+        return best;
+    }
+    alt = free_point(in, b, 3 - cur, false, f);
+    if (alt.d.fallback != 0u || !(alt.cost < best.cost - AHS2_ECMS_FREE_MODE_HYSTERESIS_GPS)) {
+        return best;
+    }
+    if (best.d.fallback != 0u || is_synchronous(in, cur)) {
+        return alt;
+    }
+    if (!(in->engine_on != 0u && in->eng_speed_rpm >= AHS2_LIMITS_ENG_SPEED_MIN_RPM)) {
+        return best; /* ecms_point steers only a running engine: the same point again */
+    }
+    return free_point(in, b, cur, true, f);
+}
+
+/* ecms_free.free_decision (memory with a gear replaced by its base mode). */
+static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const battery_t *b,
+                          const flow_t ev[2], bool ev_feasible, bool may_shift, double integral,
+                          ahs2_decision_t *d)
+{
+    const double s = free_factor(in->soc, integral);
+    const factors_t f = {s, s};
+    const bool mem_on = mem->engine_on != 0u;
+    const bool sync = may_shift && is_synchronous(in, mem->mode);
+    const int32_t ev_m = ev_mode(ev, mem->mode, sync, may_shift);
+    const double j_ev = ev_feasible ? free_ev_cost(b, ev, ev_m - 1, s) : (double)INFINITY;
+    const free_point_t on = free_engine_on(in, mem, b, may_shift, &f);
+    const double j_on = (on.d.fallback == 0u) ? on.cost : (double)INFINITY;
+    const bool cranking = mem_on && in->eng_speed_rpm < AHS2_LIMITS_ENG_SPEED_MIN_RPM;
+    const double band_g = start_cost_g(s) / AHS2_ECMS_FREE_HORIZON_S;
+    bool want;
+    uint8_t reason;
+    if (!ev_feasible) {
+        want = true;
+        reason = AHS2_REASON_EV_INFEASIBLE;
+    } else if (mem_on && cranking) {
+        want = true;
+        reason = AHS2_REASON_CRANKING;
+    } else if (mem_on) {
+        want = !(j_ev < j_on - band_g);
+        reason = want ? AHS2_REASON_COST_ON : AHS2_REASON_COST_STOP;
+    } else {
+        want = j_on < j_ev - band_g;
+        reason = want ? AHS2_REASON_COST_START : AHS2_REASON_COST_EV;
+    }
+    memset(d, 0, sizeof *d);
+    d->reason = reason;
+    if (!want) {
+        d->mode = ev_m;
+        return;
+    }
+    *d = on.d; /* engine on, its mode, point, fallback and +steer */
+    d->reason = reason;
+    gear_decision(in, b, on.d.mode, may_shift, &f, on.cost, d);
+}
+
 static int32_t saturate_steps(int32_t steps)
 {
     return (steps >= AHS2_STEPS_SATURATED) ? AHS2_STEPS_SATURATED : steps + 1;
@@ -1036,7 +1158,7 @@ static bool inputs_finite(const ahs2_inputs_t *in)
 bool ahs2_strategy_known(int32_t strategy)
 {
     return strategy == AHS2_STRATEGY_RB || strategy == AHS2_STRATEGY_ECMS
-           || strategy == AHS2_STRATEGY_AECMS;
+           || strategy == AHS2_STRATEGY_AECMS || strategy == AHS2_STRATEGY_ECMS_FREE;
 }
 
 int32_t ahs2_strategy_id(const char *name)
@@ -1049,6 +1171,9 @@ int32_t ahs2_strategy_id(const char *name)
     }
     if (strcmp(name, "aecms") == 0) {
         return AHS2_STRATEGY_AECMS;
+    }
+    if (strcmp(name, "ecms-free") == 0) {
+        return AHS2_STRATEGY_ECMS_FREE;
     }
     return 0;
 }
@@ -1087,6 +1212,8 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
     integral = mem.soc_error_integral;
     if (strategy == AHS2_STRATEGY_AECMS) {
         integral = aecms_integral_next(in->soc, integral); /* every step, engine on or off */
+    } else if (strategy == AHS2_STRATEGY_ECMS_FREE) {
+        integral = free_integral_next(in->soc, integral);
     }
 
     b = battery_state(in->soc);
@@ -1102,6 +1229,12 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
             && ev[m].p_batt_w <= AHS2_SWITCH_EV_POWER_MARGIN * b.p_max_w) {
             ev_feasible = true;
         }
+    }
+    if (strategy == AHS2_STRATEGY_ECMS_FREE) { /* its own on/off: no switch rules, no latch */
+        free_decision(in, &mem, &b, ev, ev_feasible, may_shift, integral, &d);
+        *decision = d;
+        next_memory(&full, &d, false, integral, next);
+        return 0;
     }
     sw = engine_switch(in, &mem, ev_feasible);
     d.reason = sw.reason;

@@ -4,7 +4,8 @@
  * (rb), or the mode first by RB's rule and the cheapest engine point in that mode by ECMS
  * eqs (31)-(33) over the bounded candidate set, with the SOC-feedback factor (ecms) or a PI
  * on SOC whose integrator lives in the memory struct (aecms), on the fixed-point tables of
- * the generated calibration header (ahs2_cal.h).
+ * the generated calibration header (ahs2_cal.h); or (ecms-free, controller/ecms_free.py)
+ * engine on/off, mode and engine point by one equivalent-cost comparison.
  *
  * MCU rules: no allocation, no static mutable state (the caller owns the memory
  * struct), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
@@ -21,6 +22,7 @@
 #define AHS2_STRATEGY_RB (1)
 #define AHS2_STRATEGY_ECMS (2)
 #define AHS2_STRATEGY_AECMS (4) /* 3 is the node's safe fallback (DBC StrategyId) */
+#define AHS2_STRATEGY_ECMS_FREE (6) /* 5 is the DBC's "other" (a third-party ECU's own) */
 
 /* Step counters saturate here ("long ago"), as controller/interface.py STEPS_SATURATED. */
 #define AHS2_STEPS_SATURATED (1000000)
@@ -35,7 +37,13 @@ enum ahs2_reason {
     AHS2_REASON_MODE1_HIGH_SPEED = 5,
     AHS2_REASON_ZERO_DEMAND = 6,
     AHS2_REASON_EV_INFEASIBLE = 7,
-    AHS2_REASON_BAD_INPUTS = 8
+    AHS2_REASON_BAD_INPUTS = 8,
+    /* ecms-free (controller/ecms_free.py): the engine state by equivalent cost */
+    AHS2_REASON_COST_ON = 9,
+    AHS2_REASON_COST_STOP = 10,
+    AHS2_REASON_COST_START = 11,
+    AHS2_REASON_COST_EV = 12,
+    AHS2_REASON_CRANKING = 13
 };
 #define AHS2_REASON_FLAG_HELD (0x01u)
 #define AHS2_REASON_FLAG_STEER (0x02u)
@@ -60,7 +68,7 @@ typedef struct {
 typedef struct {
     double engine_speed_rpm;
     double engine_torque_nm;
-    double soc_error_integral; /* A-ECMS integrator of soc_ref - SOC, SOC s (0 otherwise) */
+    double soc_error_integral; /* integrator of soc_ref - SOC, SOC s (aecms, ecms-free; else 0) */
     int32_t mode;
     int32_t engine_steps;     /* decisions since the engine state last changed */
     int32_t mode_steps;       /* decisions since the mode last changed */
@@ -82,10 +90,10 @@ typedef struct {
 
 void ahs2_memory_initial(ahs2_memory_t *memory);
 
-/* AHS2_STRATEGY_RB, _ECMS or _AECMS. */
+/* AHS2_STRATEGY_RB, _ECMS, _AECMS or _ECMS_FREE. */
 bool ahs2_strategy_known(int32_t strategy);
 
-/* "rb", "ecms", "aecms" -> its AHS2_STRATEGY_*, anything else 0. */
+/* "rb", "ecms", "aecms", "ecms-free" -> its AHS2_STRATEGY_*, anything else 0. */
 int32_t ahs2_strategy_id(const char *name);
 
 /* One step. Returns 0, or -1 for an unknown strategy (outputs untouched). in and out

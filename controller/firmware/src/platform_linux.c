@@ -45,8 +45,8 @@ static uint64_t monotonic_ns(void *ctx)
 static int usage(FILE *to, const char *prog)
 {
     fprintf(to,
-            "usage: %s --strategy rb|ecms|aecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
-            "          [--idle-exit-s S] [--step-clock-ms MS]\n"
+            "usage: %s --strategy rb|ecms|aecms|ecms-free [--bus vcan0|socketcan:IFACE]\n"
+            "          [--deadline-ms MS] [--idle-exit-s S] [--step-clock-ms MS]\n"
             "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
             "with CTRL_COMMAND and CTRL_DIAG, exits on BENCH_CONTROL shutdown or SIGTERM.\n"
             "--step-clock-ms: lock-step, judge data freshness on step time (step x MS)\n"
@@ -165,7 +165,7 @@ int main(int argc, char **argv)
         i++;
     }
     if (strategy == NULL || ahs2_strategy_id(strategy) == 0) {
-        fprintf(stderr, "ahs2_ecu: --strategy rb|ecms|aecms is required\n");
+        fprintf(stderr, "ahs2_ecu: --strategy rb|ecms|aecms|ecms-free is required\n");
         return usage(stderr, argv[0]);
     }
     if (!(deadline_ms > 0.0) || idle_exit_s < 0.0 || !(step_clock_ms >= 0.0)) {
