@@ -72,3 +72,19 @@ def test_controller_core_c_without_library_fails_in_one_line(
     assert main(["--strategy", "rb", "--core", "c", "--bus", "virtual:ccore-missing"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not built" in err[0] and err[0].startswith("controller: ")
+
+
+def test_reasons_and_strategy_ids_follow_the_c_header() -> None:
+    """REASONS / STRATEGY_IDS are read by code number: they must be the header's, in order."""
+    import re
+
+    from controller.carcontroller import STRATEGY_IDS
+
+    header = (ccore.FIRMWARE_DIR / "src" / "ahs2_core.h").read_text()
+    enum = {int(v): k.lower() for k, v in re.findall(r"AHS2_REASON_(\w+) = (\d+)", header)}
+    assert enum[0] == "none" and enum[13] == "cranking"
+    assert tuple(enum[i] for i in range(1, len(enum))) == ccore.REASONS[1:]
+    defines = {k.lower().replace("_", "-"): int(v)
+               for k, v in re.findall(r"#define AHS2_STRATEGY_(\w+) \((\d+)\)", header)}
+    assert defines == ccore.STRATEGY_IDS
+    assert {k: v for k, v in STRATEGY_IDS.items() if k != "safe"} == ccore.STRATEGY_IDS

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 from pathlib import Path
@@ -26,11 +27,12 @@ def test_header_text_has_every_table_and_constant(cal: Calibration) -> None:
     assert f"#define AHS2_CAL_CRC32 (0x{cal.hash:08x}u)" in h
     assert "ahs2_rb_engine_torque_nm[11][3]" in h
     assert "#define AHS2_RB_BAND_TORQUE_SCALE (1.0)" in h
+    for f in dataclasses.fields(cal.ecms_free):  # every ecms-free value, at its value
+        v = float(getattr(cal.ecms_free, f.name))
+        assert f"#define AHS2_ECMS_FREE_{f.name.upper()} ({v!r})" in h
 
 
 def test_wheel_band_reading_scales_the_band_torque_by_the_final_drive(cal: Calibration) -> None:
-    import dataclasses
-
     wheel = dataclasses.replace(cal, rb=dataclasses.replace(cal.rb, band_reading="wheel"))
     h = export_c_header(wheel)
     assert f"#define AHS2_RB_BAND_TORQUE_SCALE ({cal.powertrain.final_drive!r})" in h

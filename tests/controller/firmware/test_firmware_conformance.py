@@ -12,6 +12,7 @@ import time
 import uuid
 
 import can
+import pytest
 from firmware_build import CNode, built_core
 
 from dbc import dbc_hash
@@ -23,11 +24,12 @@ from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 DEADLINE_MS = 100.0  #: timing is judged in benchmarks, not on a shared test machine
 
 
-def test_c_node_passes_every_conformance_case() -> None:
+@pytest.mark.parametrize("strategy", ["ecms", "ecms-free"])
+def test_c_node_passes_every_conformance_case(strategy: str) -> None:
     ch = f"fw-conf-{uuid.uuid4().hex[:8]}"
     tester_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     ecu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    node = CNode(built_core(), "ecms", dbc_hash(), step_clock_s=0.1)
+    node = CNode(built_core(), strategy, dbc_hash(), step_clock_s=0.1)
     stop = threading.Event()
 
     def ecu() -> None:

@@ -48,7 +48,14 @@ def random_case(rng: np.random.Generator, k: int) -> tuple[Inputs, Memory]:
     return inp, mem
 
 
-@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms"])
+RULE_REASONS = {"zero_demand", "soc_latch", "mode2", "mode1_low_speed"}
+#: the reasons a sample must reach, or the comparison missed a branch of the strategy
+EXERCISED = {"rb": RULE_REASONS, "ecms": RULE_REASONS, "aecms": RULE_REASONS,
+             "ecms-free": {"ev_infeasible", "cranking", "cost_on", "cost_stop", "cost_start",
+                           "cost_ev"}}
+
+
+@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms", "ecms-free"])
 def test_c_core_equals_python_on_random_inputs(c_core: ccore.CCore, cal: Calibration,
                                                strategy: str) -> None:
     rng = np.random.default_rng(14)
@@ -63,19 +70,19 @@ def test_c_core_equals_python_on_random_inputs(c_core: ccore.CCore, cal: Calibra
             diffs.append((inp, mem, py, c))
     assert not diffs, f"{len(diffs)} of 1500 differ, first: {diffs[0]}"
     # the sample exercised the rules, not one corner
-    assert {"zero_demand", "soc_latch", "mode2", "mode1_low_speed"} <= {
-        r.split("+")[0] for r in reasons}
+    assert EXERCISED[strategy] <= {r.split("+")[0] for r in reasons}
 
 
+@pytest.mark.parametrize("strategy", ["ecms", "ecms-free"])
 @pytest.mark.parametrize("field", ["soc", "out_speed_radps", "eng_speed_rpm"])
 def test_non_finite_inputs_give_the_same_safe_decision(c_core: ccore.CCore, cal: Calibration,
-                                                       field: str) -> None:
+                                                       field: str, strategy: str) -> None:
     inp = Inputs(step=1, out_torque_req_nm=100.0, out_speed_radps=50.0, veh_speed_mps=6.0,
                  soc=0.5, batt_voltage_v=300.0, batt_current_a=0.0, engine_on=True, mode=2,
                  eng_speed_rpm=2000.0)
     bad = dataclasses.replace(inp, **{field: math.nan})
     mem = Memory(engine_on=True, mode=2, engine_steps=5, mode_steps=5)
-    py, c = decide(bad, mem, cal, "ecms"), c_core.decide(bad, mem, cal, "ecms")
+    py, c = decide(bad, mem, cal, strategy), c_core.decide(bad, mem, cal, strategy)
     assert py == c
     assert c[0].fallback and c[0].reason == "bad_inputs" and not c[0].engine_on
 
@@ -121,3 +128,35 @@ def test_c_core_reads_table2_on_wheel_torque_like_python(
             diffs.append((inp, mem, py, c))
     assert not diffs, f"{len(diffs)} of 600 differ, first: {diffs[0]}"
     assert moved > 0  # the wheel reading changed decisions: the comparison was not vacuous
+
+
+def test_c_core_follows_another_ecms_free_calibration(
+    cal: Calibration, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """Every [ecms_free] value is compiled in from the calibration, none assumed."""
+    need_toolchain()
+    free = dataclasses.replace(cal, ecms_free=dataclasses.replace(
+        cal.ecms_free, s0=1.2, kp=6.0, ki=0.05, integral_max=4.0, s_min=0.8, s_max=1.7,
+        engine_inertia_kgm2=0.35, horizon_s=2.0, start_hysteresis_g=0.5,
+        mode_hysteresis_gps=0.005))
+    build = tmp_path_factory.getbasetemp() / "free-core"
+    lib = build / "libahs2core.so"
+    if not lib.is_file():
+        build.mkdir(exist_ok=True)
+        free.save(build / "free.toml")
+        error = make("lib", f"BUILD={build}", f"CALIBRATION={build / 'free.toml'}")
+        assert error is None, error
+    core = ccore.load(lib)
+    rng = np.random.default_rng(23)
+    diffs, moved, shifted = [], 0, 0
+    for k in range(1000):
+        inp, mem = random_case(rng, k)
+        py = decide(inp, mem, free, "ecms-free")
+        if py != decide(inp, mem, cal, "ecms-free"):
+            moved += 1
+        shifted += py[0].engine_on and py[0].mode != mem.mode
+        c = core.decide(inp, mem, free, "ecms-free")
+        if py != c:
+            diffs.append((inp, mem, py, c))
+    assert not diffs, f"{len(diffs)} of 1000 differ, first: {diffs[0]}"
+    assert moved > 0 and shifted > 0  # other gains mattered, and a mode change was compared

@@ -24,7 +24,8 @@ from plant.config import PlantConfig
 
 pytestmark = pytest.mark.slow
 CASES = [("hwfet", "ecms", 400.0), ("hwfet", "aecms", 400.0), ("hwfet", "rb", 400.0),
-         ("udds", "ecms", 300.0), ("udds", "rb", 300.0)]
+         ("udds", "ecms", 300.0), ("udds", "rb", 300.0), ("hwfet", "ecms-free", 400.0),
+         ("udds", "ecms-free", 300.0), ("us06", "ecms-free", 300.0)]
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ def summary_of(out: Path) -> dict[str, object]:
     return dict(runs[0])
 
 
-@pytest.mark.parametrize("strategy", ["ecms", "aecms"])
+@pytest.mark.parametrize("strategy", ["ecms", "aecms", "ecms-free"])
 def test_offline_run_on_the_c_core_gives_the_python_figures(
         c_core: ccore.CCore, monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
         strategy: str) -> None:

@@ -38,7 +38,7 @@ def frames_of(msgs: list[can.Message]) -> list[tuple[int, bytes]]:
     return [(m.arbitration_id, bytes(m.data)) for m in msgs]
 
 
-@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms"])
+@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms", "ecms-free"])
 def test_hello_equals(c_core: ccore.CCore, strategy: str) -> None:
     c = CNode(c_core, strategy, dbc_hash())
     assert c.hello() == frames_of([py_node(strategy).hello()])[0]
@@ -47,7 +47,7 @@ def test_hello_equals(c_core: ccore.CCore, strategy: str) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(("cycle", "strategy", "duration_s"),
                          [("ftp75", "rb", 600.0), ("hwfet", "ecms", 400.0),
-                          ("ftp75", "aecms", 400.0)])
+                          ("ftp75", "aecms", 400.0), ("us06", "ecms-free", 400.0)])
 def test_node_frames_equal_over_a_cycle(c_core: ccore.CCore, cycle: str, strategy: str,
                                         duration_s: float | None) -> None:
     cal = Calibration.load_default()
