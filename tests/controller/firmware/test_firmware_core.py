@@ -61,16 +61,20 @@ def test_c_core_equals_python_on_random_inputs(c_core: ccore.CCore, cal: Calibra
     rng = np.random.default_rng(14)
     diffs = []
     reasons = set()
+    fallbacks = 0
     for k in range(1500):
         inp, mem = random_case(rng, k)
         py = decide(inp, mem, cal, strategy)
         c = c_core.decide(inp, mem, cal, strategy)
         reasons.add(py[0].reason)
+        fallbacks += py[0].fallback
         if py != c:
             diffs.append((inp, mem, py, c))
     assert not diffs, f"{len(diffs)} of 1500 differ, first: {diffs[0]}"
     # the sample exercised the rules, not one corner
     assert EXERCISED[strategy] <= {r.split("+")[0] for r in reasons}
+    if strategy == "ecms-free":  # its fallback costs are compared (a mode against a fallback)
+        assert fallbacks > 0
 
 
 @pytest.mark.parametrize("strategy", ["ecms", "ecms-free"])
