@@ -1,17 +1,18 @@
 """C firmware core figures: decide() p50/p99, offline-run speed-up, size, worst stack.
 
-    python benchmarks/bench_firmware.py [--cycle ftp75] [--repeats 3]
+    python benchmarks/bench_firmware.py [--cycle ftp75] [--repeats 3] [--strategy S ...]
 
 1. Builds the core (``make -C controller/firmware lib bench``).
 2. Runs the offline plant loop (plant + ControllerNode through the DBC codec, as ``hil-run
    run --bus offline`` without faults) on the cycle with the Python core and with the C core,
-   RB, ECMS and A-ECMS, alternating, and records every step's decoded inputs and memory. Wall time
-   per run -> speed-up (best of ``--repeats`` each).
+   RB, ECMS, A-ECMS and ecms-free (or the ``--strategy`` ones), alternating, and records
+   every step's decoded inputs and memory. Wall time per run -> speed-up (best of
+   ``--repeats`` each).
 3. Times ``ahs2_decide()`` in C on those recorded steps (``build/bench_decide``,
    CLOCK_MONOTONIC around the call only), all steps and engine-on steps (where the ECMS
-   search runs); the first pass as measured, and per step the best of ``--c-repeats`` passes
-   (the work itself: a shared 2-core machine preempts single calls for 100+ us); and the same
-   calls through ctypes (what the Python node pays).
+   search runs; ecms-free searches on every step); the first pass as measured, and per step
+   the best of ``--c-repeats`` passes (the work itself: a shared 2-core machine preempts
+   single calls for 100+ us); and the same calls through ctypes (what the Python node pays).
 4. ``size`` of the core objects and the deepest stack path from ``-fcallgraph-info=su``.
 """
 
@@ -130,6 +131,8 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3, help="offline runs per core (best counts)")
     p.add_argument("--c-repeats", type=int, default=5,
                    help="passes of the C timing over the recorded steps (default 5)")
+    p.add_argument("--strategy", action="append", choices=tuple(ccore.STRATEGY_IDS),
+                   help="only this strategy (repeatable; default all)")
     a = p.parse_args()
     subprocess.run(["make", "-s", "-C", str(FIRMWARE), "lib", "bench", f"PYTHON={sys.executable}"],
                    check=True)
@@ -137,9 +140,10 @@ def main() -> None:
     core = ccore.load(BUILD / "libahs2core.so")
     print(f"machine: {machine()}")
     print(f"date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; command: "
-          f"python benchmarks/bench_firmware.py --cycle {a.cycle} --repeats {a.repeats}")
+          f"python benchmarks/bench_firmware.py --cycle {a.cycle} --repeats {a.repeats}"
+          + "".join(f" --strategy {s}" for s in a.strategy or ()))
     print(f"calibration {cal.hash:08x}; ECMS candidates per step {cal.ecms.candidate_count}")
-    for strategy in ("rb", "ecms", "aecms"):
+    for strategy in a.strategy or tuple(ccore.STRATEGY_IDS):
         py_runs, c_runs = [], []
         for i in range(a.repeats):  # alternate, so that both cores see the same machine load
             py_runs.append(run_loop(cal, strategy, a.cycle, decide, record_inputs=(i == 0)))
@@ -155,6 +159,8 @@ def main() -> None:
               f"{py_s:.2f} s, C core {c_s:.2f} s, speed-up x{py_s / c_s:.2f} "
               f"(MPG {mpg_py:.3f} vs {mpg_c:.3f})")
         print(f"  C decide(), all steps        {pct(t_c)}")
+        # ecms-free searches with the engine off too (EV against engine on), so all steps count
+        print(f"  same, per-step best of {a.c_repeats:<3d} {pct(t_min)}")
         if on.any():
             print(f"  C decide(), engine-on steps  {pct(t_c[on])}")
             print(f"  same, per-step best of {a.c_repeats:<3d} {pct(t_min[on])}")

@@ -33,7 +33,7 @@ int main(int argc, char **argv)
     record_t *rec;
     int strategy, repeats;
     if (argc != 4) {
-        fprintf(stderr, "usage: %s FILE rb|ecms|aecms REPEATS\n", argv[0]);
+        fprintf(stderr, "usage: %s FILE rb|ecms|aecms|ecms-free REPEATS\n", argv[0]);
         return 2;
     }
     strategy = ahs2_strategy_id(argv[2]);
