@@ -1077,10 +1077,11 @@ static free_point_t free_engine_on(const ahs2_inputs_t *in, const ahs2_memory_t 
     return free_point(in, b, cur, true, f);
 }
 
-/* ecms_free.free_decision (memory with a gear replaced by its base mode). */
+/* ecms_free.free_decision (memory with a gear replaced by its base mode); terms, unless
+ * NULL: s, J_ev, J_on and the start band, as ahs2_free_terms reports them. */
 static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const battery_t *b,
                           const flow_t ev[2], bool ev_feasible, bool may_shift, double integral,
-                          ahs2_decision_t *d)
+                          ahs2_decision_t *d, double *terms)
 {
     const double s = free_factor(in->soc, integral);
     const factors_t f = {s, s};
@@ -1094,6 +1095,12 @@ static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, con
     const double band_g = start_cost_g(s) / AHS2_ECMS_FREE_HORIZON_S;
     bool want;
     uint8_t reason;
+    if (terms != NULL) {
+        terms[0] = s;
+        terms[1] = j_ev;
+        terms[2] = j_on;
+        terms[3] = band_g;
+    }
     if (!ev_feasible) {
         want = true;
         reason = AHS2_REASON_EV_INFEASIBLE;
@@ -1178,8 +1185,9 @@ int32_t ahs2_strategy_id(const char *name)
     return 0;
 }
 
-int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
-                ahs2_decision_t *decision, ahs2_memory_t *next)
+/* ahs2_decide, and ecms-free's terms when terms is not NULL */
+static int decide_step(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
+                       ahs2_decision_t *decision, ahs2_memory_t *next, double *terms)
 {
     ahs2_memory_t mem = *memory; /* in and next may alias */
     ahs2_memory_t full;
@@ -1231,7 +1239,7 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
         }
     }
     if (strategy == AHS2_STRATEGY_ECMS_FREE) { /* its own on/off: no switch rules, no latch */
-        free_decision(in, &mem, &b, ev, ev_feasible, may_shift, integral, &d);
+        free_decision(in, &mem, &b, ev, ev_feasible, may_shift, integral, &d, terms);
         *decision = d;
         next_memory(&full, &d, false, integral, next);
         return 0;
@@ -1254,6 +1262,22 @@ int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t st
     *decision = d;
     next_memory(&full, &d, sw.soc_latch, integral, next);
     return 0;
+}
+
+int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
+                ahs2_decision_t *decision, ahs2_memory_t *next)
+{
+    return decide_step(in, memory, strategy, decision, next, NULL);
+}
+
+int ahs2_free_terms(const ahs2_inputs_t *in, const ahs2_memory_t *memory, double terms[4])
+{
+    ahs2_decision_t d;
+    ahs2_memory_t next;
+    if (!inputs_finite(in)) {
+        return -1;
+    }
+    return decide_step(in, memory, AHS2_STRATEGY_ECMS_FREE, &d, &next, terms);
 }
 
 uint32_t ahs2_core_calibration_crc32(void)

@@ -101,6 +101,12 @@ int32_t ahs2_strategy_id(const char *name);
 int ahs2_decide(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, int32_t strategy,
                 ahs2_decision_t *decision, ahs2_memory_t *next_memory);
 
+/* ecms-free's terms of one step, for tests against controller/ecms_free.py FreeChoice:
+ * terms[0] the factor s, [1] J_ev, [2] J_on (g/s; infinite when EV is infeasible / the
+ * engine-on point is a fallback), [3] the start band C_start / horizon_s (g/s). Returns 0,
+ * or -1 for non-finite inputs (terms untouched). */
+int ahs2_free_terms(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, double terms[4]);
+
 /* CRC-32 of the calibration the core was compiled with (Calibration.hash). */
 uint32_t ahs2_core_calibration_crc32(void);
 

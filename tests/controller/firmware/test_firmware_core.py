@@ -164,3 +164,46 @@ def test_c_core_follows_another_ecms_free_calibration(
             diffs.append((inp, mem, py, c))
     assert not diffs, f"{len(diffs)} of 1000 differ, first: {diffs[0]}"
     assert moved > 0 and shifted > 0  # other gains mattered, and a mode change was compared
+
+
+def test_ecms_free_costs_are_bit_exact(c_core: ccore.CCore, cal: Calibration,
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The factor, J_ev, J_on and the start band, not only the decisions they lead to: an
+    operand order differing by one rounding would flip a decision only rarely."""
+    import ctypes
+
+    from controller import ecms_free, strategy
+
+    seen: list[ecms_free.FreeChoice] = []
+
+    def spy(*args: object, **kwargs: object) -> ecms_free.FreeChoice:
+        fc = ecms_free.free_decision(*args, **kwargs)  # type: ignore[arg-type]
+        seen.append(fc)
+        return fc
+
+    monkeypatch.setattr(strategy, "free_decision", spy)
+    lib = ctypes.CDLL(str(c_core.path))
+    lib.ahs2_free_terms.argtypes = [ctypes.POINTER(ccore.CInputs), ctypes.POINTER(ccore.CMemory),
+                                    ctypes.POINTER(ctypes.c_double)]
+    terms = (ctypes.c_double * 4)()
+    rng = np.random.default_rng(31)
+    diffs, finite_on, finite_ev = [], 0, 0
+    for k in range(800):
+        inp, mem = random_case(rng, k)
+        decide(inp, mem, cal, "ecms-free")
+        fc = seen[-1]
+        c_in = ccore.CInputs(out_torque_req_nm=inp.out_torque_req_nm,
+                             out_speed_radps=inp.out_speed_radps, veh_speed_mps=inp.veh_speed_mps,
+                             soc=inp.soc, batt_voltage_v=inp.batt_voltage_v,
+                             batt_current_a=inp.batt_current_a, eng_speed_rpm=inp.eng_speed_rpm,
+                             mode=inp.mode, engine_on=int(inp.engine_on))
+        assert lib.ahs2_free_terms(ctypes.byref(c_in), ctypes.byref(ccore.to_c_memory(mem)),
+                                   terms) == 0
+        py = (fc.factor, fc.j_ev_gps, fc.j_on_gps,
+              ecms_free.start_cost_g(cal, fc.factor) / cal.ecms_free.horizon_s)
+        if py != tuple(terms):
+            diffs.append((k, py, tuple(terms)))
+        finite_on += math.isfinite(fc.j_on_gps)
+        finite_ev += math.isfinite(fc.j_ev_gps)
+    assert not diffs, f"{len(diffs)} of 800 differ, first: {diffs[0]}"
+    assert finite_on > 100 and finite_ev > 100  # real costs compared, not infinities
