@@ -40,7 +40,7 @@ C_STEPS_SATURATED = 1_000_000
 #: enum ahs2_reason of ahs2_core.h, in its order
 REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode1_high_speed",
            "zero_demand", "ev_infeasible", "bad_inputs",
-           "cost_on", "cost_stop", "cost_start", "cost_ev", "cranking")
+           "cost_on", "cost_stop", "cost_start", "cost_ev", "cranking", "ev_headroom")
 FLAG_HELD, FLAG_STEER, FLAG_GEAR, FLAG_GEAR_STEER = 0x01, 0x02, 0x04, 0x08
 
 

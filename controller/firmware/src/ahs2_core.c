@@ -1053,15 +1053,81 @@ static free_point_t free_point(const ahs2_inputs_t *in, const battery_t *b, int3
     return p;
 }
 
-/* ecms_free._engine_on: the engaged mode's best point, or the other mode's while the engine
- * turns and a shift is allowed (steering to it while not synchronous). */
+/* ecms_free.crank_flow: the next crank step in mode, with the machines' speeds and torques
+ * (headroom_ok needs them; evaluate() keeps only the battery side). */
+typedef struct {
+    flow_t flow;
+    double w1, w2, t1, t2;
+} crank_t;
+
+static crank_t crank_flow(const ahs2_inputs_t *in, const battery_t *b, int32_t mode,
+                          double inv_t_ref)
+{
+    const double rate = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S;
+    const double n = dmax(in->eng_speed_rpm, 0.0) + 0.5 * rate * AHS2_CONTROL_PERIOD_S;
+    const double t_crank = -AHS2_ECMS_FREE_ENGINE_INERTIA_KGM2 * rate * RADPS_PER_RPM;
+    crank_t c;
+    mg_speeds(mode, n * RADPS_PER_RPM, in->out_speed_radps, &c.w1, &c.w2);
+    mg_torques(mode, t_crank, in->out_torque_req_nm, &c.t1, &c.t2);
+    c.flow = battery_side(b, mg_terms(c.w1, c.t1, inv_t_ref), mg_terms(c.w2, c.t2, inv_t_ref),
+                          0.0);
+    return c;
+}
+
+/* ecms_free.start_mode: the engaged mode if it can crank the engine, else the other if that
+ * can, else the engaged one; *crank is the chosen mode's crank step. */
+static int32_t free_start_mode(const ahs2_inputs_t *in, const battery_t *b, int32_t mode,
+                               crank_t *crank)
+{
+    const double inv_t_ref = 1.0 / mg_torque_ref();
+    crank_t alt;
+    *crank = crank_flow(in, b, mode, inv_t_ref);
+    if (crank->flow.violation <= 0.0) {
+        return mode;
+    }
+    alt = crank_flow(in, b, 3 - mode, inv_t_ref);
+    if (alt.flow.violation <= 0.0) {
+        *crank = alt;
+        return 3 - mode;
+    }
+    return mode;
+}
+
+/* ecms_free.headroom_ok: the crank step feasible within the start shares of the discharge
+ * limit and of each machine's torque limit. */
+static bool free_headroom_ok(const battery_t *b, const crank_t *c)
+{
+    const double w[2] = {c->w1, c->w2};
+    const double t[2] = {c->t1, c->t2};
+    int32_t j;
+    if (!(c->flow.violation <= 0.0)
+        || c->flow.p_batt_w > AHS2_ECMS_FREE_START_POWER_SHARE * b->p_max_w) {
+        return false;
+    }
+    for (j = 0; j < 2; ++j) {
+        const double t_max = LOOKUP1(mg_max_torque, MG_MAX_TORQUE, fabs(w[j]) * RPM_PER_RADPS);
+        if (fabs(t[j]) > AHS2_ECMS_FREE_START_TORQUE_SHARE * t_max) {
+            return false;
+        }
+    }
+    return true;
+}
+
+/* ecms_free._engine_on: an engine at rest or cranking runs in its start mode; a running one
+ * in the engaged mode, or the other while a shift is allowed (steering to it while not
+ * synchronous). */
 static free_point_t free_engine_on(const ahs2_inputs_t *in, const ahs2_memory_t *mem,
-                                   const battery_t *b, bool may_shift, const factors_t *f)
+                                   const battery_t *b, bool may_shift, const factors_t *f,
+                                   int32_t mode_start)
 {
     const int32_t cur = mem->mode;
-    free_point_t best = free_point(in, b, cur, false, f);
+    free_point_t best;
     free_point_t alt;
-    if (!(may_shift && mem->engine_on != 0u)) {
+    if (in->engine_on == 0u) {
+        return free_point(in, b, mode_start, false, f);
+    }
+    best = free_point(in, b, cur, false, f);
+    if (!may_shift) {
         return best;
     }
     alt = free_point(in, b, 3 - cur, false, f);
@@ -1089,10 +1155,13 @@ static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, con
     const bool sync = may_shift && is_synchronous(in, mem->mode);
     const int32_t ev_m = ev_mode(ev, mem->mode, sync, may_shift);
     const double j_ev = ev_feasible ? free_ev_cost(b, ev, ev_m - 1, s) : (double)INFINITY;
-    const free_point_t on = free_engine_on(in, mem, b, may_shift, &f);
+    crank_t crank;
+    const int32_t mode_start = free_start_mode(in, b, mem->mode, &crank);
+    const free_point_t on = free_engine_on(in, mem, b, may_shift, &f, mode_start);
     const double j_on = (on.d.fallback == 0u) ? on.cost : (double)INFINITY;
-    const bool cranking = mem_on && in->eng_speed_rpm < AHS2_LIMITS_ENG_SPEED_MIN_RPM;
+    const bool cranking = mem_on && in->engine_on == 0u;
     const double band_g = start_cost_g(s) / AHS2_ECMS_FREE_HORIZON_S;
+    const bool traction = in->out_torque_req_nm > AHS2_SWITCH_ZERO_DEMAND_TORQUE_NM;
     bool want;
     uint8_t reason;
     if (terms != NULL) {
@@ -1104,7 +1173,10 @@ static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, con
     if (!ev_feasible) {
         want = true;
         reason = AHS2_REASON_EV_INFEASIBLE;
-    } else if (mem_on && cranking) {
+    } else if (traction && !free_headroom_ok(b, &crank)) {
+        want = true;
+        reason = AHS2_REASON_EV_HEADROOM;
+    } else if (cranking) {
         want = true;
         reason = AHS2_REASON_CRANKING;
     } else if (mem_on) {

@@ -51,8 +51,8 @@ def random_case(rng: np.random.Generator, k: int) -> tuple[Inputs, Memory]:
 RULE_REASONS = {"zero_demand", "soc_latch", "mode2", "mode1_low_speed"}
 #: the reasons a sample must reach, or the comparison missed a branch of the strategy
 EXERCISED = {"rb": RULE_REASONS, "ecms": RULE_REASONS, "aecms": RULE_REASONS,
-             "ecms-free": {"ev_infeasible", "cranking", "cost_on", "cost_stop", "cost_start",
-                           "cost_ev"}}
+             "ecms-free": {"ev_infeasible", "ev_headroom", "cranking", "cost_on", "cost_stop",
+                           "cost_start", "cost_ev"}}
 
 
 @pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms", "ecms-free"])
