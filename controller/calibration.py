@@ -314,8 +314,8 @@ class EcmsFreeCal:
     horizon_s: float = 5.0             # how long a start's advantage is counted on
     start_hysteresis_g: float = 0.2    # fuel-equivalent margin on a start or a stop
     mode_hysteresis_gps: float = 0.02  # a mode change must save this much
-    start_power_share: float = 0.75    # EV above this share of the discharge limit: start
-    start_torque_share: float = 0.85   # EV above this share of a machine's torque limit: start
+    start_power_share: float = 0.9     # EV above this share of the discharge limit: start
+    start_torque_share: float = 0.9    # EV above this share of a machine's torque limit: start
 
     def __post_init__(self) -> None:
         for k in ("s0", "s_max", "horizon_s"):

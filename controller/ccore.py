@@ -92,7 +92,9 @@ def source_key() -> str:
 
     here = Path(__file__).resolve().parent
     files = sorted({p for pattern in BUILD_INPUTS for p in FIRMWARE_DIR.glob(pattern)})
-    files += [here / "export_c.py", here / "data" / "calibration.toml", Path(dbc_path())]
+    # calibration.py: the defaults of the sections a file may omit ([ecms_free], ...) are there
+    files += [here / "export_c.py", here / "calibration.py", here / "data" / "calibration.toml",
+              Path(dbc_path())]
     h = hashlib.sha256()
     for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")

@@ -23,7 +23,7 @@ amortised start cost: dwell is cost, not a timer.
 
 **Hard cases.** EV infeasible (demand beyond the machines or the battery) starts the engine at
 once. So does EV without headroom (:func:`headroom_ok`: the next crank step,
-:func:`crank_flow`, above ``start_power_share`` of the discharge limit or
+:func:`crank_flows`, above ``start_power_share`` of the discharge limit or
 ``start_torque_share`` of a machine's torque limit), and it keeps a running engine on: the
 crank takes ``ceil(n_min / (rate dt) + 1/2) - 1`` = 3 steps without engine torque, and a
 demand that rises meanwhile would fall short of the trace. These are the strategy's
@@ -54,6 +54,8 @@ from .interface import Decision, Inputs, Memory
 from .kinematics import RADPS_PER_RPM, RPM_PER_RADPS
 from .mode import ev_mode, is_synchronous
 from .powerflow import BatteryState, PowerFlow, evaluate
+
+_MODES = np.array([1, 2])
 
 
 @dataclass(frozen=True)
@@ -91,39 +93,38 @@ def _ev_cost(cal: Calibration, ev: PowerFlow, idx: int, s: float) -> float:
     return s * cal.ecms.bsfc_ref_g_per_kwh / 3.6e6 * p
 
 
-def crank_flow(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int) -> PowerFlow:
-    """The machines and the battery over the next crank step in ``mode``: the engine at that
-    step's mean speed (up from its speed now at the rate limit), taking ``J_e alpha`` from the
-    gear train, while the demand is met (mode 1 at speed cannot do it: MG1 near its speed
-    limit has no torque left to spin the engine up)."""
+def crank_flows(cal: Calibration, batt: BatteryState, inputs: Inputs) -> PowerFlow:
+    """The machines and the battery over the next crank step in mode 1 and in mode 2 (index
+    0, 1): the engine at that step's mean speed (up from its speed now at the rate limit),
+    taking ``J_e alpha`` from the gear train, while the demand is met (mode 1 at speed cannot
+    do it: MG1 near its speed limit has no torque left to spin the engine up)."""
     lim = cal.limits
     rate = lim.eng_speed_rate_max_rpm_per_s
     n = max(inputs.eng_speed_rpm, 0.0) + 0.5 * rate * cal.control_period_s
     t_crank = -cal.ecms_free.engine_inertia_kgm2 * rate * RADPS_PER_RPM
-    return evaluate(cal, batt, np.array([mode]), n * RADPS_PER_RPM, t_crank,
-                    inputs.out_speed_radps, inputs.out_torque_req_nm)
+    return evaluate(cal, batt, _MODES, n * RADPS_PER_RPM, t_crank, inputs.out_speed_radps,
+                    inputs.out_torque_req_nm)
 
 
-def start_mode(cal: Calibration, batt: BatteryState, inputs: Inputs,
-               mode: int) -> tuple[int, PowerFlow]:
-    """(mode, crank flow) to start the engine in: the engaged one if it can crank, else the
-    other if that can (an off-sync shift, paid by the plant), else the engaged one."""
-    fl = crank_flow(cal, batt, inputs, mode)
-    if fl.violation[0] <= 0.0:
-        return mode, fl
-    alt = crank_flow(cal, batt, inputs, 3 - mode)
-    return (3 - mode, alt) if alt.violation[0] <= 0.0 else (mode, fl)
+def start_mode(cranks: PowerFlow, mode: int) -> int:
+    """The mode to crank the engine in: the engaged one if it can, else the other if that
+    can (an off-sync shift, paid by the plant), else the engaged one."""
+    if cranks.violation[mode - 1] <= 0.0 or not cranks.violation[2 - mode] <= 0.0:
+        return mode
+    return 3 - mode
 
 
-def headroom_ok(cal: Calibration, batt: BatteryState, fl: PowerFlow) -> bool:
-    """Does the crank step ``fl`` leave headroom? A start takes ``crank_steps`` steps in which
-    the demand may rise while only the battery and the machines carry it: the crank must be
-    feasible within ``start_power_share`` of the discharge limit and ``start_torque_share``
-    of each machine's torque limit."""
-    f, tab = cal.ecms_free, cal.tables
-    if not fl.violation[0] <= 0.0 or float(fl.p_batt_w[0]) > f.start_power_share * batt.p_max_w:
+def headroom_ok(cal: Calibration, batt: BatteryState, cranks: PowerFlow, mode: int) -> bool:
+    """Does the crank step in ``mode`` leave headroom? A start takes ``crank_steps`` steps in
+    which the demand may rise while only the battery and the machines carry it: the crank
+    must be feasible within ``start_power_share`` of the discharge limit and
+    ``start_torque_share`` of each machine's torque limit."""
+    f, tab, k = cal.ecms_free, cal.tables, mode - 1
+    if (not cranks.violation[k] <= 0.0
+            or float(cranks.p_batt_w[k]) > f.start_power_share * batt.p_max_w):
         return False
-    for w, t in ((fl.w_mg1_radps[0], fl.t_mg1_nm[0]), (fl.w_mg2_radps[0], fl.t_mg2_nm[0])):
+    for w, t in ((cranks.w_mg1_radps[k], cranks.t_mg1_nm[k]),
+                 (cranks.w_mg2_radps[k], cranks.t_mg2_nm[k])):
         t_max = tab.mg_max_torque.lookup(abs(float(w)) * RPM_PER_RADPS)
         if abs(float(t)) > f.start_torque_share * t_max:
             return False
@@ -131,19 +132,27 @@ def headroom_ok(cal: Calibration, batt: BatteryState, fl: PowerFlow) -> bool:
 
 
 def _engine_on(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: Memory,
-               may_shift: bool, s: float, mode_start: int) -> tuple[int, EcmsResult]:
+               may_shift: bool, s: float, cranks: PowerFlow) -> tuple[int, EcmsResult]:
     """(mode, cheapest engine-on candidate) of this step."""
+    hyst = cal.ecms_free.mode_hysteresis_gps
     if not inputs.engine_on:
-        # an engine at rest or cranking: it runs in the mode it can be cranked in
-        best = ecms_point(cal, batt, inputs, mode_start, False, (s, s))
-        return mode_start, best
+        # an engine at rest or cranking runs in a mode it can be cranked in: its start mode,
+        # or the other one when a shift is allowed, it can crank there, and runs cheaper
+        first = start_mode(cranks, memory.mode)
+        best = ecms_point(cal, batt, inputs, first, False, (s, s))
+        if not (may_shift and cranks.violation[2 - first] <= 0.0):
+            return first, best
+        alt = ecms_point(cal, batt, inputs, 3 - first, False, (s, s))
+        if not alt.fallback and (best.fallback or alt.cost_gps < best.cost_gps - hyst):
+            return 3 - first, alt
+        return first, best
     cur = memory.mode
     best = ecms_point(cal, batt, inputs, cur, False, (s, s))
     if not may_shift:
         return cur, best
     other = 3 - cur
     alt = ecms_point(cal, batt, inputs, other, False, (s, s))
-    if alt.fallback or not alt.cost_gps < best.cost_gps - cal.ecms_free.mode_hysteresis_gps:
+    if alt.fallback or not alt.cost_gps < best.cost_gps - hyst:
         return cur, best
     if best.fallback or is_synchronous(cal, inputs, cur):
         return other, alt
@@ -159,15 +168,17 @@ def free_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: 
                    (float(ev.violation[0]), float(ev.violation[1])), memory.mode, sync,
                    may_shift, cal.mode.ev_shift_gain_w)
     j_ev = _ev_cost(cal, ev, ev_m - 1, s) if ev_feasible else math.inf
-    mode_start, crank = start_mode(cal, batt, inputs, memory.mode)
-    mode, on = _engine_on(cal, batt, inputs, memory, may_shift, s, mode_start)
+    cranks = crank_flows(cal, batt, inputs)
+    mode, on = _engine_on(cal, batt, inputs, memory, may_shift, s, cranks)
+    # the start this step would make (engine at rest), or the restart a stop would need
+    crank_mode = mode if not inputs.engine_on else start_mode(cranks, memory.mode)
     j_on = on.cost_gps if not on.fallback else math.inf
     cranking = memory.engine_on and not inputs.engine_on
     band = start_cost_g(cal, s) / cal.ecms_free.horizon_s
     traction = inputs.out_torque_req_nm > cal.switch.zero_demand_torque_nm
     if not ev_feasible:
         want, reason = True, "ev_infeasible"
-    elif traction and not headroom_ok(cal, batt, crank):
+    elif traction and not headroom_ok(cal, batt, cranks, crank_mode):
         want, reason = True, "ev_headroom"
     elif cranking:
         want, reason = True, "cranking"

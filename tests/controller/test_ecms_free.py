@@ -10,7 +10,7 @@ from controller_inputs import make_inputs
 
 from controller.calibration import Calibration, EcmsFreeCal
 from controller.ecms_free import (
-    crank_flow,
+    crank_flows,
     factor,
     free_decision,
     headroom_ok,
@@ -87,23 +87,25 @@ def test_mode1_at_speed_cannot_crank_so_the_start_is_in_mode2(cal: Calibration) 
     torque left to spin the engine up; mode 2 can crank it."""
     inputs = make_inputs(t_out=50.0, v_mps=30.0, soc=0.55, cal=cal, mode=1)
     batt = battery_state(cal, inputs.soc)
-    assert not crank_flow(cal, batt, inputs, 1).feasible[0]
-    assert crank_flow(cal, batt, inputs, 2).feasible[0]
-    assert start_mode(cal, batt, inputs, 1)[0] == 2
+    cranks = crank_flows(cal, batt, inputs)
+    assert not cranks.feasible[0] and cranks.feasible[1]
+    assert start_mode(cranks, 1) == 2 and start_mode(cranks, 2) == 2
+    d = _free(_with(cal, s0=3.0, s_max=3.0), inputs, Memory.initial()).decision
+    assert d.engine_on and d.mode == 2
 
 
 def test_ev_without_headroom_starts_the_engine(cal: Calibration) -> None:
     """A launch near the machines' torque limit: EV is feasible, but a demand that rises
     during the crank could not be met, so the engine starts (a drivability override)."""
-    inputs = make_inputs(t_out=330.0, v_mps=1.0, soc=0.58, cal=cal)
+    inputs = make_inputs(t_out=370.0, v_mps=1.0, soc=0.58, cal=cal)
     batt = battery_state(cal, inputs.soc)
-    _, fl = start_mode(cal, batt, inputs, 1)
+    cranks = crank_flows(cal, batt, inputs)
     cheap = _with(cal, s0=0.5, s_min=0.5)
-    assert fl.feasible[0] and not headroom_ok(cheap, batt, fl)
+    assert cranks.feasible[0] and not headroom_ok(cheap, batt, cranks, 1)
     d = _free(cheap, inputs, Memory.initial()).decision
     assert d.engine_on and d.reason == "ev_headroom"
     roomy = _with(cheap, start_torque_share=1.0, start_power_share=1.0)
-    assert headroom_ok(roomy, batt, fl)
+    assert headroom_ok(roomy, batt, cranks, 1)
 
 
 def test_a_commanded_start_is_not_cancelled_while_cranking(cal: Calibration) -> None:

@@ -1075,22 +1075,13 @@ static crank_t crank_flow(const ahs2_inputs_t *in, const battery_t *b, int32_t m
 }
 
 /* ecms_free.start_mode: the engaged mode if it can crank the engine, else the other if that
- * can, else the engaged one; *crank is the chosen mode's crank step. */
-static int32_t free_start_mode(const ahs2_inputs_t *in, const battery_t *b, int32_t mode,
-                               crank_t *crank)
+ * can, else the engaged one (crank[0], crank[1]: modes 1 and 2). */
+static int32_t free_start_mode(const crank_t crank[2], int32_t mode)
 {
-    const double inv_t_ref = 1.0 / mg_torque_ref();
-    crank_t alt;
-    *crank = crank_flow(in, b, mode, inv_t_ref);
-    if (crank->flow.violation <= 0.0) {
+    if (crank[mode - 1].flow.violation <= 0.0 || !(crank[2 - mode].flow.violation <= 0.0)) {
         return mode;
     }
-    alt = crank_flow(in, b, 3 - mode, inv_t_ref);
-    if (alt.flow.violation <= 0.0) {
-        *crank = alt;
-        return 3 - mode;
-    }
-    return mode;
+    return 3 - mode;
 }
 
 /* ecms_free.headroom_ok: the crank step feasible within the start shares of the discharge
@@ -1118,13 +1109,26 @@ static bool free_headroom_ok(const battery_t *b, const crank_t *c)
  * synchronous). */
 static free_point_t free_engine_on(const ahs2_inputs_t *in, const ahs2_memory_t *mem,
                                    const battery_t *b, bool may_shift, const factors_t *f,
-                                   int32_t mode_start)
+                                   const crank_t crank[2])
 {
     const int32_t cur = mem->mode;
     free_point_t best;
     free_point_t alt;
     if (in->engine_on == 0u) {
-        return free_point(in, b, mode_start, false, f);
+        /* its start mode, or the other when a shift is allowed, it cranks there, and runs
+         * cheaper */
+        const int32_t first = free_start_mode(crank, cur);
+        best = free_point(in, b, first, false, f);
+        if (!(may_shift && crank[2 - first].flow.violation <= 0.0)) {
+            return best;
+        }
+        alt = free_point(in, b, 3 - first, false, f);
+        if (alt.d.fallback == 0u
+            && (best.d.fallback != 0u
+                || alt.cost < best.cost - AHS2_ECMS_FREE_MODE_HYSTERESIS_GPS)) {
+            return alt;
+        }
+        return best;
     }
     best = free_point(in, b, cur, false, f);
     if (!may_shift) {
@@ -1155,9 +1159,12 @@ static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, con
     const bool sync = may_shift && is_synchronous(in, mem->mode);
     const int32_t ev_m = ev_mode(ev, mem->mode, sync, may_shift);
     const double j_ev = ev_feasible ? free_ev_cost(b, ev, ev_m - 1, s) : (double)INFINITY;
-    crank_t crank;
-    const int32_t mode_start = free_start_mode(in, b, mem->mode, &crank);
-    const free_point_t on = free_engine_on(in, mem, b, may_shift, &f, mode_start);
+    const double inv_t_ref = 1.0 / mg_torque_ref();
+    const crank_t crank[2] = {crank_flow(in, b, 1, inv_t_ref), crank_flow(in, b, 2, inv_t_ref)};
+    const free_point_t on = free_engine_on(in, mem, b, may_shift, &f, crank);
+    /* the start this step would make (engine at rest), or the restart a stop would need */
+    const int32_t crank_mode =
+        (in->engine_on == 0u) ? on.d.mode : free_start_mode(crank, mem->mode);
     const double j_on = (on.d.fallback == 0u) ? on.cost : (double)INFINITY;
     const bool cranking = mem_on && in->engine_on == 0u;
     const double band_g = start_cost_g(s) / AHS2_ECMS_FREE_HORIZON_S;
@@ -1173,7 +1180,7 @@ static void free_decision(const ahs2_inputs_t *in, const ahs2_memory_t *mem, con
     if (!ev_feasible) {
         want = true;
         reason = AHS2_REASON_EV_INFEASIBLE;
-    } else if (traction && !free_headroom_ok(b, &crank)) {
+    } else if (traction && !free_headroom_ok(b, &crank[crank_mode - 1])) {
         want = true;
         reason = AHS2_REASON_EV_HEADROOM;
     } else if (cranking) {
