@@ -25,10 +25,10 @@ ALL_CFLAGS := $(CFLAGS_BASE) $(CFLAGS)
 
 CORE_SRC := src/ahs2_core.c src/ahs2_e2e.c
 CORE_OBJ := $(CORE_SRC:src/%.c=$(OBJ)/%.o)
-ECU_SRC := src/ahs2_node.c src/platform_linux.c
+ECU_SRC := src/ahs2_node.c src/ahs2_xcp.c src/platform_linux.c
 ECU_OBJ := $(ECU_SRC:src/%.c=$(OBJ)/%.o) $(OBJ)/ahs2_bench.o
 
-GEN_FILES := $(GEN)/ahs2_cal.h $(GEN)/ahs2_bench.h $(GEN)/ahs2_bench.c $(GEN)/ahs2_build_info.h
+GEN_FILES := $(GEN)/ahs2_cal.h $(GEN)/ahs2_cal_page.h $(GEN)/ahs2_xcp_map.h $(GEN)/ahs2_bench.h $(GEN)/ahs2_bench.c $(GEN)/ahs2_build_info.h
 GEN_ARGS := $(if $(CALIBRATION),--calibration $(abspath $(CALIBRATION))) \
             $(if $(DBC),--dbc $(abspath $(DBC)))
 
@@ -64,7 +64,7 @@ $(BUILD)/bench_decide: src/host/bench_decide.c $(CORE_OBJ)
 
 # the library also carries the portable node and the generated codec, so that tests can drive
 # the whole firmware (without a CAN socket) from Python
-$(BUILD)/libahs2core.so: $(CORE_OBJ) $(OBJ)/ahs2_node.o $(OBJ)/ahs2_bench.o
+$(BUILD)/libahs2core.so: $(CORE_OBJ) $(OBJ)/ahs2_node.o $(OBJ)/ahs2_xcp.o $(OBJ)/ahs2_bench.o
 	$(CC) -shared -o $@ $^ -lm
 
 $(BUILD)/ahs2_ecu: $(ECU_OBJ) $(CORE_OBJ)

@@ -12,6 +12,15 @@
 
 #include "ahs2_cal.h"
 
+/* The calibration this decision reads (XCP: a working page in RAM): set by ahs2_decide_cal
+ * for the length of one call, the only static state of the core. Every calibration value
+ * of ahs2_cal.h below reads through it (ahs2_cal_page.h); axes and sizes stay compiled. */
+static const struct ahs2_cal *ahs2_core_cal;
+#define AHS2_CAL (*ahs2_core_cal)
+#include "ahs2_cal_page.h"
+
+static const ahs2_cal_t ahs2_cal_reference = AHS2_CAL_REFERENCE_INIT;
+
 #define PI (3.141592653589793) /* numpy.pi */
 #define I32_MIN_D (-2147483648.0)
 #define I32_MAX_D (2147483647.0)
@@ -1053,8 +1062,8 @@ int32_t ahs2_strategy_id(const char *name)
     return 0;
 }
 
-int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
-                ahs2_decision_t *decision, ahs2_memory_t *next)
+static int decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
+                  ahs2_decision_t *decision, ahs2_memory_t *next)
 {
     ahs2_memory_t mem = *memory; /* in and next may alias */
     ahs2_memory_t full;
@@ -1132,4 +1141,44 @@ uint32_t ahs2_core_abi(void)
 {
     return (uint32_t)(sizeof(ahs2_inputs_t) << 16 | sizeof(ahs2_memory_t) << 8
                       | sizeof(ahs2_decision_t));
+}
+
+/* ------------------------------------------------------------------ calibration page (XCP) */
+
+int ahs2_decide_cal(const struct ahs2_cal *cal, const ahs2_inputs_t *in,
+                    const ahs2_memory_t *memory, int32_t strategy, ahs2_decision_t *decision,
+                    ahs2_memory_t *next)
+{
+    ahs2_core_cal = cal;
+    return decide(in, memory, strategy, decision, next);
+}
+
+int ahs2_decide(const ahs2_inputs_t *in, const ahs2_memory_t *memory, int32_t strategy,
+                ahs2_decision_t *decision, ahs2_memory_t *next)
+{
+    return ahs2_decide_cal(&ahs2_cal_reference, in, memory, strategy, decision, next);
+}
+
+const struct ahs2_cal *ahs2_core_reference_calibration(void)
+{
+    return &ahs2_cal_reference;
+}
+
+uint32_t ahs2_core_calibration_size(void)
+{
+    return (uint32_t)sizeof(ahs2_cal_t);
+}
+
+void ahs2_core_factors(const struct ahs2_cal *cal, int32_t strategy, double soc,
+                       double integral, double *s_dis, double *s_chg)
+{
+    factors_t f = {0.0, 0.0};
+    ahs2_core_cal = cal;
+    if (strategy == AHS2_STRATEGY_ECMS) {
+        f = ecms_factors(soc);
+    } else if (strategy == AHS2_STRATEGY_AECMS) {
+        f = aecms_factors(soc, integral);
+    }
+    *s_dis = f.s_dis;
+    *s_chg = f.s_chg;
 }

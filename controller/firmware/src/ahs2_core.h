@@ -93,6 +93,25 @@ int32_t ahs2_strategy_id(const char *name);
 int ahs2_decide(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, int32_t strategy,
                 ahs2_decision_t *decision, ahs2_memory_t *next_memory);
 
+/* The calibration as the XCP page (ahs2_cal_page.h, generated): the core reads every
+ * calibration value from the page it is given; ahs2_decide gives it the compiled one. */
+struct ahs2_cal;
+
+/* ahs2_decide on the calibration *cal (a working page in RAM); cal must stay valid and
+ * unchanged for the call. */
+int ahs2_decide_cal(const struct ahs2_cal *cal, const ahs2_inputs_t *inputs,
+                    const ahs2_memory_t *memory, int32_t strategy, ahs2_decision_t *decision,
+                    ahs2_memory_t *next_memory);
+
+/* The compiled calibration (the reference page) and sizeof(ahs2_cal_t). */
+const struct ahs2_cal *ahs2_core_reference_calibration(void);
+uint32_t ahs2_core_calibration_size(void);
+
+/* The equivalence factors (S_dis, S_chg) a step on *cal uses at this SOC: ECMS with its SOC
+ * feedback, A-ECMS with the integrator value given; 0 for rb. For measurement (XCP). */
+void ahs2_core_factors(const struct ahs2_cal *cal, int32_t strategy, double soc,
+                       double integral, double *s_dis, double *s_chg);
+
 /* CRC-32 of the calibration the core was compiled with (Calibration.hash). */
 uint32_t ahs2_core_calibration_crc32(void);
 
