@@ -4,6 +4,7 @@
 #include <string.h>
 
 #include "ahs2_bench.h"
+#include "ahs2_xcp.h"
 
 #define STEP_MODULO (65536)
 #define I_BATTERY (0u)
@@ -329,6 +330,7 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     ahs2_inputs_t in;
     ahs2_decision_t d;
     uint64_t exec_ns;
+    const struct ahs2_cal *cal = ahs2_core_reference_calibration();
 
     if (!node->has_last_step) {
         step = raw_step;
@@ -365,6 +367,9 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     if (stale) {
         node->stale_steps++;
     }
+    if (node->xcp != NULL) { /* the step boundary: a DOWNLOAD takes effect here */
+        cal = ahs2_xcp_commit((ahs2_xcp_t *)node->xcp, step);
+    }
     too_old = max_age > AHS2_HOLD_STEPS;
     for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS - 1u; i++) {
         too_old = too_old || !is_fresh(node, &node->rx[i], now_ns);
@@ -393,7 +398,7 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
         safe_memory(&node->memory);
     } else {
         node->in_fallback = false;
-        (void)ahs2_decide(&in, &node->memory, node->strategy, &d, &node->memory);
+        (void)ahs2_decide_cal(cal, &in, &node->memory, node->strategy, &d, &node->memory);
     }
     command_frame(node, raw_step, &d, &out[0]);
     exec_ns = node_clock(node) - t0;
@@ -404,6 +409,13 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     node->last_exec_us = (uint32_t)(exec_ns / 1000u);
     diag_frame(node, raw_step, too_old ? STRATEGY_SAFE : (uint8_t)node->strategy,
                exec_ns / 1000u, fault_flags(node, stale), &out[1]);
+    if (node->xcp != NULL) { /* references only: the work waits for ahs2_node_xcp_poll */
+        node->xcp_step = true;
+        node->xcp_step_index = step;
+        node->xcp_strategy = too_old ? (int32_t)STRATEGY_SAFE : node->strategy;
+        node->xcp_in = in;
+        node->xcp_decision = d;
+    }
     return 2u;
 }
 
@@ -491,6 +503,16 @@ ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
     if ((in->flags & AHS2_FRAME_EXTENDED) != 0u) {
         return AHS2_NODE_CONTINUE; /* not a bench frame */
     }
+    if (in->id == AHS2_BENCH_XCP_CMD_FRAME_ID) {
+        if (node->xcp != NULL && ahs2_xcp_on_command((ahs2_xcp_t *)node->xcp, in->data, in->dlc,
+                                                     out[0].data)) {
+            out[0].id = AHS2_BENCH_XCP_RES_FRAME_ID;
+            out[0].dlc = 8u;
+            out[0].flags = 0u;
+            *n_out = 1u;
+        }
+        return AHS2_NODE_CONTINUE; /* between steps: the node is single-threaded */
+    }
     if (in->id == AHS2_BENCH_BENCH_CONTROL_FRAME_ID) {
         return on_bench_control(node, in, out, n_out);
     }
@@ -515,4 +537,31 @@ ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
         return AHS2_NODE_CONTINUE;
     }
     return AHS2_NODE_CONTINUE; /* our own frames echoed back, or traffic that is not ours */
+}
+
+void ahs2_node_attach_xcp(ahs2_node_t *node, void *xcp)
+{
+    node->xcp = xcp;
+    node->xcp_step = false;
+}
+
+uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max)
+{
+    ahs2_xcp_t *x = (ahs2_xcp_t *)node->xcp;
+    uint8_t dto[AHS2_XCP_MAX_ODT][8];
+    uint32_t n;
+    if (x == NULL || !node->xcp_step) {
+        return 0u;
+    }
+    node->xcp_step = false;
+    ahs2_xcp_measure(x, node->xcp_step_index, node->xcp_strategy, &node->xcp_in,
+                     &node->xcp_decision, &node->memory, node->last_exec_us);
+    n = ahs2_xcp_daq(x, dto, (max < AHS2_XCP_MAX_ODT) ? max : AHS2_XCP_MAX_ODT);
+    for (uint32_t k = 0u; k < n; k++) {
+        out[k].id = AHS2_BENCH_XCP_RES_FRAME_ID;
+        out[k].dlc = 8u;
+        out[k].flags = 0u;
+        memcpy(out[k].data, dto[k], 8u);
+    }
+    return n;
 }

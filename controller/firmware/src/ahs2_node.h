@@ -104,6 +104,15 @@ typedef struct {
     uint32_t steps, overruns, stale_steps, fallback_steps, fallback_entries, old_demands;
     uint32_t bench_rx_errors, unknown_frames, ignored_frames, refused_starts;
     uint32_t last_exec_us;
+
+    /* XCP (ahs2_xcp.h), NULL without: served between steps, its calibration page committed
+     * at each PLANT_DEMAND, the step's internals measured after the step's frames */
+    void *xcp;
+    bool xcp_step;             /* a step's internals wait for ahs2_node_xcp_poll */
+    int64_t xcp_step_index;
+    int32_t xcp_strategy;
+    ahs2_inputs_t xcp_in;
+    ahs2_decision_t xcp_decision;
 } ahs2_node_t;
 
 void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
@@ -123,6 +132,14 @@ void ahs2_node_hello(ahs2_node_t *node, ahs2_frame_t *out);
  * count into *n_out. */
 ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
                                      uint64_t now_ns, ahs2_frame_t *out, uint32_t *n_out);
+
+/* Serve XCP from *xcp (an ahs2_xcp_t the caller owns and initialised with ahs2_xcp_init);
+ * NULL: no XCP (XCP_CMD frames are then not ours). */
+void ahs2_node_attach_xcp(ahs2_node_t *node, void *xcp);
+
+/* After the frames of ahs2_node_on_frame went out: the XCP step event's DAQ DTOs (XCP_RES
+ * frames) into out[0..max-1], their count; 0 when no step waits or no master is connected. */
+uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max);
 
 /* sizeof(ahs2_node_t), for a foreign caller that allocates the node (ctypes). */
 uint32_t ahs2_node_size(void);

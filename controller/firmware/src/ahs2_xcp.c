@@ -259,6 +259,12 @@ const ahs2_cal_t *ahs2_xcp_commit(ahs2_xcp_t *x, int64_t step)
     return &x->active;
 }
 
+uint32_t ahs2_xcp_changes(const ahs2_xcp_t *x, const ahs2_xcp_change_t **out)
+{
+    *out = x->changes;
+    return x->n_changes;
+}
+
 /* ------------------------------------------------------------------ DAQ */
 
 static bool daq_running(const ahs2_xcp_t *x)

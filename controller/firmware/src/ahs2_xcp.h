@@ -99,6 +99,10 @@ void ahs2_xcp_measure(ahs2_xcp_t *x, int64_t step, int32_t strategy, const ahs2_
 /* The step event: the running lists' DTOs (8 bytes each) into dto[0..max-1]; their count. */
 uint32_t ahs2_xcp_daq(ahs2_xcp_t *x, uint8_t (*dto)[8], uint32_t max);
 
+/* The change records kept (*out, their count returned) and the CRC the measurement
+ * node.calibration_crc shows. */
+uint32_t ahs2_xcp_changes(const ahs2_xcp_t *x, const ahs2_xcp_change_t **out);
+
 /* zlib's CRC-32 (XCP_CRC_32). */
 uint32_t ahs2_xcp_crc32(const uint8_t *p, uint32_t n);
 

@@ -1,7 +1,7 @@
 /* Linux platform layer of the reference ECU: SocketCAN raw socket, CLOCK_MONOTONIC, signals.
  *
  *   ahs2_ecu --bus vcan0 --strategy ecms [--deadline-ms 10] [--idle-exit-s 0]
- *            [--step-clock-ms 100]
+ *            [--step-clock-ms 100] [--xcp]
  *
  * Everything the bench protocol needs is in the portable node (ahs2_node.c); this file only
  * moves frames between the socket and the node, gives it the time, and reports the
@@ -25,6 +25,10 @@
 #include "ahs2_build_info.h"
 #include "ahs2_core.h"
 #include "ahs2_node.h"
+#include "ahs2_xcp.h"
+
+/* the XCP slave's state (about 31 kB: three calibration pages), served with --xcp */
+static ahs2_xcp_t g_xcp;
 
 static volatile sig_atomic_t g_stop = 0;
 
@@ -46,11 +50,12 @@ static int usage(FILE *to, const char *prog)
 {
     fprintf(to,
             "usage: %s --strategy rb|ecms|aecms [--bus vcan0|socketcan:IFACE] [--deadline-ms MS]\n"
-            "          [--idle-exit-s S] [--step-clock-ms MS]\n"
+            "          [--idle-exit-s S] [--step-clock-ms MS] [--xcp]\n"
             "AHS-II reference ECU (C firmware) on SocketCAN: answers each step's plant frames\n"
             "with CTRL_COMMAND and CTRL_DIAG, exits on BENCH_CONTROL shutdown or SIGTERM.\n"
             "--step-clock-ms: lock-step, judge data freshness on step time (step x MS)\n"
             "instead of the wall clock, as python -m controller --step-clock-ms.\n"
+            "--xcp: serve XCP on CAN (XCP_CMD / XCP_RES of the DBC, docs/xcp.md).\n"
             "Built for DBC crc32 %08x, calibration crc32 %08x.\n",
             prog, AHS2_DBC_CRC32, ahs2_core_calibration_crc32());
     return 2;
@@ -100,6 +105,45 @@ static int send_frame(int s, const ahs2_frame_t *f)
     return (write(s, &cf, sizeof cf) == (ssize_t)sizeof cf) ? 0 : -1;
 }
 
+/* The shortest %g that reads back as v (Python's repr for the usual values). */
+static void print_double(double v)
+{
+    char buf[32];
+    for (int prec = 15; prec <= 17; prec++) {
+        snprintf(buf, sizeof buf, "%.*g", prec, v);
+        if (strtod(buf, NULL) == v) {
+            break;
+        }
+    }
+    fputs(buf, stderr);
+}
+
+/* "xcp": the calibration changes and counts, the keys of controller/xcp/endpoint.py */
+static void print_xcp(const ahs2_xcp_t *x)
+{
+    fprintf(stderr, ", \"xcp\": {\"calibration_changes\": [");
+    for (uint32_t k = 0u; k < x->n_changes; k++) {
+        const ahs2_xcp_change_t *c = &x->changes[k];
+        const ahs2_xcp_item_t *it = &ahs2_xcp_items[c->item];
+        fprintf(stderr, "%s{\"step\": %lld, \"characteristic\": \"%s", k ? ", " : "",
+                (long long)c->step, it->name);
+        if (it->cols != 0u) {
+            fprintf(stderr, "[%u][%u]", c->element / it->cols, c->element % it->cols);
+        } else if (it->count > 1u) {
+            fprintf(stderr, "[%u]", c->element);
+        }
+        fprintf(stderr, "\", \"old\": ");
+        print_double(c->old_value);
+        fprintf(stderr, ", \"new\": ");
+        print_double(c->new_value);
+        fprintf(stderr, "%s}", c->rejected ? ", \"rejected\": \"refused by the C slave (a grid "
+                "size, a value that is not finite or an unknown enum index on the page)\"" : "");
+    }
+    fprintf(stderr, "], \"changes_not_kept\": %u, \"commands\": %u, \"daq_steps\": %u, "
+            "\"dtos\": %u, \"calibration_hash\": \"%08x\"}", x->changes_dropped, x->commands,
+            x->daq_steps, x->dtos, x->active_crc);
+}
+
 static void print_counters(const ahs2_node_t *n, const char *strategy)
 {
     fprintf(stderr,
@@ -120,7 +164,11 @@ static void print_counters(const ahs2_node_t *n, const char *strategy)
                 c->wrong_sequence);
     }
     fprintf(stderr, "\"_bus\": {\"ignored\": %u, \"unknown\": %u}}, \"stale_steps\": %u, "
-            "\"steps\": %u}\n", n->ignored_frames, n->unknown_frames, n->stale_steps, n->steps);
+            "\"steps\": %u", n->ignored_frames, n->unknown_frames, n->stale_steps, n->steps);
+    if (n->xcp != NULL) {
+        print_xcp((const ahs2_xcp_t *)n->xcp);
+    }
+    fprintf(stderr, "}\n");
     fprintf(stderr, "controller: %s (C firmware) stopped after %u steps, %u overruns, "
             "%u safe-fallback steps\n", strategy, n->steps, n->overruns, n->fallback_steps);
 }
@@ -136,6 +184,7 @@ int main(int argc, char **argv)
     ahs2_frame_t out[AHS2_NODE_MAX_OUT];
     struct sigaction sa;
     uint64_t last_rx;
+    bool xcp = false;
 
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -143,6 +192,10 @@ int main(int argc, char **argv)
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
             usage(stdout, argv[0]);
             return 0;
+        }
+        if (strcmp(a, "--xcp") == 0) {
+            xcp = true;
+            continue;
         }
         if (v == NULL) {
             fprintf(stderr, "ahs2_ecu: %s needs a value\n", a);
@@ -183,6 +236,10 @@ int main(int argc, char **argv)
     ahs2_node_init(&node, sid, AHS2_DBC_CRC32, ahs2_core_calibration_crc32(),
                    (uint64_t)(deadline_ms * 1e6), monotonic_ns, NULL);
     ahs2_node_set_step_clock(&node, (uint64_t)(step_clock_ms * 1e6 + 0.5));
+    if (xcp) {
+        ahs2_xcp_init(&g_xcp, "AHS2 C firmware");
+        ahs2_node_attach_xcp(&node, &g_xcp);
+    }
     s = open_can(bus);
     if (s < 0) {
         return 2;
@@ -242,6 +299,17 @@ int main(int argc, char **argv)
                 fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
                 code = 2;
                 g_stop = 1;
+            }
+        }
+        if (n_out > 0u) { /* the step event's DTOs, once the step's own frames are out */
+            ahs2_frame_t dto[AHS2_XCP_MAX_ODT];
+            uint32_t n_dto = ahs2_node_xcp_poll(&node, dto, AHS2_XCP_MAX_ODT);
+            for (uint32_t k = 0u; k < n_dto && !g_stop; k++) {
+                if (send_frame(s, &dto[k]) != 0) {
+                    fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
+                    code = 2;
+                    g_stop = 1;
+                }
             }
         }
         if (ev == AHS2_NODE_SHUTDOWN) {
