@@ -31,6 +31,8 @@ from .interface import STRATEGIES
 if TYPE_CHECKING:
     import can
 
+    from .calibration import Calibration
+    from .firmware.host import FirmwareNode
     from .node import ControllerNode
 
 #: Prefix of the exit log line carrying the node's counters as JSON.
@@ -77,7 +79,9 @@ def _build_parser() -> argparse.ArgumentParser:
         choices=("python", "c"),
         default="python",
         help="python = controller/strategy.py (default); c = the C firmware core, built on "
-        "first use into the user cache (needs a C compiler and make; same decisions, faster)",
+        "first use into the user cache (needs a C compiler and make; same decisions, faster); "
+        "with --xcp the firmware's whole node and XCP slave (ahs2_node.c, ahs2_xcp.c) serve "
+        "the bus, as the ECU binary does on SocketCAN",
     )
     p.add_argument(
         "--wait-for-bus-s",
@@ -154,7 +158,7 @@ class _SetupError(Exception):
     """A start-up failure of the controller process (one line, exit 2)."""
 
 
-def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
+def _build_node(args: argparse.Namespace) -> tuple[ControllerNode | FirmwareNode, BusSpec]:
     """The node for ``args``: DBC, calibration, bus spec and decide() core, or ``_SetupError``."""
     from dbc import dbc_hash, load_database
     from dbc.codec import Codec
@@ -164,9 +168,6 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
     from .node import ControllerNode, DecideFn
     from .strategy import decide
 
-    if getattr(args, "xcp", False) and args.core == "c":
-        raise _SetupError("--xcp needs --core python: the C core's calibration is compiled "
-                          "in, so a DOWNLOAD could not reach it")
     try:
         db = load_database(args.dbc)
         calibration = (
@@ -175,6 +176,9 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
         spec = parse_bus_spec(args.bus)
     except (DbcError, CalibrationError, BusSpecError, OSError) as exc:
         raise _SetupError(str(exc)) from exc
+    if getattr(args, "xcp", False) and args.core == "c":
+        # the C ECU's own node and XCP slave (ahs2_node.c, ahs2_xcp.c), not the Python one
+        return _firmware_node(args, calibration), spec
     decide_fn: DecideFn = decide
     if args.core == "c":
         from .ccore import CCoreError, load
@@ -205,7 +209,22 @@ def _build_node(args: argparse.Namespace) -> tuple[ControllerNode, BusSpec]:
     return node, spec
 
 
-def _print_counters(node: ControllerNode, args: argparse.Namespace) -> None:
+def _firmware_node(args: argparse.Namespace, calibration: Calibration) -> FirmwareNode:
+    from dbc import dbc_hash
+
+    from .ccore import CCoreError
+    from .firmware.host import FirmwareNode
+
+    try:
+        return FirmwareNode(calibration, args.strategy, dbc_hash(args.dbc),
+                            args.deadline_ms / 1000.0,
+                            None if args.step_clock_ms is None else args.step_clock_ms / 1000.0,
+                            ident=f"AHS2 C firmware {args.strategy}")
+    except CCoreError as exc:
+        raise _SetupError(str(exc)) from exc
+
+
+def _print_counters(node: ControllerNode | FirmwareNode, args: argparse.Namespace) -> None:
     s = node.stats
     # one machine-readable line first (the runner's summary reads it), the human line last
     print(f"{RX_COUNTERS_PREFIX}{json.dumps(node.report(), sort_keys=True)}", file=sys.stderr)

@@ -1,6 +1,7 @@
 # AHS-II reference ECU firmware: portable core + Linux SocketCAN platform layer.
 #
-#   make -C controller/firmware            # everything: build/libahs2core.so, build/ahs2_ecu
+#   make -C controller/firmware            # everything: build/libahs2core.so, build/ahs2_ecu,
+#                                          # build/ahs2_ecu.a2l (its A2L, addresses from the ELF)
 #   make -C controller/firmware lib        # the core as a shared library (controller/ccore.py)
 #   make -C controller/firmware size stack # text/data/bss of the core, worst stack (-fstack-usage)
 #
@@ -32,12 +33,14 @@ GEN_FILES := $(GEN)/ahs2_cal.h $(GEN)/ahs2_cal_page.h $(GEN)/ahs2_xcp_map.h $(GE
 GEN_ARGS := $(if $(CALIBRATION),--calibration $(abspath $(CALIBRATION))) \
             $(if $(DBC),--dbc $(abspath $(DBC)))
 
-.PHONY: all lib ecu bench gen size stack clean FORCE
+.PHONY: all lib ecu a2l bench gen size stack clean FORCE
 
-all: lib ecu
+all: lib ecu a2l
 
 lib: $(BUILD)/libahs2core.so
 ecu: $(BUILD)/ahs2_ecu
+# the A2L with the addresses the linker gave the ECU's calibration page (controller/firmware/a2l.py)
+a2l: $(BUILD)/ahs2_ecu.a2l
 bench: $(BUILD)/bench_decide
 
 # Runs on every make: regenerates from the DBC and the calibration, rewrites only what
@@ -68,7 +71,11 @@ $(BUILD)/libahs2core.so: $(CORE_OBJ) $(OBJ)/ahs2_node.o $(OBJ)/ahs2_xcp.o $(OBJ)
 	$(CC) -shared -o $@ $^ -lm
 
 $(BUILD)/ahs2_ecu: $(ECU_OBJ) $(CORE_OBJ)
-	$(CC) -o $@ $^ -lm
+	$(CC) -o $@ $^ -lm -Wl,-Map=$(BUILD)/ahs2_ecu.map
+
+$(BUILD)/ahs2_ecu.a2l: $(BUILD)/ahs2_ecu $(GEN)/inputs.json
+	cd $(ROOT) && $(PYTHON) -m controller.firmware.a2l --elf $(abspath $<) --out $(abspath $@) \
+	    $(GEN_ARGS)
 
 size: $(CORE_OBJ)
 	size $(CORE_OBJ)

@@ -103,10 +103,11 @@ def _check_controller_args(args: argparse.Namespace) -> None:
         raise InputError(f"--bus {args.bus}: a python-can virtual bus lives inside one process, "
                          "so no controller process can reach it; use --bus loopback (or "
                          "loopback:PORT for --controller external), or offline")
-    if getattr(args, "xcp", False) and (_external(args) or bus == "offline" or args.core == "c"):
-        raise InputError("--xcp: the bench's spawned Python controller serves XCP on a bus; "
-                         "offline there is no bus, --core c has its calibration compiled in, "
-                         "and an external controller is started with its own --xcp")
+    if getattr(args, "xcp", False) and (_external(args) or bus == "offline"):
+        raise InputError("--xcp: the bench's spawned controller serves XCP on a bus (the "
+                         "Python node, or with --core c the C firmware's node and slave); "
+                         "offline there is no bus, and an external controller is started "
+                         "with its own --xcp")
     if getattr(args, "xcp_set", None):
         if not getattr(args, "xcp", False):
             raise InputError("--xcp-set needs --xcp (the controller must serve XCP)")

@@ -565,3 +565,15 @@ uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max)
     }
     return n;
 }
+
+void ahs2_node_counts(const ahs2_node_t *node, uint32_t out[8])
+{
+    out[0] = node->steps;
+    out[1] = node->overruns;
+    out[2] = node->stale_steps;
+    out[3] = node->fallback_steps;
+    out[4] = node->fallback_entries;
+    out[5] = node->old_demands;
+    out[6] = node->refused_starts;
+    out[7] = node->bench_rx_errors;
+}

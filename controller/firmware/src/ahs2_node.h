@@ -141,6 +141,10 @@ void ahs2_node_attach_xcp(ahs2_node_t *node, void *xcp);
  * frames) into out[0..max-1], their count; 0 when no step waits or no master is connected. */
 uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max);
 
+/* The run's counts for a foreign caller: steps, overruns, stale_steps, fallback_steps,
+ * fallback_entries, old_demands, refused_starts, bench_rx_errors. */
+void ahs2_node_counts(const ahs2_node_t *node, uint32_t out[8]);
+
 /* sizeof(ahs2_node_t), for a foreign caller that allocates the node (ctypes). */
 uint32_t ahs2_node_size(void);
 

@@ -1,4 +1,5 @@
 /* XCP slave: see ahs2_xcp.h. Each handler mirrors the one of controller/xcp/slave.py. */
+#define AHS2_XCP_MAP_DEFINE /* the item table lives here */
 #include "ahs2_xcp.h"
 
 #include <math.h>
@@ -263,6 +264,15 @@ uint32_t ahs2_xcp_changes(const ahs2_xcp_t *x, const ahs2_xcp_change_t **out)
 {
     *out = x->changes;
     return x->n_changes;
+}
+
+void ahs2_xcp_counts(const ahs2_xcp_t *x, uint32_t out[5])
+{
+    out[0] = x->commands;
+    out[1] = x->daq_steps;
+    out[2] = x->dtos;
+    out[3] = x->changes_dropped;
+    out[4] = x->active_crc;
 }
 
 /* ------------------------------------------------------------------ DAQ */

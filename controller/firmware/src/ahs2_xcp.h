@@ -103,6 +103,9 @@ uint32_t ahs2_xcp_daq(ahs2_xcp_t *x, uint8_t (*dto)[8], uint32_t max);
  * node.calibration_crc shows. */
 uint32_t ahs2_xcp_changes(const ahs2_xcp_t *x, const ahs2_xcp_change_t **out);
 
+/* commands, DAQ steps, DTOs sent, change records not kept, node.calibration_crc */
+void ahs2_xcp_counts(const ahs2_xcp_t *x, uint32_t out[5]);
+
 /* zlib's CRC-32 (XCP_CRC_32). */
 uint32_t ahs2_xcp_crc32(const uint8_t *p, uint32_t n);
 
