@@ -106,12 +106,3 @@ def test_measurements_hold_the_steps_internals(cal: Calibration) -> None:
     assert m.read("chosen.engine_on") == 1  # 400 Nm at SOC 0.5: the engine runs
     assert m.read("strategy.candidates_evaluated") >= m.read("strategy.candidates_feasible") > 0
     assert m.read("strategy.cost_gps") > 0
-
-
-def test_xcp_with_the_c_core_is_refused_before_any_work(
-    capsys: pytest.CaptureFixture[str]
-) -> None:
-    from controller.__main__ import main
-
-    assert main(["--strategy", "ecms", "--core", "c", "--xcp", "--bus", "virtual:x"]) == 2
-    assert "--xcp needs --core python" in capsys.readouterr().err

@@ -1,0 +1,55 @@
+"""``python -m controller --core c --xcp``: the firmware's node and XCP slave on a python-can
+bus (controller/firmware/host.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import pytest
+from firmware_build import built_core
+
+from controller import ccore
+from controller.__main__ import main
+from controller.calibration import Calibration
+from controller.firmware.host import FirmwareNode
+from controller.xcp.memory import CalibrationPage
+from dbc import dbc_hash
+
+
+@pytest.fixture()
+def lib(monkeypatch: pytest.MonkeyPatch) -> ccore.CCore:
+    core = built_core()
+    monkeypatch.setenv(ccore.LIB_ENV, str(core.path))
+    return core
+
+
+def test_a_calibration_the_firmware_was_not_built_for_is_refused(
+        lib: ccore.CCore, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = (Path(ccore.__file__).parent / "data" / "calibration.toml").read_text()
+    other = tmp_path / "other.toml"
+    lines = [ln for ln in text.replace("s_dis = 0.905", "s_dis = 0.95", 1).splitlines()
+             if not ln.startswith("content_hash")]  # an edited file drops its stamp
+    other.write_text("\n".join(lines) + "\n")
+    assert main(["--strategy", "ecms", "--core", "c", "--xcp", "--calibration", str(other),
+                 "--bus", "virtual:x"]) == 2
+    assert "was built for calibration" in capsys.readouterr().err
+
+
+def test_the_node_answers_xcp_between_steps_with_the_c_slave(lib: ccore.CCore) -> None:
+    cal = Calibration.load_default()
+    node = FirmwareNode(cal, "ecms", dbc_hash(None), 0.01, 0.1, ident="AHS2 host test")
+    assert node.hello().arbitration_id == 0x81
+    connect = can.Message(arbitration_id=0x6F0, is_extended_id=False,
+                          data=bytes([0xFF, 0, 0, 0, 0, 0, 0, 0]))
+    (res,) = node.on_message(connect, 0.0)
+    assert res.arbitration_id == 0x6F1
+    assert bytes(res.data) == bytes.fromhex("ff05800808000101")  # CAL/PAG + DAQ, 8/8
+    voc = next(it for it in CalibrationPage(cal).items if it.name == "tables.batt_voc")
+    up = can.Message(arbitration_id=0x6F0, is_extended_id=False,
+                     data=bytes([0xF4, 4, 0, 0]) + voc.address.to_bytes(4, "little"))
+    (res,) = node.on_message(up, 0.0)
+    raw = cal.tables.batt_voc.raw
+    assert bytes(res.data)[1:5] == b"".join(v.to_bytes(2, "little") for v in raw[:2])
+    assert node.poll_xcp() == []  # no step ran: no step event
+    assert node.xcp_report()["commands"] == 2
