@@ -8,6 +8,10 @@ leaves this tool's secret in a 0600 file beside the controller's)::
     python examples/xcp_session.py --port 47200 --a2l ahs2.a2l --set ecms.s_dis=1.4 \\
         --mf4 runs/xcp-daq.mf4
 
+On SocketCAN (``--bus vcan0``) it joins the bus directly, e.g. with the C firmware ECU
+started as ``ahs2_ecu --bus vcan0 --strategy ecms --xcp`` and its A2L from the firmware build
+(``controller/firmware/build/ahs2_ecu.a2l``).
+
 It connects, UPLOADs ``tables.batt_voc`` and compares it with the calibration file,
 measures the equivalence factor and the chosen engine point by DAQ on the control-step
 event, DOWNLOADs each ``--set`` after ``--steps`` DAQ samples, measures as many again,
@@ -174,7 +178,9 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
                    measurements=[(n, objects[n][0], 0, t) for n, t in DAQ],
                    priority=0, prescaler=1)]
     samples = Samples(daq)
-    bus = open_tool_bus(args.port, args.wait_s)
+    channel = getattr(args, "bus", None)
+    bus = (can.Bus(interface="socketcan", channel=channel.removeprefix("socketcan:"))
+           if channel else open_tool_bus(args.port, args.wait_s))
     out: dict[str, Any] = {}
     try:
         wait_for_controller(bus, args.wait_s)
@@ -211,7 +217,10 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--port", type=int, required=True, help="the run's loopback:PORT")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", type=int, help="the run's loopback:PORT")
+    where.add_argument("--bus", help="a SocketCAN interface instead (vcan0, socketcan:IFACE), "
+                       "e.g. the C firmware ECU's ahs2_ecu --xcp")
     p.add_argument("--a2l", type=Path, required=True, help="from 'hil-run a2l --out FILE'")
     p.add_argument("--calibration", type=Path, default=None,
                    help="the calibration the run uses (default: the shipped one)")

@@ -9,6 +9,7 @@
  */
 #define _GNU_SOURCE
 #include <errno.h>
+#include <math.h>
 #include <linux/can.h>
 #include <linux/can/raw.h>
 #include <net/if.h>
@@ -109,6 +110,10 @@ static int send_frame(int s, const ahs2_frame_t *f)
 static void print_double(double v)
 {
     char buf[32];
+    if (!isfinite(v)) { /* as Python's json.dumps, which json.loads reads back */
+        fputs(isnan(v) ? "NaN" : (v > 0.0 ? "Infinity" : "-Infinity"), stderr);
+        return;
+    }
     for (int prec = 15; prec <= 17; prec++) {
         snprintf(buf, sizeof buf, "%.*g", prec, v);
         if (strtod(buf, NULL) == v) {
