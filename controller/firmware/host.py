@@ -104,6 +104,7 @@ class FirmwareNode:
         self._dtos = (Frame * MAX_DTOS)()
         self._n = ctypes.c_uint32(0)
         self._answered = 0
+        self._poll_ns, self._polls = 0, 0
         self.shutdown_requested = False
         self.refusal = ""
         self.stats = Stats()
@@ -140,7 +141,11 @@ class FirmwareNode:
         if not self._answered:
             return []
         self._answered = 0
+        t0 = time.perf_counter_ns()
         n = self._lib.ahs2_node_xcp_poll(self._node, self._dtos, MAX_DTOS)
+        if n:  # the C slave's step-event work (measure + DTOs), as the Python poll_us_mean
+            self._poll_ns += time.perf_counter_ns() - t0
+            self._polls += 1
         return [_message(self._dtos[k]) for k in range(n)]
 
     def counts(self) -> dict[str, int]:
@@ -171,7 +176,9 @@ class FirmwareNode:
                                    "finite or an unknown enum index)")
             changes.append(row)
         return {"calibration_changes": changes, "commands": counts[0], "daq_steps": counts[1],
-                "dtos": counts[2], "changes_not_kept": counts[3], "poll_us_mean": None,
+                "dtos": counts[2], "changes_not_kept": counts[3],
+                "poll_us_mean": round(self._poll_ns / self._polls / 1000, 1)
+                if self._polls else None,
                 "calibration_hash": f"{counts[4]:08x}"}
 
     def report(self) -> dict[str, Any]:
