@@ -7,7 +7,8 @@
  * the generated calibration header (ahs2_cal.h).
  *
  * MCU rules: no allocation, no static mutable state (the caller owns the memory
- * struct), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
+ * struct; the one exception is the pointer to the calibration page of the decision being
+ * made, set by ahs2_decide_cal for that call: the core is not reentrant), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
  * and sqrt / floor / fabs / isfinite from <math.h>. Arithmetic is IEEE double in the
  * same evaluation order as the Python controller (no FMA contraction), so both give
  * bit-identical commands.
