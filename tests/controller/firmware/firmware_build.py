@@ -73,7 +73,7 @@ class CNode:
                     ("data", ctypes.c_uint8 * 8)]
 
     def __init__(self, core: ccore.CCore, strategy: str, dbc_crc32: int,
-                 step_clock_s: float | None = None) -> None:
+                 step_clock_s: float | None = None, xcp: bool = False) -> None:
         lib = ctypes.CDLL(str(core.path))
         lib.ahs2_node_size.restype = ctypes.c_uint32
         lib.ahs2_node_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_uint32,
@@ -94,6 +94,16 @@ class CNode:
         self._out = (self.Frame * 2)()
         self._n = ctypes.c_uint32(0)
         self.event = 0
+        self._xcp = None
+        if xcp:  # the firmware's XCP slave (ahs2_xcp.c), its DTOs after each step's frames
+            lib.ahs2_xcp_size.restype = ctypes.c_uint32
+            self._xcp = ctypes.create_string_buffer(lib.ahs2_xcp_size())
+            lib.ahs2_xcp_init(self._xcp, b"AHS2 C node test")
+            lib.ahs2_node_attach_xcp(self._buf, self._xcp)
+            lib.ahs2_node_xcp_poll.restype = ctypes.c_uint32
+            lib.ahs2_node_xcp_poll.argtypes = [ctypes.c_void_p, ctypes.POINTER(self.Frame),
+                                               ctypes.c_uint32]
+            self._dtos = (self.Frame * 32)()
 
     def hello(self) -> tuple[int, bytes]:
         f = self.Frame()
@@ -107,4 +117,8 @@ class CNode:
         self.event = self._lib.ahs2_node_on_frame(self._buf, ctypes.byref(f),
                                                   int(round(now_s * 1e9)), self._out,
                                                   ctypes.byref(self._n))
-        return [(self._out[k].id, bytes(self._out[k].data)) for k in range(self._n.value)]
+        out = [(self._out[k].id, bytes(self._out[k].data)) for k in range(self._n.value)]
+        if self._xcp is not None and out:
+            n = self._lib.ahs2_node_xcp_poll(self._buf, self._dtos, 32)
+            out += [(self._dtos[k].id, bytes(self._dtos[k].data)) for k in range(n)]
+        return out

@@ -12,6 +12,7 @@ import time
 import uuid
 
 import can
+import pytest
 from firmware_build import CNode, built_core
 
 from dbc import dbc_hash
@@ -23,11 +24,12 @@ from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 DEADLINE_MS = 100.0  #: timing is judged in benchmarks, not on a shared test machine
 
 
-def test_c_node_passes_every_conformance_case() -> None:
+@pytest.mark.parametrize("xcp", [False, True], ids=["no-xcp", "xcp"])
+def test_c_node_passes_every_conformance_case(xcp: bool) -> None:
     ch = f"fw-conf-{uuid.uuid4().hex[:8]}"
     tester_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     ecu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    node = CNode(built_core(), "ecms", dbc_hash(), step_clock_s=0.1)
+    node = CNode(built_core(), "ecms", dbc_hash(), step_clock_s=0.1, xcp=xcp)
     stop = threading.Event()
 
     def ecu() -> None:
@@ -55,3 +57,6 @@ def test_c_node_passes_every_conformance_case() -> None:
         ecu_bus.shutdown()
     assert [r.name for r in results] == list(CASE_NAMES)
     assert not [r.text() for r in results if not r.passed]
+    # with its slave the XCP cases run against the C slave; without, they say they did not
+    xcp_results = [r for r in results if r.name.startswith("xcp.")]
+    assert all(r.skipped != xcp for r in xcp_results), [r.text() for r in xcp_results]
