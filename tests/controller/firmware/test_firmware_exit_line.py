@@ -57,7 +57,8 @@ int main(void)
     exe = tmp_path / "exit_line"
     src = FIRMWARE / "src"
     gen = FIRMWARE / "build" / "gen"
-    cc = subprocess.run(["gcc", "-std=c11", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{src}", f"-I{gen}", "-o", str(exe), str(harness),
+    cc = subprocess.run(["gcc", "-std=c11", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{src}",
+                         f"-I{gen}", "-o", str(exe), str(harness),
                          *(str(src / f) for f in ("ahs2_core.c", "ahs2_e2e.c", "ahs2_node.c",
                                                   "ahs2_xcp.c")),
                          str(gen / "ahs2_bench.c"), "-lm"], capture_output=True, text=True)
