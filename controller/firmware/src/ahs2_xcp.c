@@ -227,7 +227,7 @@ const ahs2_cal_t *ahs2_xcp_commit(ahs2_xcp_t *x, int64_t step)
 {
     const uint8_t *old_page = (const uint8_t *)&x->active;
     const uint8_t *new_page = (const uint8_t *)&x->working;
-    bool bad = false;
+    bool bad = false, changed = false;
     uint32_t first = x->n_changes;
     if (!x->any_written || !complete(x)) {
         return &x->active; /* nothing new, or half a value on the page: not yet */
@@ -245,6 +245,7 @@ const ahs2_cal_t *ahs2_xcp_commit(ahs2_xcp_t *x, int64_t step)
             a = element_value(it, old_page, e);
             b = element_value(it, new_page, e);
             bad = bad || refused(it, b);
+            changed = true;
             record(x, step, k, e, a, b, false);
         }
     }
@@ -256,7 +257,9 @@ const ahs2_cal_t *ahs2_xcp_commit(ahs2_xcp_t *x, int64_t step)
         return &x->active;
     }
     x->active = x->working;
-    x->active_crc = ahs2_xcp_crc32((const uint8_t *)&x->active, AHS2_CAL_PAGE_SIZE);
+    if (changed) { /* a value written equal to the old one changes nothing */
+        x->active_crc = ahs2_xcp_crc32((const uint8_t *)&x->active, AHS2_CAL_PAGE_SIZE);
+    }
     return &x->active;
 }
 

@@ -248,6 +248,18 @@ def test_a_page_the_core_cannot_run_is_refused_whole(c_core: ccore.CCore, cal: C
     assert sorted(r[1] for r in rows) == sorted(["ecms.s_chg", name]) and all(r[4] for r in rows)
 
 
+def test_a_value_written_equal_changes_nothing(c_core: ccore.CCore, cal: Calibration) -> None:
+    c = CXcp(c_core)
+    c.on_command(cto(0xFF, 0))
+    for f in download(addr(cal, "ecms.s_dis"), struct.pack("<d", cal.ecms.s_dis)):
+        assert c.on_command(f) == cto(0xFF)
+    c.commit(4)
+    assert c_changes(c) == []
+    counts = (ctypes.c_uint32 * 5)()
+    c.lib.ahs2_xcp_counts(c.buf, counts)
+    assert counts[4] == cal.hash, "node.calibration_crc moved without a change"
+
+
 def test_daq_gives_the_python_slaves_samples(c_core: ccore.CCore, cal: Calibration) -> None:
     py, c = XcpSlave(cal, IDENT), CXcp(c_core)
     for f in [cto(0xFF, 0), *daq_setup()]:
