@@ -194,11 +194,14 @@ def _session(args: argparse.Namespace) -> dict[str, Any]:
             samples.setup()
             samples.start()
             wait_rows(samples, args.steps, args.wait_s)
+            # the last step seen before the first DOWNLOAD (read after it, pyxcp's receiver
+            # may already have the sample of the step the change took effect at)
+            before = samples.rows[-1]["step"]
             for item in args.set:
                 name, value = item.split("=", 1)
                 addr, dtype = objects[name]
                 download(x, addr, struct.pack(TYPES[dtype], float(value)))
-            out["downloaded_after_step"] = samples.rows[-1]["step"]
+            out["downloaded_after_step"] = before
             wait_rows(samples, 2 * args.steps, args.wait_s)
             samples.stop()
             x.disconnect()
