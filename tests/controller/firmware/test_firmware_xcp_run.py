@@ -126,3 +126,28 @@ def test_run_equals_offline_until_the_change_and_differs_after(session: dict[str
     cols = ["engine_on", "mode", "engine_speed_rpm", "engine_torque_nm", "soc", "fuel_g"]
     pd.testing.assert_frame_equal(bus.loc[: at - 1, cols], off.loc[: at - 1, cols])
     assert (bus.loc[at:, "engine_torque_nm"] != off.loc[at:, "engine_torque_nm"]).any()
+
+
+def test_scripted_changes_give_the_python_nodes_run(monkeypatch: pytest.MonkeyPatch,
+                                                    tmp_path: Path) -> None:
+    """--xcp-set in lock-step: the runner downloads before the given steps; the C node and
+    slave record the same changes at the same steps and drive the same run to the bit as
+    the Python node and slave."""
+    monkeypatch.setenv(ccore.LIB_ENV, str(built_core().path))
+    runs = {}
+    for core in ("c", "python"):
+        out = tmp_path / core
+        assert main(["cycle", "ftp75", "--strategy", "ecms", "--duration-s", "90",
+                     "--no-balance", "--quiet", "--bus", "loopback", "--xcp", "--core", core,
+                     "--xcp-set", "300:ecms.soc_ref=0.58", "--xcp-set", "600:ecms.s_dis=1.1",
+                     "--out", str(out)]) == 0
+        runs[core] = (json.loads((out / "ftp75_ecms" / "run.json").read_text()),
+                      pd.read_csv(out / "ftp75_ecms" / "timeseries.csv"))
+    (c_run, c_ts), (py_run, py_ts) = runs["c"], runs["python"]
+    assert c_run["controller_core"] == "c"
+    changes = c_run["xcp"]["calibration_changes"]
+    assert [(x["step"], x["characteristic"], x["new"]) for x in changes] == [
+        (300, "ecms.soc_ref", 0.58), (600, "ecms.s_dis", 1.1)]
+    assert changes == py_run["xcp"]["calibration_changes"]
+    cols = ["engine_on", "mode", "engine_speed_rpm", "engine_torque_nm", "soc", "fuel_g"]
+    pd.testing.assert_frame_equal(c_ts[cols], py_ts[cols])
