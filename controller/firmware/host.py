@@ -24,7 +24,8 @@ from ..calibration import Calibration
 from ..ccore import STRATEGY_IDS, CCoreError, load
 from ..xcp.memory import CalibrationPage
 
-EV_SHUTDOWN, EV_DBC_MISMATCH, EV_VERSION_MISMATCH = 1, 2, 3
+EV_SHUTDOWN, EV_DBC_MISMATCH, EV_VERSION_MISMATCH = 1, 2, 3  # ahs2_node_event_t
+HELLO_ID = 0x081  # CTRL_HELLO: the node's answer to a BENCH_CONTROL start
 MAX_DTOS = 32  # AHS2_XCP_MAX_ODT
 COUNT_KEYS = ("steps", "overruns", "stale_steps", "fallback_steps", "fallback_entries",
               "old_demands", "refused_starts", "bench_rx_errors")
@@ -107,7 +108,6 @@ class FirmwareNode:
         self._poll_ns, self._polls = 0, 0
         self.shutdown_requested = False
         self.refusal = ""
-        self.stats = Stats()
 
     def hello(self) -> can.Message:
         f = Frame()
@@ -124,16 +124,12 @@ class FirmwareNode:
         self._answered = self._n.value
         if ev == EV_SHUTDOWN:
             self.shutdown_requested = True
-        elif self._answered and self._out[0].id == 0x81:  # CTRL_HELLO: a start was answered
+        elif self._answered and self._out[0].id == HELLO_ID:  # a start was answered
             self.shutdown_requested = False
         if ev in (EV_DBC_MISMATCH, EV_VERSION_MISMATCH):
             self.refusal = ("bench DBC hash != controller DBC hash: session refused"
                             if ev == EV_DBC_MISMATCH else "bench protocol version: session "
                             "refused")
-        counts = self.counts()
-        self.stats.steps, self.stats.overruns = counts["steps"], counts["overruns"]
-        self.stats.fallback_steps = counts["fallback_steps"]
-        self.stats.refused_starts = counts["refused_starts"]
         return [_message(self._out[k]) for k in range(self._answered)]
 
     def poll_xcp(self) -> list[can.Message]:
@@ -147,6 +143,12 @@ class FirmwareNode:
             self._poll_ns += time.perf_counter_ns() - t0
             self._polls += 1
         return [_message(self._dtos[k]) for k in range(n)]
+
+    @property
+    def stats(self) -> Stats:
+        """The node's counts, read from the C node when asked (not per frame)."""
+        c = self.counts()
+        return Stats(c["steps"], c["overruns"], c["fallback_steps"], c["refused_starts"])
 
     def counts(self) -> dict[str, int]:
         out = (ctypes.c_uint32 * len(COUNT_KEYS))()
