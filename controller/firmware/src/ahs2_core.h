@@ -8,7 +8,8 @@
  * engine on/off, mode and engine point by one equivalent-cost comparison.
  *
  * MCU rules: no allocation, no static mutable state (the caller owns the memory
- * struct), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
+ * struct; the one exception is the pointer to the calibration page of the decision being
+ * made, set by ahs2_decide_cal for that call: the core is not reentrant), fixed-size loops only, libc limited to <stdint.h>, <stdbool.h>, <string.h>
  * and sqrt / floor / fabs / isfinite from <math.h>. Arithmetic is IEEE double in the
  * same evaluation order as the Python controller (no FMA contraction), so both give
  * bit-identical commands.
@@ -107,6 +108,25 @@ int ahs2_decide(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, int32_
  * engine-on point is a fallback), [3] the start band C_start / horizon_s (g/s). Returns 0,
  * or -1 for non-finite inputs (terms untouched). */
 int ahs2_free_terms(const ahs2_inputs_t *inputs, const ahs2_memory_t *memory, double terms[4]);
+
+/* The calibration as the XCP page (ahs2_cal_page.h, generated): the core reads every
+ * calibration value from the page it is given; ahs2_decide gives it the compiled one. */
+struct ahs2_cal;
+
+/* ahs2_decide on the calibration *cal (a working page in RAM); cal must stay valid and
+ * unchanged for the call. */
+int ahs2_decide_cal(const struct ahs2_cal *cal, const ahs2_inputs_t *inputs,
+                    const ahs2_memory_t *memory, int32_t strategy, ahs2_decision_t *decision,
+                    ahs2_memory_t *next_memory);
+
+/* The compiled calibration (the reference page) and sizeof(ahs2_cal_t). */
+const struct ahs2_cal *ahs2_core_reference_calibration(void);
+uint32_t ahs2_core_calibration_size(void);
+
+/* The equivalence factors (S_dis, S_chg) a step on *cal uses at this SOC: ECMS with its SOC
+ * feedback, A-ECMS and ecms-free with the integrator value given; 0 for rb. For measurement (XCP). */
+void ahs2_core_factors(const struct ahs2_cal *cal, int32_t strategy, double soc,
+                       double integral, double *s_dis, double *s_chg);
 
 /* CRC-32 of the calibration the core was compiled with (Calibration.hash). */
 uint32_t ahs2_core_calibration_crc32(void);

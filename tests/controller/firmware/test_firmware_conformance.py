@@ -24,12 +24,14 @@ from hil_runner.commands.conformance.verdict import CASE_NAMES, Contract
 DEADLINE_MS = 100.0  #: timing is judged in benchmarks, not on a shared test machine
 
 
-@pytest.mark.parametrize("strategy", ["ecms", "ecms-free"])
-def test_c_node_passes_every_conformance_case(strategy: str) -> None:
+@pytest.mark.parametrize(("strategy", "xcp"), [("ecms", False), ("ecms", True),
+                                             ("ecms-free", True)],
+                         ids=["ecms-no-xcp", "ecms-xcp", "ecms-free-xcp"])
+def test_c_node_passes_every_conformance_case(strategy: str, xcp: bool) -> None:
     ch = f"fw-conf-{uuid.uuid4().hex[:8]}"
     tester_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     ecu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    node = CNode(built_core(), strategy, dbc_hash(), step_clock_s=0.1)
+    node = CNode(built_core(), strategy, dbc_hash(), step_clock_s=0.1, xcp=xcp)
     stop = threading.Event()
 
     def ecu() -> None:
@@ -57,3 +59,6 @@ def test_c_node_passes_every_conformance_case(strategy: str) -> None:
         ecu_bus.shutdown()
     assert [r.name for r in results] == list(CASE_NAMES)
     assert not [r.text() for r in results if not r.passed]
+    # with its slave the XCP cases run against the C slave; without, they say they did not
+    xcp_results = [r for r in results if r.name.startswith("xcp.")]
+    assert all(r.skipped != xcp for r in xcp_results), [r.text() for r in xcp_results]
