@@ -56,6 +56,7 @@ from .components import Components, load_components
 from .config import RPM_TO_RADPS, PlantConfig
 from .cycles import Cycle
 from .errors import CommandError, ConfigError, SimulationError
+from .frozen import builder
 from .transmission import (
     FIXED_GEAR_MODES,
     FixedGear,
@@ -190,6 +191,11 @@ class StepRecord:
 
 
 assert tuple(f.name for f in fields(StepRecord)) == TIME_SERIES_COLUMNS
+
+# the step loop's constructors: the fields positionally, in declaration order (plant.frozen)
+_new_demand = builder(Demand)
+_new_measured = builder(Measured)
+_new_record = builder(StepRecord)
 
 
 @dataclass(frozen=True)
@@ -330,6 +336,7 @@ class Plant:
         self._v_ref = [float(v) for v in cycle.speed_mps]
         self._grade = [float(g) for g in 0.5 * (cycle.grade[1:] + cycle.grade[:-1])]
         self._time = [float(t) for t in cycle.time_s]
+        self._n = cycle.n_steps
         # state at the start of the current step
         self._k = 0
         self._v = self._v_ref[0]
@@ -342,7 +349,10 @@ class Plant:
         self._last_te = 0.0
         self._last_fric_wheel_nm = 0.0
         self._last_miss = False
-        self._demand: tuple[int, Demand, float] | None = None
+        #: (step, demand, end speed aimed at, its load) of the coming step, once asked for
+        self._demand: tuple[int, Demand, float, StepLoad] | None = None
+        #: the battery power window of the step being solved (_power_window, once a step)
+        self._window = (0.0, 0.0)
         self._a_catch = float(config.catch_up_accel_mps2)
         self._records: list[StepRecord] = []
         # audit accumulators
@@ -379,7 +389,7 @@ class Plant:
 
     @property
     def done(self) -> bool:
-        return self._k >= self.cycle.n_steps
+        return self._k >= self._n
 
     @property
     def soc(self) -> float:
@@ -391,21 +401,22 @@ class Plant:
 
     def measured(self) -> Measured:
         """The plant state the controller sees at the start of the coming step."""
-        w_out = self._v * self._veh.out_per_v
+        v, w_e = self._v, self._w_e
+        w_out = v * self._veh.out_per_v
         (a1, b1), (a2, b2) = self._kin[self._mode]
-        return Measured(
-            soc=self._soc,
-            batt_voltage_v=self._last_v_batt,
-            batt_current_a=self._last_i_batt,
-            engine_on=self._running,
-            mode=self._mode,
-            eng_speed_rpm=self._w_e * RADPS_TO_RPM,
-            eng_torque_nm=self._last_te,
-            veh_speed_mps=self._v,
-            mg1_speed_rpm=(a1 * self._w_e + b1 * w_out) * RADPS_TO_RPM,
-            mg2_speed_rpm=(a2 * self._w_e + b2 * w_out) * RADPS_TO_RPM,
-            friction_brake_torque_nm=self._last_fric_wheel_nm,
-            trace_miss=self._last_miss,
+        return _new_measured(
+            self._soc,  # soc
+            self._last_v_batt,  # batt_voltage_v
+            self._last_i_batt,  # batt_current_a
+            self._running,  # engine_on
+            self._mode,  # mode
+            w_e * RADPS_TO_RPM,  # eng_speed_rpm
+            self._last_te,  # eng_torque_nm
+            v,  # veh_speed_mps
+            (a1 * w_e + b1 * w_out) * RADPS_TO_RPM,  # mg1_speed_rpm
+            (a2 * w_e + b2 * w_out) * RADPS_TO_RPM,  # mg2_speed_rpm
+            self._last_fric_wheel_nm,  # friction_brake_torque_nm
+            self._last_miss,  # trace_miss
         )
 
     def step(self, command: Command) -> StepRecord:
@@ -413,7 +424,7 @@ class Plant:
         if self.done:
             raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
         cmd = _checked(command, bool(self._gears))
-        k, demand, v_target = self._current_demand()
+        k, demand, v_target, load = self._current_demand()
         dt = self._dt
         opv = self._veh.out_per_v
         v0 = self._v
@@ -434,8 +445,10 @@ class Plant:
             else:
                 shift_loss, supply = self._shift_energy(mode, w_e0, v0 * opv, events)
                 self._shift_due_j += supply
+        # a pure function of the SOC, which stays put until the step is committed
+        self._window = self._power_window()
         if self._shift_due_j > 0.0:
-            cap = SHIFT_SUPPLY_SHARE * max(self._power_window()[1], 0.0)
+            cap = SHIFT_SUPPLY_SHARE * max(self._window[1], 0.0)
             self._p_shift = min(self._shift_due_j / dt, cap)
 
         # engine speed trajectory over the step
@@ -461,7 +474,8 @@ class Plant:
             w_e1 = gear.engine_ratio * v1 * opv
             if abs(cmd.engine_speed_rpm * RPM_TO_RADPS - w_e1) > self._sync_tol:
                 events.append("eng_speed_tied")
-        res = self._solve(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd)
+        # the demand's load is this trajectory's (same v0, v1, grade): not computed again
+        res = self._solve(v0, v1, grade, w_e0, w_e1, mode, on, te_cmd, load)
         t_req = res.load.out_torque_nm
         if t_req > 0.0 and (not res.feasible or res.t_pt < t_req - TRACE_MISS_TOLERANCE_NM):
             # traction the powertrain cannot deliver: the car falls behind the trace
@@ -632,7 +646,7 @@ class Plant:
         w2 = a2 * w_e + b2 * w_out
         return 0.5 * (inert.engine * w_e * w_e + inert.mg1 * w1 * w1 + inert.mg2 * w2 * w2)
 
-    def _current_demand(self) -> tuple[int, Demand, float]:
+    def _current_demand(self) -> tuple[int, Demand, float, StepLoad]:
         """(step, demand, end speed aimed at). On the trace the aim is the next sample; a car
         that fell behind aims at it with at most ``catch_up_accel_mps2`` on top of the
         trace's own acceleration (a driver flooring it, within the DBC's torque range)."""
@@ -647,15 +661,10 @@ class Plant:
         a_ref = (v_next - self._v_ref[k]) / dt
         v_target = min(v_next, self._v + dt * (max(a_ref, 0.0) + self._a_catch))
         load = self._veh.step(self._v, v_target, self._grade[k], dt)
-        d = Demand(
-            step=k,
-            time_s=self._time[k],
-            out_torque_req_nm=load.out_torque_nm,
-            out_speed_radps=load.out_speed_radps,
-            veh_speed_mps=load.v_mean_mps,
-            accel_mps2=load.accel_mps2,
-        )
-        self._demand = (k, d, v_target)
+        # step, time_s, out_torque_req_nm, out_speed_radps, veh_speed_mps, accel_mps2
+        d = _new_demand(k, self._time[k], load.out_torque_nm, load.out_speed_radps,
+                        load.v_mean_mps, load.accel_mps2)
+        self._demand = (k, d, v_target, load)
         return self._demand
 
     def _power_window(self) -> tuple[float, float]:
@@ -678,12 +687,14 @@ class Plant:
 
     def _setup(
         self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
-        engine_on: bool, te_cmd: float,
+        engine_on: bool, te_cmd: float, load: StepLoad | None = None,
     ) -> _Pass:  # fmt: skip
-        """Speeds, limits and the affine torque maps of one trajectory."""
+        """Speeds, limits and the affine torque maps of one trajectory (``load``: its
+        vehicle load, if already known)."""
         dt = self._dt
         opv = self._veh.out_per_v
-        load = self._veh.step(v0, v1, grade, dt)
+        if load is None:
+            load = self._veh.step(v0, v1, grade, dt)
         w_out = load.out_speed_radps
         dw_out = (v1 - v0) * opv / dt
         gear = self._gears.get(mode)
@@ -707,7 +718,7 @@ class Plant:
             te_cap = min(max(te_cmd, 0.0), self.components.engine.max_torque_lookup.at(w_e))
         else:
             te_cap = 0.0
-        p_lo, p_hi = self._power_window()
+        p_lo, p_hi = self._window
         # the machines' share: what the shift draws comes off the pack's window first
         p_lo -= self._p_shift
         p_hi -= self._p_shift
@@ -839,12 +850,12 @@ class Plant:
 
     def _solve(
         self, v0: float, v1: float, grade: float, w_e0: float, w_e1: float, mode: int,
-        engine_on: bool, te_cmd: float,
+        engine_on: bool, te_cmd: float, load: StepLoad | None = None,
     ) -> _Pass:  # fmt: skip
         """Output torque closest to the demand (between it and 0) that some engine torque
         <= its cap can deliver within every limit; the largest such engine torque.
         ``feasible`` is False when not even zero output torque is possible."""
-        r = self._setup(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd)
+        r = self._setup(v0, v1, grade, w_e0, w_e1, mode, engine_on, te_cmd, load)
         t_req = r.load.out_torque_nm
         te = self._te_max(r, t_req)
         if te is not None:
@@ -930,41 +941,41 @@ class Plant:
                          i_eff=b.i_eff, voc=b.voc, r_int=b.r_int, fric_w=fric_w,
                          shift_loss=shift_loss, shift_supply=p_shift * dt)
 
-        rec = StepRecord(
-            step=k,
-            time_s=self._time[k],
-            speed_ref_mps=0.5 * (self._v_ref[k] + self._v_ref[k + 1]),
-            speed_mps=load.v_mean_mps,
-            accel_mps2=load.accel_mps2,
-            out_torque_req_nm=demand.out_torque_req_nm,
-            out_torque_nm=r.t_pt,
-            out_speed_radps=r.w_out,
-            engine_on=r.running,
-            mode=mode,
-            engine_speed_rpm=w_e * RADPS_TO_RPM,
-            engine_torque_nm=te,
-            engine_power_w=p_eng,
-            fuel_rate_gps=fuel_rate,
-            fuel_g=fuel_g,
-            engine_bsfc_g_per_kwh=bsfc,
-            engine_efficiency=eta_e,
-            mg1_speed_rpm=r.w1 * RADPS_TO_RPM,
-            mg1_torque_nm=r.t1,
-            mg1_elec_w=p_mg1,
-            mg1_efficiency=eta1,
-            mg2_speed_rpm=r.w2 * RADPS_TO_RPM,
-            mg2_torque_nm=r.t2,
-            mg2_elec_w=p_mg2,
-            mg2_efficiency=eta2,
-            batt_power_w=p_batt,
-            batt_current_a=b.i_batt,
-            batt_voltage_v=b.v_batt,
-            soc=b.soc1,
-            friction_brake_w=fric_w,
-            shift_loss_j=shift_loss,
-            trace_miss=miss,
-            shortfall_nm=shortfall,
-            events=";".join(events),
+        rec = _new_record(  # positional: 4x faster than by keyword (see plant.frozen)
+            k,  # step
+            self._time[k],  # time_s
+            0.5 * (self._v_ref[k] + self._v_ref[k + 1]),  # speed_ref_mps
+            load.v_mean_mps,  # speed_mps
+            load.accel_mps2,  # accel_mps2
+            demand.out_torque_req_nm,  # out_torque_req_nm
+            r.t_pt,  # out_torque_nm
+            r.w_out,  # out_speed_radps
+            r.running,  # engine_on
+            mode,  # mode
+            w_e * RADPS_TO_RPM,  # engine_speed_rpm
+            te,  # engine_torque_nm
+            p_eng,  # engine_power_w
+            fuel_rate,  # fuel_rate_gps
+            fuel_g,  # fuel_g
+            bsfc,  # engine_bsfc_g_per_kwh
+            eta_e,  # engine_efficiency
+            r.w1 * RADPS_TO_RPM,  # mg1_speed_rpm
+            r.t1,  # mg1_torque_nm
+            p_mg1,  # mg1_elec_w
+            eta1,  # mg1_efficiency
+            r.w2 * RADPS_TO_RPM,  # mg2_speed_rpm
+            r.t2,  # mg2_torque_nm
+            p_mg2,  # mg2_elec_w
+            eta2,  # mg2_efficiency
+            p_batt,  # batt_power_w
+            b.i_batt,  # batt_current_a
+            b.v_batt,  # batt_voltage_v
+            b.soc1,  # soc
+            fric_w,  # friction_brake_w
+            shift_loss,  # shift_loss_j
+            miss,  # trace_miss
+            shortfall,  # shortfall_nm
+            ";".join(events),  # events
         )
         self._records.append(rec)
         self._advance(k, r, v1=v1, soc1=b.soc1, w_e1=w_e1, mode=mode, v_batt=b.v_batt,

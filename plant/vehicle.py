@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike
 
 from .config import PlantConfig, TransmissionParams, VehicleParams
 from .cycles import Cycle
+from .frozen import builder
 from .lookup import FloatArray
 
 
@@ -59,7 +60,7 @@ def road_load_n(
     return f_r, f_w, f_g
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class StepLoad:
     """Scalar backward step result (forces in N, torque at the output shaft)."""
 
@@ -71,6 +72,9 @@ class StepLoad:
     inertial_n: float
     out_torque_nm: float
     out_speed_radps: float
+
+
+_new_load = builder(StepLoad)
 
 
 class VehicleModel:
@@ -99,7 +103,7 @@ class VehicleModel:
         f_w = self.k_aero * v * v
         f_i = self.m_eq_kg * a
         f = f_r + f_w + f_g + f_i
-        return StepLoad(v, a, f_r, f_w, f_g, f_i, f * self.r / self.kf, v * self.out_per_v)
+        return _new_load(v, a, f_r, f_w, f_g, f_i, f * self.r / self.kf, v * self.out_per_v)
 
     def end_speed_for_force(self, v0: float, force_n: float, grade: float, dt: float) -> float:
         """End speed v1 >= 0 at which the tractive force ``force_n`` is exactly used up.
