@@ -260,7 +260,8 @@ class _Pass:
     __slots__ = (
         "load", "w_e", "dw_e", "w_out", "w1", "w2", "te", "te_cap", "t_pt", "t1", "t2",
         "p1", "p2", "l1", "l2", "inv1", "inv2", "running", "feasible", "p_lo", "p_hi",
-        "c1", "d1", "k1", "c2", "d2", "k2", "m1", "m2", "fg", "ma", "mb",
+        "c1", "d1", "k1", "c2", "d2", "k2", "m1", "m2", "fg", "ma", "mb", "te_wot",
+        "pb_te", "pb_t_out", "pb_t", "pb1", "pb2",
     )  # fmt: skip
 
     load: StepLoad
@@ -298,6 +299,13 @@ class _Pass:
     fg: FixedGear | None
     ma: float
     mb: float
+    te_wot: float  # the engine's full-load torque at w_e (0 when not running)
+    # the split _pb tried last: its (te, t_out) objects, machine torques and power_at() results
+    pb_te: float | None
+    pb_t_out: float | None
+    pb_t: tuple[float, float]
+    pb1: tuple[float, float, float]
+    pb2: tuple[float, float, float]
 
 
 class Plant:
@@ -421,7 +429,7 @@ class Plant:
 
     def step(self, command: Command) -> StepRecord:
         """Apply ``command`` for one control step and advance; returns the step's record."""
-        if self.done:
+        if self._k >= self._n:
             raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
         cmd = _checked(command, bool(self._gears))
         k, demand, v_target, load = self._current_demand()
@@ -650,12 +658,12 @@ class Plant:
         """(step, demand, end speed aimed at). On the trace the aim is the next sample; a car
         that fell behind aims at it with at most ``catch_up_accel_mps2`` on top of the
         trace's own acceleration (a driver flooring it, within the DBC's torque range)."""
-        if self.done:
-            raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
         k = self._k
         cached = self._demand
-        if cached is not None and cached[0] == k:
+        if cached is not None and cached[0] == k:  # only ever set for a step still to run
             return cached
+        if k >= self._n:
+            raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
         dt = self._dt
         v_next = self._v_ref[k + 1]
         a_ref = (v_next - self._v_ref[k]) / dt
@@ -714,10 +722,8 @@ class Plant:
         m1 = motor.max_torque_at(w1)
         m2 = motor.max_torque_at(w2)
         running = engine_on and w_e >= self._w_e_min - 1e-9 and w_e > 0.0
-        if running:
-            te_cap = min(max(te_cmd, 0.0), self.components.engine.max_torque_lookup.at(w_e))
-        else:
-            te_cap = 0.0
+        te_wot = self.components.engine.max_torque_lookup.at(w_e) if running else 0.0
+        te_cap = min(max(te_cmd, 0.0), te_wot) if running else 0.0
         p_lo, p_hi = self._window
         # the machines' share: what the shift draws comes off the pack's window first
         p_lo -= self._p_shift
@@ -726,7 +732,8 @@ class Plant:
         r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
         r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
         r.c1, r.d1, r.k1, r.c2, r.d2, r.k2, r.m1, r.m2 = c1, d1, k1, c2, d2, k2, m1, m2
-        r.fg, r.ma, r.mb = gear, m1, m2
+        r.fg, r.ma, r.mb, r.te_wot = gear, m1, m2, te_wot
+        r.pb_te = r.pb_t_out = None
         if gear is not None:
             g, rho1, rho2 = gear.engine_ratio, gear.mg1_ratio, gear.mg2_ratio
             # rho1 T1 + rho2 T2 = T_out - g (T_e - I_e dw_e) + (I1 rho1^2 + I2 rho2^2) dw_out
@@ -757,9 +764,14 @@ class Plant:
         return t1, (rest / fg.mg2_ratio if fg.mg2_ratio > 0.0 else 0.0)
 
     def _finish(self, r: _Pass, te: float, t_out: float) -> _Pass:
-        motor = self.components.motor
         r.te = te
         r.t_pt = t_out
+        if te is r.pb_te and t_out is r.pb_t_out:  # the very floats _pb last tried: same result
+            r.t1, r.t2 = r.pb_t
+            r.p1, r.l1, r.inv1 = r.pb1
+            r.p2, r.l2, r.inv2 = r.pb2
+            return r
+        motor = self.components.motor
         r.t1, r.t2 = self._mg_torques(r, te, t_out)
         r.p1, r.l1, r.inv1 = motor.power_at(r.w1, r.t1)
         r.p2, r.l2, r.inv2 = motor.power_at(r.w2, r.t2)
@@ -796,10 +808,13 @@ class Plant:
         return self._finish(r, min(max(te, 0.0), r.te_cap), t_out)
 
     def _pb(self, r: _Pass, te: float, t_out: float) -> float:
-        """Battery (DC bus) power of a trial split."""
+        """Battery (DC bus) power of a trial split (kept in ``r`` for :meth:`_finish`)."""
         motor = self.components.motor
-        t1, t2 = self._mg_torques(r, te, t_out)
-        return motor.power_at(r.w1, t1)[0] + motor.power_at(r.w2, t2)[0]
+        r.pb_t = t1, t2 = self._mg_torques(r, te, t_out)
+        r.pb1 = pw1 = motor.power_at(r.w1, t1)
+        r.pb2 = pw2 = motor.power_at(r.w2, t2)
+        r.pb_te, r.pb_t_out = te, t_out
+        return pw1[0] + pw2[0]
 
     def _te_max(self, r: _Pass, t_out: float) -> float | None:
         """Largest engine torque in [0, cap] that, with output torque ``t_out``, keeps both
@@ -1021,14 +1036,13 @@ class Plant:
 
     def _engine_events(self, cmd: Command, r: _Pass, events: list[str]) -> None:
         """Cranking, and a torque request the engine clamped or could not give."""
-        comps = self.components
-        te, w_e = r.te, r.w_e
+        te = r.te
         if cmd.engine_on and not r.running:
             events.append("eng_cranking")
         if (
             r.running
             and "eng_torque_clamped" not in events
-            and cmd.engine_torque_nm > comps.engine.max_torque_lookup.at(w_e) + 1e-9
+            and cmd.engine_torque_nm > r.te_wot + 1e-9
         ):
             events.append("eng_torque_clamped")
         if r.running and te < r.te_cap - 1e-6:
@@ -1119,6 +1133,10 @@ def _map_eff(p_mech: float, loss: float) -> float:
 
 
 def _checked(c: Command, fixed_gears: bool) -> Command:
+    s, t = c.engine_speed_rpm, c.engine_torque_nm
+    if (c.mode in (1, 2) and type(s) is float and type(t) is float
+            and math.isfinite(s) and math.isfinite(t)):
+        return c  # the usual command, without the general checks below
     if fixed_gears:
         if c.mode not in (1, 2, *FIXED_GEAR_MODES):
             raise CommandError(f"command mode {c.mode!r}: must be 1-2 (eCVT) or 3-6 (FG1-FG4)")
