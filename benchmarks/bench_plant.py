@@ -7,7 +7,9 @@ run_cycle does it), recording the command of every step; ``--commands FILE`` kee
 (pickle) so another tree replays the very same commands:
 ``PYTHONPATH=<other tree> python benchmarks/bench_plant.py --commands FILE``. Then each case is
 replayed on a fresh plant ``--reps`` times, ``demand()``, ``measured()`` and ``step()`` per step
-as the session calls them, ``step()`` timed alone (GC off). The digest (sha256 over every step
+as the session calls them, ``step()`` timed alone (GC off), on the wall clock and on this
+thread's CPU clock (what other processes take of the CPU does not count; steadier on a
+shared machine). The digest (sha256 over every step
 record, demand, measurement and the audit, floats bit for bit) must be the same for two trees
 whose plants give the same results.
 """
@@ -18,6 +20,7 @@ import argparse
 import dataclasses
 import gc
 import hashlib
+import os
 import pickle
 import statistics
 import struct
@@ -82,23 +85,36 @@ def _feed(h: Any, value: Any) -> None:
     h.update(b"|")
 
 
-def replay(cfg: PlantConfig, cyc: str, commands: list[tuple[Any, ...]]) -> tuple[float, str]:
-    """(seconds in step(), digest) of one replay."""
+def _cpu_clock_cost(n: int = 20000) -> float:
+    """What one thread_time() pair itself adds to a timed interval (s)."""
+    cpu = time.thread_time
+    spent = 0.0
+    for _ in range(n):
+        c0 = cpu()
+        spent += cpu() - c0
+    return spent / n
+
+
+def replay(cfg: PlantConfig, cyc: str,
+           commands: list[tuple[Any, ...]]) -> tuple[float, float, str]:
+    """(wall s in step(), CPU s of this thread in step(), digest) of one replay."""
     plant = model.Plant(cfg, load_cycle(cyc, dt_s=cfg.control_period_s))
     h = hashlib.sha256()
-    clock = time.perf_counter
-    spent = 0.0
+    clock, cpu = time.perf_counter, time.thread_time
+    wall = spent = 0.0
     for c in [model.Command(*c) for c in commands]:
         for v in dataclasses.astuple(plant.demand()) + dataclasses.astuple(plant.measured()):
             _feed(h, v)
+        c0 = cpu()
         t0 = clock()
         rec = plant.step(c)
-        spent += clock() - t0
+        wall += clock() - t0
+        spent += cpu() - c0
         for v in dataclasses.astuple(rec):
             _feed(h, v)
     for v in dataclasses.astuple(plant.audit()):
         _feed(h, v)
-    return spent, h.hexdigest()[:16]
+    return wall, spent, h.hexdigest()[:16]
 
 
 def main() -> int:
@@ -116,16 +132,22 @@ def main() -> int:
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     print(f"plant from {Path(model.__file__).parent}; {when}")
     gc.disable()
+    pair = _cpu_clock_cost()
+    print(f"load {os.getloadavg()[0]:.2f}; the CPU clock's own cost per step, subtracted: "
+          f"{pair * 1e6:.2f} us")
     for (cyc, strategy, gears), commands in cases.items():
         cfg = _config(gears)
         runs = []
         for _ in range(args.reps):
             runs.append(replay(cfg, cyc, commands))
             gc.collect()
-        digests = {d for _, d in runs}
-        per = [t / len(commands) * 1e6 for t, _ in runs]
-        print(f"{cyc:6s} {strategy:4s} gears {'on ' if gears else 'off'} {len(commands):6d} steps: "
-              f"step() median {statistics.median(per):5.1f} us (min {min(per):5.1f}), "
+        digests = {d for _, _, d in runs}
+        n = len(commands)
+        wall = [w / n * 1e6 for w, _, _ in runs]
+        cpu = [(c / n - pair) * 1e6 for _, c, _ in runs]
+        print(f"{cyc:6s} {strategy:4s} gears {'on ' if gears else 'off'} {n:6d} steps: step() "
+              f"wall median {statistics.median(wall):5.1f} us (min {min(wall):5.1f}), CPU median "
+              f"{statistics.median(cpu):5.1f} us (min {min(cpu):5.1f}); "
               f"digest {' '.join(sorted(digests))}")
     return 0
 
