@@ -655,9 +655,10 @@ class Plant:
         return 0.5 * (inert.engine * w_e * w_e + inert.mg1 * w1 * w1 + inert.mg2 * w2 * w2)
 
     def _current_demand(self) -> tuple[int, Demand, float, StepLoad]:
-        """(step, demand, end speed aimed at). On the trace the aim is the next sample; a car
-        that fell behind aims at it with at most ``catch_up_accel_mps2`` on top of the
-        trace's own acceleration (a driver flooring it, within the DBC's torque range)."""
+        """(step, demand, end speed aimed at, its vehicle load). On the trace the aim is the
+        next sample; a car that fell behind aims at it with at most ``catch_up_accel_mps2`` on
+        top of the trace's own acceleration (a driver flooring it, within the DBC's torque
+        range)."""
         k = self._k
         cached = self._demand
         if cached is not None and cached[0] == k:  # only ever set for a step still to run
