@@ -16,6 +16,10 @@
    codec, no decide. What is left of the run's RTT beyond this and the timed pieces is the
    controller process's own receive of the frames before the demand, and scheduling.
 
+``--relay direct`` is an experiment, not what the bench ships: the hub's reader threads write
+each frame straight to the other peers' sockets (no virtual bus, no writer-thread hop), to
+see what a relay with one thread handoff per frame would give.
+
 Medians (p50) per step. The machine is shared: quote them with the load printed.
 """
 
@@ -27,6 +31,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -36,9 +41,11 @@ from typing import Any
 
 import can
 from can_remote.client import RemoteBus
+from can_remote.websocket import WebsocketClosed
 
 from hil_runner.calibrate import build_calibration
 from hil_runner.loop import canlog
+from hil_runner.loop import hub as hub_module
 from hil_runner.loop.buses import bus_endpoint
 from hil_runner.loop.hub import LoopbackHub
 from hil_runner.loop.session import LOOP_SWITCH_INTERVAL_S, RunSpec, run_cycle
@@ -161,13 +168,45 @@ def echo_hub(steps: int, frames: int) -> None:
         hub.close()
 
 
+def direct_relay() -> None:
+    """Patch the hub (this process only) to relay each frame to the other peers itself."""
+    hubs: list[LoopbackHub] = []
+    locks: dict[int, threading.Lock] = defaultdict(threading.Lock)
+    init = LoopbackHub.__init__
+
+    def hub_init(self: LoopbackHub, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **kwargs)
+        hubs[:] = [self]
+
+    def receive(self: Any) -> None:
+        while self.running:
+            try:
+                event = self.recv()
+            except WebsocketClosed:
+                break
+            if not isinstance(event, can.Message):
+                continue
+            event.timestamp = time.time()  # as the virtual bus stamps it
+            for peer in list(hubs[0].clients):
+                if peer is not self:
+                    with locks[id(peer)]:
+                        peer.send_msg(event)
+
+    LoopbackHub.__init__ = hub_init  # type: ignore[method-assign]
+    hub_module.PeerProtocol._receive_from_client = receive  # type: ignore[method-assign]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration-s", type=float, default=120.0)
     ap.add_argument("--core", default="c", choices=("c", "python"))
     ap.add_argument("--echo-steps", type=int, default=3000)
+    ap.add_argument("--relay", default="hub", choices=("hub", "direct"),
+                    help="direct: the experiment above (the hub patched in this process)")
     args = ap.parse_args()
-    print(f"load {os.getloadavg()[0]:.2f} at start, {os.cpu_count()} CPUs; "
+    if args.relay == "direct":
+        direct_relay()
+    print(f"relay: {args.relay}; load {os.getloadavg()[0]:.2f} at start, {os.cpu_count()} CPUs; "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     real_run(args.duration_s, args.core)
     n_frames = 4  # PLANT_BATTERY, PLANT_POWERTRAIN, PLANT_MG, PLANT_DEMAND
