@@ -53,7 +53,8 @@ def _build_parser() -> argparse.ArgumentParser:
         choices=STRATEGIES,
         required=True,
         help="rb = the paper's Table 2 rules; ecms = equivalent consumption minimisation; "
-        "aecms = ECMS with the equivalence factor from a PI on SOC",
+        "aecms = ECMS with the equivalence factor from a PI on SOC; ecms-free = ECMS that "
+        "also decides engine on/off and the mode from the same cost",
     )
     p.add_argument(
         "--calibration",

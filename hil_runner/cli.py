@@ -277,7 +277,8 @@ def _add_paper_cycle(sub: Any) -> None:
     p.add_argument(
         "--strategy", choices=STRATEGIES, default=None,
         help="rb = the paper's rule-based baseline; ecms = equivalent consumption "
-        "minimisation; aecms = adaptive ECMS (required unless --controller external: then "
+        "minimisation; aecms = adaptive ECMS; ecms-free = ECMS that also decides engine "
+        "on/off and the mode (required unless --controller external: then "
         "taken from its hello, or checked against it)",
     )
     _add_run_options(p)

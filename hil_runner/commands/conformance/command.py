@@ -79,7 +79,7 @@ def _spawned(args: argparse.Namespace, spec: Any, out: Path) -> Iterator[Control
 
 def conformance_main(args: argparse.Namespace) -> int:
     if args.controller == "spawned" and args.strategy is None:
-        print("hil-run conformance: --controller spawned needs --strategy rb|ecms",
+        print("hil-run conformance: --controller spawned needs --strategy rb|ecms|aecms|ecms-free",
               file=sys.stderr)
         return 2
     bus_name = resolve_bus_name(args.bus)
