@@ -106,6 +106,20 @@ def grid_terms(cal: Calibration) -> EngineTerms:
     return terms
 
 
+_LAST_EXTRA: list[tuple[Calibration, bytes, EngineTerms]] = []
+
+
+def _extra_terms(cal: Calibration, speeds: FloatArray, torques: FloatArray) -> EngineTerms:
+    """:func:`engine_terms` of a step's four extra speeds, kept for the step's next call
+    (ecms-free prices two modes at the same speeds: the same numbers, computed once)."""
+    key = speeds.tobytes()
+    if _LAST_EXTRA and _LAST_EXTRA[0][0] is cal and _LAST_EXTRA[0][1] == key:
+        return _LAST_EXTRA[0][2]
+    terms = engine_terms(cal, speeds, torques)
+    _LAST_EXTRA[:] = [(cal, key, terms)]
+    return terms
+
+
 def soc_factor(cal: Calibration, soc: float) -> float:
     e, lim = cal.ecms, cal.limits
     half = 0.5 * (lim.soc_max - lim.soc_min)
@@ -175,7 +189,7 @@ def ecms_point(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, 
     n_sync = sync_speed_next_rpm(cal, inputs)
     extra_n = np.clip(np.array([n0 - step, n0, n0 + step, n_sync]),
                       lim.eng_speed_min_rpm, lim.eng_speed_max_rpm)
-    x = engine_terms(cal, extra_n, g.torque_nm)
+    x = _extra_terms(cal, extra_n, g.torque_nm)
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
     # a running engine can only be commanded to speeds it reaches this step, and with the
     # mode fixed first nothing else takes part in the choice: skip the other grid speeds
