@@ -113,8 +113,9 @@ def _extra_terms(cal: Calibration, speeds: FloatArray, torques: FloatArray) -> E
     """:func:`engine_terms` of a step's four extra speeds, kept for the step's next call
     (ecms-free prices two modes at the same speeds: the same numbers, computed once)."""
     key = speeds.tobytes()
-    if _LAST_EXTRA and _LAST_EXTRA[0][0] is cal and _LAST_EXTRA[0][1] == key:
-        return _LAST_EXTRA[0][2]
+    hit = _LAST_EXTRA[0] if _LAST_EXTRA else None  # one read: another thread may replace it
+    if hit is not None and hit[0] is cal and hit[1] == key:
+        return hit[2]
     terms = engine_terms(cal, speeds, torques)
     _LAST_EXTRA[:] = [(cal, key, terms)]
     return terms
