@@ -42,6 +42,7 @@ the plant then limits it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -134,18 +135,44 @@ def ecms_factors(cal: Calibration, soc: float) -> tuple[float, float]:
     return p * cal.ecms.s_dis, p * cal.ecms.s_chg
 
 
-def aecms_integral_next(cal: Calibration, soc: float, integral: float) -> float:
-    """The A-ECMS integrator after this step: ``I + (soc_ref - SOC) dt``, clamped."""
-    lim = cal.aecms.integral_max
+class PiGains(Protocol):
+    """A SOC-feedback PI factor's gains (:class:`AecmsCal`, :class:`EcmsFreeCal`)."""
+
+    @property
+    def s0(self) -> float: ...
+    @property
+    def kp(self) -> float: ...
+    @property
+    def ki(self) -> float: ...
+    @property
+    def integral_max(self) -> float: ...
+    @property
+    def s_min(self) -> float: ...
+    @property
+    def s_max(self) -> float: ...
+
+
+def pi_integral_next(cal: Calibration, gains: PiGains, soc: float, integral: float) -> float:
+    """A PI factor's integrator after this step: ``I + (soc_ref - SOC) dt``, clamped."""
+    lim = gains.integral_max
     i = integral + (cal.ecms.soc_ref - soc) * cal.control_period_s
     return min(max(i, -lim), lim)
 
 
+def pi_factor(cal: Calibration, gains: PiGains, soc: float, integral: float) -> float:
+    """``clamp(s0 + kp e + ki I, s_min, s_max)``, ``e = soc_ref - SOC``."""
+    s = gains.s0 + gains.kp * (cal.ecms.soc_ref - soc) + gains.ki * integral
+    return min(max(s, gains.s_min), gains.s_max)
+
+
+def aecms_integral_next(cal: Calibration, soc: float, integral: float) -> float:
+    """The A-ECMS integrator after this step (:func:`pi_integral_next`, ``[aecms]``)."""
+    return pi_integral_next(cal, cal.aecms, soc, integral)
+
+
 def aecms_factor(cal: Calibration, soc: float, integral: float) -> float:
-    """A-ECMS factor ``clamp(s0 + kp e + ki I, s_min, s_max)``, ``e = soc_ref - SOC``."""
-    a = cal.aecms
-    s = a.s0 + a.kp * (cal.ecms.soc_ref - soc) + a.ki * integral
-    return min(max(s, a.s_min), a.s_max)
+    """A-ECMS factor (:func:`pi_factor`, ``[aecms]``)."""
+    return pi_factor(cal, cal.aecms, soc, integral)
 
 
 def equivalent_fuel_gps(cal: Calibration, p_chem_w: npt.ArrayLike, s_dis: float,

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .calibration import Calibration
-from .ecms import EcmsResult, ecms_point
+from .ecms import EcmsResult, ecms_point, pi_factor, pi_integral_next
 from .gears import gear_decision
 from .interface import Decision, Inputs, Memory
 from .kinematics import RADPS_PER_RPM, RPM_PER_RADPS
@@ -67,16 +67,13 @@ class FreeChoice:
 
 
 def factor(cal: Calibration, soc: float, integral: float) -> float:
-    f = cal.ecms_free
-    s = f.s0 + f.kp * (cal.ecms.soc_ref - soc) + f.ki * integral
-    return min(max(s, f.s_min), f.s_max)
+    """The step's factor: A-ECMS's PI form with the ``[ecms_free]`` gains."""
+    return pi_factor(cal, cal.ecms_free, soc, integral)
 
 
 def free_integral_next(cal: Calibration, soc: float, integral: float) -> float:
-    """The factor's integrator after this step: ``I + (soc_ref - SOC) dt``, clamped."""
-    lim = cal.ecms_free.integral_max
-    i = integral + (cal.ecms.soc_ref - soc) * cal.control_period_s
-    return min(max(i, -lim), lim)
+    """The factor's integrator after this step, clamped by the ``[ecms_free]`` limit."""
+    return pi_integral_next(cal, cal.ecms_free, soc, integral)
 
 
 def start_cost_g(cal: Calibration, s: float) -> float:

@@ -463,20 +463,33 @@ static factors_t ecms_factors(double soc)
     return f;
 }
 
-/* ecms.aecms_integral_next: I + (soc_ref - SOC) dt, clamped (anti-windup). */
-static double aecms_integral_next(double soc, double integral)
+/* ecms.pi_integral_next: a PI factor's I + (soc_ref - SOC) dt, clamped (anti-windup). */
+static double pi_integral_next(double soc, double integral, double limit)
 {
     double i = integral + (AHS2_ECMS_SOC_REF - soc) * AHS2_CONTROL_PERIOD_S;
-    return dmin(dmax(i, -AHS2_AECMS_INTEGRAL_MAX), AHS2_AECMS_INTEGRAL_MAX);
+    return dmin(dmax(i, -limit), limit);
+}
+
+/* ecms.pi_factor: clamp(s0 + kp e + ki I, s_min, s_max), e = soc_ref - SOC. */
+static double pi_factor(double soc, double integral, double s0, double kp, double ki,
+                        double s_min, double s_max)
+{
+    double s = s0 + kp * (AHS2_ECMS_SOC_REF - soc) + ki * integral;
+    return dmin(dmax(s, s_min), s_max);
+}
+
+/* ecms.aecms_integral_next */
+static double aecms_integral_next(double soc, double integral)
+{
+    return pi_integral_next(soc, integral, AHS2_AECMS_INTEGRAL_MAX);
 }
 
 /* ecms.aecms_factor: one PI factor for both directions. */
 static factors_t aecms_factors(double soc, double integral)
 {
-    double s = AHS2_AECMS_S0 + AHS2_AECMS_KP * (AHS2_ECMS_SOC_REF - soc)
-               + AHS2_AECMS_KI * integral;
+    const double s = pi_factor(soc, integral, AHS2_AECMS_S0, AHS2_AECMS_KP, AHS2_AECMS_KI,
+                               AHS2_AECMS_S_MIN, AHS2_AECMS_S_MAX);
     factors_t f;
-    s = dmin(dmax(s, AHS2_AECMS_S_MIN), AHS2_AECMS_S_MAX);
     f.s_dis = s;
     f.s_chg = s;
     return f;
@@ -1017,16 +1030,14 @@ static void ecms_branch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const
 /* ecms_free.free_integral_next: I + (soc_ref - SOC) dt, clamped (its own anti-windup). */
 static double free_integral_next(double soc, double integral)
 {
-    double i = integral + (AHS2_ECMS_SOC_REF - soc) * AHS2_CONTROL_PERIOD_S;
-    return dmin(dmax(i, -AHS2_ECMS_FREE_INTEGRAL_MAX), AHS2_ECMS_FREE_INTEGRAL_MAX);
+    return pi_integral_next(soc, integral, AHS2_ECMS_FREE_INTEGRAL_MAX);
 }
 
 /* ecms_free.factor: A-ECMS's PI form with the ecms-free gains. */
 static double free_factor(double soc, double integral)
 {
-    double s = AHS2_ECMS_FREE_S0 + AHS2_ECMS_FREE_KP * (AHS2_ECMS_SOC_REF - soc)
-               + AHS2_ECMS_FREE_KI * integral;
-    return dmin(dmax(s, AHS2_ECMS_FREE_S_MIN), AHS2_ECMS_FREE_S_MAX);
+    return pi_factor(soc, integral, AHS2_ECMS_FREE_S0, AHS2_ECMS_FREE_KP, AHS2_ECMS_FREE_KI,
+                     AHS2_ECMS_FREE_S_MIN, AHS2_ECMS_FREE_S_MAX);
 }
 
 /* ecms_free.start_cost_g: the crank's kinetic energy at factor s, plus the hysteresis

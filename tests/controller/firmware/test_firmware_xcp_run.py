@@ -11,12 +11,11 @@ the decisions differ.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -35,23 +34,9 @@ RUN = ["cycle", "ftp75", "--strategy", "ecms", "--duration-s", "300", "--no-bala
 NEW_S_DIS = 1.4
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _example() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("xcp_session", ROOT / "examples" /
-                                                  "xcp_session.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
-def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def session(tmp_path_factory: pytest.TempPathFactory, xcp_example: ModuleType,
+            free_port: Callable[[], int]) -> dict[str, Any]:
     core = built_core()
     build_firmware("a2l")
     tmp = tmp_path_factory.mktemp("cxcp")
@@ -60,8 +45,8 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     env = dict(os.environ, XDG_RUNTIME_DIR=str(runtime), **{ccore.LIB_ENV: str(core.path)})
     saved = {k: os.environ.get(k) for k in ("XDG_RUNTIME_DIR", ccore.LIB_ENV)}
     os.environ.update({k: env[k] for k in saved})
-    ex = _example()
-    port = _free_port()
+    ex = xcp_example
+    port = free_port()
     runner = subprocess.Popen(
         [sys.executable, "-m", "hil_runner.cli", *RUN, "--bus", f"loopback:{port}", "--xcp",
          "--core", "c", "--out", str(tmp / "bus")], stdout=subprocess.PIPE,

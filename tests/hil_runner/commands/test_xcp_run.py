@@ -9,12 +9,11 @@ on the bus changes nothing), after it the decisions differ.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -32,31 +31,17 @@ RUN = ["cycle", "ftp75", "--strategy", "ecms", "--duration-s", "300", "--no-bala
 NEW_S_DIS = 1.4
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _example() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("xcp_session", ROOT / "examples" /
-                                                  "xcp_session.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
-def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def session(tmp_path_factory: pytest.TempPathFactory, xcp_example: ModuleType,
+            free_port: Callable[[], int]) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp("xcp")
     runtime = tmp / "xdg"
     runtime.mkdir(mode=0o700)
     os.environ["XDG_RUNTIME_DIR"] = str(runtime)  # module scope: the autouse fixture's is per test
     a2l = tmp / "ahs2.a2l"
     assert main(["a2l", "--out", str(a2l), "--quiet"]) == 0
-    ex = _example()
-    port = _free_port()
+    ex = xcp_example
+    port = free_port()
     runner = subprocess.Popen(
         [sys.executable, "-m", "hil_runner.cli", *RUN, "--bus", f"loopback:{port}", "--xcp",
          "--out", str(tmp / "bus")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
