@@ -7,10 +7,12 @@ factor ``s``, the equivalent fuel rate of
 
 * **EV** (engine off) in the mode :func:`controller.mode.ev_mode` keeps or takes:
   ``J_ev = m_eqv(P_chem)`` (no fuel);
-* **engine on** in each eCVT mode the step can use: the engaged one, and the other when a
-  shift is allowed (dwell over) and synchronous now. Each is :func:`ecms_point`'s cheapest
-  feasible commandable candidate, ``J_on(m) = m_fc + m_eqv``; the fixed gears
-  (:func:`controller.gears.gear_decision`) are then offered against the eCVT choice as ECMS does.
+* **engine on** in each eCVT mode the step can use: a running engine in the engaged mode, and
+  in the other once the shift dwell is over (below, **Mode**); an engine at rest in a mode it
+  can be cranked in (:func:`start_mode`, the other one too after the dwell). Each is
+  :func:`ecms_point`'s cheapest feasible commandable candidate, ``J_on(m) = m_fc + m_eqv``;
+  the fixed gears (:func:`controller.gears.gear_decision`) are then offered against the eCVT
+  choice as ECMS does.
 
 **Starting costs what it costs.** An engine at rest is cranked to ``eng_speed_min_rpm`` at
 the rate limit (``n_crank`` steps without fuel or torque, the battery paying its kinetic
@@ -36,7 +38,7 @@ cancelled while the engine cranks (it delivers nothing yet; stopping wastes the 
 ``mode_hysteresis_gps`` is wanted; a shift is made only when synchronous, otherwise the engine
 is steered to the synchronous speed (as :func:`controller.strategy.mode_plan` does).
 
-**Equivalence factor.** A-ECMS's PI on SOC (:func:`controller.ecms.aecms_factor`) with its own
+**Equivalence factor.** A-ECMS's PI on SOC (:func:`controller.ecms.pi_factor`) with its own
 gains (``[ecms_free]`` in the calibration), chosen once for all cycles.
 """
 
