@@ -178,28 +178,31 @@ static void print_counters(const ahs2_node_t *n, const char *strategy)
             "%u safe-fallback steps\n", strategy, n->steps, n->overruns, n->fallback_steps);
 }
 
-int main(int argc, char **argv)
-{
-    const char *bus = "vcan0";
-    const char *strategy = NULL;
-    double deadline_ms = 10.0, idle_exit_s = 0.0, step_clock_ms = 0.0;
-    int32_t sid;
-    int s, code = 0;
-    ahs2_node_t node;
-    ahs2_frame_t out[AHS2_NODE_MAX_OUT];
-    struct sigaction sa;
-    uint64_t last_rx;
-    bool xcp = false;
+typedef struct {
+    const char *bus;
+    const char *strategy;
+    double deadline_ms, idle_exit_s, step_clock_ms;
+    bool xcp;
+} options_t;
 
+/* The command line into *o: 0, or the exit code (1 after --help, 2 for bad options). */
+static int parse_options(int argc, char **argv, options_t *o)
+{
+    o->bus = "vcan0";
+    o->strategy = NULL;
+    o->deadline_ms = 10.0;
+    o->idle_exit_s = 0.0;
+    o->step_clock_ms = 0.0;
+    o->xcp = false;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = (i + 1 < argc) ? argv[i + 1] : NULL;
         if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
             usage(stdout, argv[0]);
-            return 0;
+            return 1;
         }
         if (strcmp(a, "--xcp") == 0) {
-            xcp = true;
+            o->xcp = true;
             continue;
         }
         if (v == NULL) {
@@ -207,41 +210,81 @@ int main(int argc, char **argv)
             return usage(stderr, argv[0]);
         }
         if (strcmp(a, "--bus") == 0) {
-            bus = v;
+            o->bus = v;
         } else if (strcmp(a, "--strategy") == 0) {
-            strategy = v;
+            o->strategy = v;
         } else if (strcmp(a, "--deadline-ms") == 0) {
-            deadline_ms = atof(v);
+            o->deadline_ms = atof(v);
         } else if (strcmp(a, "--idle-exit-s") == 0) {
-            idle_exit_s = atof(v);
+            o->idle_exit_s = atof(v);
         } else if (strcmp(a, "--step-clock-ms") == 0) {
-            step_clock_ms = atof(v);
+            o->step_clock_ms = atof(v);
         } else {
             fprintf(stderr, "ahs2_ecu: unknown option %s\n", a);
             return usage(stderr, argv[0]);
         }
         i++;
     }
-    if (strategy == NULL || ahs2_strategy_id(strategy) == 0) {
+    if (o->strategy == NULL || ahs2_strategy_id(o->strategy) == 0) {
         fprintf(stderr, "ahs2_ecu: --strategy rb|ecms|aecms|ecms-free is required\n");
         return usage(stderr, argv[0]);
     }
-    if (!(deadline_ms > 0.0) || idle_exit_s < 0.0 || !(step_clock_ms >= 0.0)) {
+    if (!(o->deadline_ms > 0.0) || o->idle_exit_s < 0.0 || !(o->step_clock_ms >= 0.0)) {
         fprintf(stderr, "ahs2_ecu: --deadline-ms must be > 0, --idle-exit-s and "
                 "--step-clock-ms >= 0\n");
         return 2;
     }
-    if (strncmp(bus, "socketcan:", 10) == 0) {
-        bus += 10;
-    } else if (strchr(bus, ':') != NULL) {
-        fprintf(stderr, "ahs2_ecu: --bus %s: only SocketCAN (vcan0, socketcan:IFACE)\n", bus);
+    if (strncmp(o->bus, "socketcan:", 10) == 0) {
+        o->bus += 10;
+    } else if (strchr(o->bus, ':') != NULL) {
+        fprintf(stderr, "ahs2_ecu: --bus %s: only SocketCAN (vcan0, socketcan:IFACE)\n", o->bus);
         return 2;
     }
-    sid = ahs2_strategy_id(strategy);
-    ahs2_node_init(&node, sid, AHS2_DBC_CRC32, ahs2_core_calibration_crc32(),
-                   (uint64_t)(deadline_ms * 1e6), monotonic_ns, NULL);
-    ahs2_node_set_step_clock(&node, (uint64_t)(step_clock_ms * 1e6 + 0.5));
-    if (xcp) {
+    return 0;
+}
+
+/* Sends n frames; 0, or 2 after naming the CAN error (the rest are not sent). */
+static int send_all(int s, const ahs2_frame_t *frames, uint32_t n, const char *bus)
+{
+    for (uint32_t k = 0u; k < n; k++) {
+        if (send_frame(s, &frames[k]) != 0) {
+            fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
+            return 2;
+        }
+    }
+    return 0;
+}
+
+static void frame_from_can(const struct can_frame *cf, ahs2_frame_t *in)
+{
+    memset(in, 0, sizeof *in);
+    in->id = cf->can_id & CAN_EFF_MASK;
+    in->flags = (uint8_t)(((cf->can_id & CAN_EFF_FLAG) ? AHS2_FRAME_EXTENDED : 0u)
+                          | ((cf->can_id & CAN_RTR_FLAG) ? AHS2_FRAME_REMOTE : 0u)
+                          | ((cf->can_id & CAN_ERR_FLAG) ? AHS2_FRAME_ERROR : 0u));
+    in->dlc = cf->can_dlc;
+    memcpy(in->data, cf->data, sizeof in->data);
+}
+
+int main(int argc, char **argv)
+{
+    options_t o;
+    int s, code = parse_options(argc, argv, &o);
+    ahs2_node_t node;
+    ahs2_frame_t out[AHS2_NODE_MAX_OUT];
+    struct sigaction sa;
+    uint64_t last_rx;
+    const char *bus;
+
+    if (code != 0) {
+        return code == 1 ? 0 : code;
+    }
+    bus = o.bus;
+    ahs2_node_init(&node, ahs2_strategy_id(o.strategy), AHS2_DBC_CRC32,
+                   ahs2_core_calibration_crc32(), (uint64_t)(o.deadline_ms * 1e6), monotonic_ns,
+                   NULL);
+    ahs2_node_set_step_clock(&node, (uint64_t)(o.step_clock_ms * 1e6 + 0.5));
+    if (o.xcp) {
         ahs2_xcp_init(&g_xcp, "AHS2 C firmware");
         ahs2_node_attach_xcp(&node, &g_xcp);
     }
@@ -255,8 +298,7 @@ int main(int argc, char **argv)
     sigaction(SIGINT, &sa, NULL);
 
     ahs2_node_hello(&node, &out[0]);
-    if (send_frame(s, &out[0]) != 0) {
-        fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
+    if (send_all(s, out, 1u, bus) != 0) {
         close(s);
         return 2;
     }
@@ -279,9 +321,9 @@ int main(int argc, char **argv)
         }
         now = monotonic_ns(NULL);
         if (r == 0) {
-            if (idle_exit_s > 0.0 && (double)(now - last_rx) > idle_exit_s * 1e9) {
+            if (o.idle_exit_s > 0.0 && (double)(now - last_rx) > o.idle_exit_s * 1e9) {
                 fprintf(stderr, "controller: no frame for %.1f s on socketcan:%s, exiting\n",
-                        idle_exit_s, bus);
+                        o.idle_exit_s, bus);
                 code = 3;
                 break;
             }
@@ -291,30 +333,18 @@ int main(int argc, char **argv)
             continue;
         }
         last_rx = now;
-        memset(&in, 0, sizeof in);
-        in.id = cf.can_id & CAN_EFF_MASK;
-        in.flags = (uint8_t)(((cf.can_id & CAN_EFF_FLAG) ? AHS2_FRAME_EXTENDED : 0u)
-                             | ((cf.can_id & CAN_RTR_FLAG) ? AHS2_FRAME_REMOTE : 0u)
-                             | ((cf.can_id & CAN_ERR_FLAG) ? AHS2_FRAME_ERROR : 0u));
-        in.dlc = cf.can_dlc;
-        memcpy(in.data, cf.data, sizeof in.data);
+        frame_from_can(&cf, &in);
         ev = ahs2_node_on_frame(&node, &in, now, out, &n_out);
-        for (uint32_t k = 0u; k < n_out; k++) {
-            if (send_frame(s, &out[k]) != 0) {
-                fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
-                code = 2;
-                g_stop = 1;
-            }
+        if (send_all(s, out, n_out, bus) != 0) {
+            code = 2;
+            g_stop = 1;
         }
-        if (n_out > 0u) { /* the step event's DTOs, once the step's own frames are out */
+        if (n_out > 0u && !g_stop) { /* the step event's DTOs, after the step's frames */
             ahs2_frame_t dto[AHS2_XCP_MAX_ODT];
             uint32_t n_dto = ahs2_node_xcp_poll(&node, dto, AHS2_XCP_MAX_ODT);
-            for (uint32_t k = 0u; k < n_dto && !g_stop; k++) {
-                if (send_frame(s, &dto[k]) != 0) {
-                    fprintf(stderr, "ahs2_ecu: CAN error on %s: %s\n", bus, strerror(errno));
-                    code = 2;
-                    g_stop = 1;
-                }
+            if (send_all(s, dto, n_dto, bus) != 0) {
+                code = 2;
+                g_stop = 1;
             }
         }
         if (ev == AHS2_NODE_SHUTDOWN) {
@@ -330,6 +360,6 @@ int main(int argc, char **argv)
         }
     }
     close(s);
-    print_counters(&node, strategy);
+    print_counters(&node, o.strategy);
     return code;
 }
