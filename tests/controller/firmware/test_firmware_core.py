@@ -48,6 +48,19 @@ def random_case(rng: np.random.Generator, k: int) -> tuple[Inputs, Memory]:
     return inp, mem
 
 
+def _core_for(cal: Calibration, tmp_path_factory: pytest.TempPathFactory,
+              name: str) -> ccore.CCore:
+    """The C core built for another calibration (once per session and name)."""
+    build = tmp_path_factory.getbasetemp() / f"{name}-core"
+    lib = build / "libahs2core.so"
+    if not lib.is_file():
+        build.mkdir(exist_ok=True)
+        cal.save(build / f"{name}.toml")
+        error = make("lib", f"BUILD={build}", f"CALIBRATION={build / f'{name}.toml'}")
+        assert error is None, error
+    return ccore.load(lib)
+
+
 RULE_REASONS = {"zero_demand", "soc_latch", "mode2", "mode1_low_speed"}
 #: the reasons a sample must reach, or the comparison missed a branch of the strategy
 EXERCISED = {"rb": RULE_REASONS, "ecms": RULE_REASONS, "aecms": RULE_REASONS,
@@ -112,14 +125,7 @@ def test_c_core_reads_table2_on_wheel_torque_like_python(
     """rb.band_reading = wheel is compiled in (the band torque times K_f) and follows Python."""
     need_toolchain()
     wheel = dataclasses.replace(cal, rb=dataclasses.replace(cal.rb, band_reading="wheel"))
-    build = tmp_path_factory.getbasetemp() / "wheel-core"
-    lib = build / "libahs2core.so"
-    if not lib.is_file():
-        build.mkdir(exist_ok=True)
-        wheel.save(build / "wheel.toml")
-        error = make("lib", f"BUILD={build}", f"CALIBRATION={build / 'wheel.toml'}")
-        assert error is None, error
-    core = ccore.load(lib)
+    core = _core_for(wheel, tmp_path_factory, "wheel")
     rng = np.random.default_rng(19)
     diffs, moved = [], 0
     for k in range(600):
@@ -142,15 +148,8 @@ def test_c_core_follows_another_ecms_free_calibration(
     free = dataclasses.replace(cal, ecms_free=dataclasses.replace(
         cal.ecms_free, s0=1.2, kp=6.0, ki=0.05, integral_max=4.0, s_min=0.8, s_max=1.7,
         engine_inertia_kgm2=0.35, horizon_s=2.0, start_hysteresis_g=0.5,
-        mode_hysteresis_gps=0.005))
-    build = tmp_path_factory.getbasetemp() / "free-core"
-    lib = build / "libahs2core.so"
-    if not lib.is_file():
-        build.mkdir(exist_ok=True)
-        free.save(build / "free.toml")
-        error = make("lib", f"BUILD={build}", f"CALIBRATION={build / 'free.toml'}")
-        assert error is None, error
-    core = ccore.load(lib)
+        mode_hysteresis_gps=0.005, start_power_share=0.7, start_torque_share=0.8))
+    core = _core_for(free, tmp_path_factory, "free")
     rng = np.random.default_rng(23)
     diffs, moved, shifted = [], 0, 0
     for k in range(1000):
