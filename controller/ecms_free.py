@@ -161,6 +161,8 @@ def _engine_on(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: Mem
 def free_decision(cal: Calibration, batt: BatteryState, inputs: Inputs, memory: Memory,
                   ev: PowerFlow, ev_feasible: bool, may_shift: bool,
                   integral: float) -> FreeChoice:
+    """The step's decision (``memory`` with a fixed gear read as its base mode, ``ev`` the EV
+    flows of both modes, ``integral`` this step's factor integrator), with the costs weighed."""
     s = factor(cal, inputs.soc, integral)
     sync = may_shift and is_synchronous(cal, inputs, memory.mode)
     ev_m = ev_mode((float(ev.p_batt_w[0]), float(ev.p_batt_w[1])),
