@@ -7,16 +7,11 @@ import math
 
 import numpy as np
 import pytest
-from firmware_build import built_core, make, need_toolchain
+from firmware_build import make, need_toolchain
 
 from controller import ccore
 from controller.calibration import Calibration
 from controller.strategy import Inputs, Memory, decide
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
 
 
 @pytest.fixture(scope="module")

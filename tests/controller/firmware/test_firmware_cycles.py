@@ -13,18 +13,11 @@ from __future__ import annotations
 from collections import Counter
 
 import pytest
-from firmware_build import built_core
 from firmware_loop import LoopResult, run_loop
 
 from controller import ccore
 from controller.calibration import Calibration
 from controller.strategy import Decision, Inputs, Memory, decide
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
-
 
 pytestmark = pytest.mark.slow
 

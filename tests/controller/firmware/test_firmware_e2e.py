@@ -6,17 +6,10 @@ import ctypes
 
 import numpy as np
 import pytest
-from firmware_build import built_core
 
 from controller import ccore
 from dbc.codec import Codec
 from dbc.e2e import E2EReceiver, E2EStatus, compute_crc, data_id_list
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
-
 
 STATUS = [E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL, E2EStatus.REPEATED,
           E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC]

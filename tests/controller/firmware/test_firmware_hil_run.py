@@ -6,15 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from firmware_build import built_core
 
 from controller import ccore
 from hil_runner.cli import main
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
 
 
 def summary_of(out: Path) -> dict[str, object]:

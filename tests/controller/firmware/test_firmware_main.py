@@ -6,18 +6,12 @@ import threading
 
 import can
 import pytest
-from firmware_build import built_core
 
 from controller import ccore
 from controller.__main__ import main
 from controller.calibration import Calibration
 from dbc import dbc_hash
 from dbc.codec import Codec
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
 
 
 def test_controller_process_runs_on_the_c_core(c_core: ccore.CCore,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import can
 import numpy as np
 import pytest
-from firmware_build import CNode, built_core
+from firmware_build import CNode
 
 from controller import ccore
 from controller.calibration import Calibration
@@ -22,11 +22,6 @@ from plant.config import PlantConfig
 from plant.cycles import load_cycle
 from plant.model import Plant
 from plant.node import PlantNode
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
 
 
 def py_node(strategy: str, step_clock_s: float | None = None) -> ControllerNode:

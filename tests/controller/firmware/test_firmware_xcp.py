@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from firmware_build import built_core
 from test_firmware_core import random_case
 
 from controller import ccore
@@ -92,11 +91,6 @@ def _c_inputs(i: Inputs) -> ccore.CInputs:
     return ccore.CInputs(i.out_torque_req_nm, i.out_speed_radps, i.veh_speed_mps, i.soc,
                          i.batt_voltage_v, i.batt_current_a, i.eng_speed_rpm, i.mode,
                          int(i.engine_on))
-
-
-@pytest.fixture(scope="module")
-def c_core() -> ccore.CCore:
-    return built_core()
 
 
 @pytest.fixture(scope="module")
