@@ -19,13 +19,9 @@ from collections import deque
 
 import can
 
-from controller.node import ControllerNode
-from dbc.codec import Codec, Decoded, DecodeError
-from plant.node import CommandReceiver
+from dbc.codec import Decoded, DecodeError
 
-from .canlog import CanLog
 from .faults import C2P, P2C
-from .guard import SessionGuard
 from .transport import DIAG_GRACE_S, InProcessTransport, Reply, _Answer, _copy_on_wire
 
 #: one frame on the way: (due time, direction, frame, the controller frame's decode or None)
@@ -44,19 +40,7 @@ def _fresh(frame: can.Message) -> bool:
 class FastOfflineTransport(InProcessTransport):
     """In-process, no fault plan: same frames, same order, same answers as OfflineTransport."""
 
-    def __init__(
-        self,
-        node: ControllerNode,
-        codec: Codec,
-        log: CanLog,
-        dt_s: float,
-        *,
-        receiver: CommandReceiver | None = None,
-        response_timeout_s: float = 1.0,
-        guard: SessionGuard | None = None,
-    ) -> None:
-        super().__init__(node, codec, log, dt_s, receiver=receiver,
-                         response_timeout_s=response_timeout_s, guard=guard)
+    def _setup(self) -> None:
         self._queue: deque[_Item] = deque()
 
     def _command_queued(self) -> bool:

@@ -154,6 +154,10 @@ class InProcessTransport:
         self.receiver = receiver or CommandReceiver(codec, dt_s)
         self._timeout_s = response_timeout_s
         self._command_id = codec.frame_id("CTRL_COMMAND")
+        self._setup()
+
+    def _setup(self) -> None:
+        """A subclass's own state, made at the end of the shared constructor."""
 
     def close(self) -> None:
         pass
