@@ -53,13 +53,15 @@ class CarController:
 
     def hello(
         self, strategy: str, dbc_hash: int, calibration_hash: int, nonce: int = 0,
-        *, refused: bool = False,
+        *, refused: bool = False, xcp: bool = False,
     ) -> can.Message:
-        """The hello: ``nonce`` 0 at start-up, else the start's; ``refused`` says no session."""
+        """The hello: ``nonce`` 0 at start-up, else the start's; ``refused`` says no session;
+        ``xcp`` announces the XCP slave (the tester's XCP cases key on it)."""
         return self._codec.encode(
             "CTRL_HELLO",
             {
                 "HelloStrategyId": REFUSED_ID if refused else STRATEGY_IDS.get(strategy, 0),
+                "HelloXcp": int(xcp),
                 "HelloDbcHash": dbc_hash & 0xFFFFFF,
                 "HelloSessionNonce": nonce & 0xFF,
                 "HelloCalibrationHash": calibration_hash & 0xFFFF,

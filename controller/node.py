@@ -121,7 +121,7 @@ class ControllerNode:
     def hello(self, nonce: int = 0, *, refused: bool = False) -> can.Message:
         """The start-up hello (nonce 0: it answers no start), or the answer to a start."""
         return self._cc.hello(self.strategy, self._dbc_hash, self.calibration.hash, nonce,
-                              refused=refused)
+                              refused=refused, xcp=self.xcp is not None)
 
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         """Handle one received frame; return the frames to send in answer (maybe none)."""

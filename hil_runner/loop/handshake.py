@@ -64,11 +64,13 @@ class Hello:
     dbc_hash: int  #: the low 24 bits the hello carries
     calibration_hash: int  #: low 16 bits of the CRC-32 of the calibration it loaded
     nonce: int = 0  #: the session nonce it echoed
+    xcp: bool = False  #: it serves XCP (HelloXcp)
 
 
 def hello_of(signals: dict[str, float | int]) -> Hello:
     return Hello(int(signals["HelloStrategyId"]), int(signals["HelloDbcHash"]),
-                 int(signals["HelloCalibrationHash"]), int(signals["HelloSessionNonce"]))
+                 int(signals["HelloCalibrationHash"]), int(signals["HelloSessionNonce"]),
+                 bool(signals["HelloXcp"]))
 
 
 def send_bench(bus: can.BusABC, codec: Codec, command: int, dbc_hash: int, nonce: int = 0,

@@ -136,6 +136,21 @@ def test_each_start_is_answered_with_its_nonce_and_the_start_up_hello_has_none(
         assert got["HelloSessionNonce"] == nonce and got["HelloStrategyId"] == 2
 
 
+def test_the_hello_announces_xcp_only_when_the_node_serves_it(cal: Calibration) -> None:
+    from controller.xcp.endpoint import CMD_MESSAGE, RES_MESSAGE, XcpEndpoint
+
+    codec = Codec()
+    get = codec.db.get_message_by_name
+    xcp = XcpEndpoint(cal, get(CMD_MESSAGE).frame_id, get(RES_MESSAGE).frame_id)
+    plain = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash())
+    served = ControllerNode(cal, "ecms", codec, dbc_hash=dbc_hash(), xcp=xcp)
+    for node, want in ((plain, 0), (served, 1)):
+        assert codec.decode(node.hello()).signals["HelloXcp"] == want
+        (hello,) = node.on_message(_start(codec, dbc_hash(), nonce=0x33), 0.0)
+        got = codec.decode(hello).signals
+        assert got["HelloXcp"] == want and got["HelloStrategyId"] == 2  # the id keeps its bits
+
+
 @pytest.mark.parametrize("version", [1, 3, 255])
 def test_an_unknown_protocol_version_is_refused_and_the_node_stays_up(
     cal: Calibration, version: int

@@ -42,6 +42,7 @@ MISBEHAVIOURS = {
     "stale-nonce": "handshake.nonce",  # echoes the first start's nonce for every later start
     "double-hello": "handshake.nonce",  # answers each start twice, as two controllers would
     "ignore-version": "handshake.unknown_version",  # accepts any BenchProtocolVersion
+    "xcp-silent": "xcp.connect",  # its hello announces XCP (HelloXcp = 1), it serves none
 }
 LATE_EVERY = 10
 ANSWERS = ("CTRL_COMMAND", "CTRL_DIAG")
@@ -84,6 +85,9 @@ class Bender:
                 twice.append(self._out.encode(name, d.signals, counter=self._hello_counter))
                 self._hello_counter += 1
             return twice
+        if name == "CTRL_HELLO" and self.how == "xcp-silent":
+            d = self._codec.decode(msg)
+            return [self._out.encode(name, {**d.signals, "HelloXcp": 1}, counter=d.counter)]
         if name not in ANSWERS:
             return [msg]
         d = self._codec.decode(msg)

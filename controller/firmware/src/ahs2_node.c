@@ -105,6 +105,7 @@ static void hello_frame(ahs2_node_t *node, uint8_t nonce, bool refused, ahs2_fra
     memset(&m, 0, sizeof m);
     m.ctrl_hello_counter = c;
     m.hello_strategy_id = refused ? STRATEGY_REFUSED : (uint8_t)node->strategy;
+    m.hello_xcp = node->xcp != NULL ? 1u : 0u; /* the tester's XCP cases key on it */
     m.hello_dbc_hash = node->dbc_crc32 & 0xFFFFFFu; /* the low 24 bits */
     m.hello_session_nonce = nonce;
     m.hello_calibration_hash = (uint16_t)(node->calibration_crc32 & 0xFFFFu);

@@ -118,7 +118,8 @@ def conformance_main(args: argparse.Namespace) -> int:
     passed = sum(r.passed for r in results)
     skipped = sum(r.skipped for r in results)
     print(f"conformance: {passed} of {len(results)} cases passed against {who} on "
-          f"{endpoint.label}" + (f", {skipped} of them skipped (no XCP)" if skipped else "")
+          f"{endpoint.label}"
+          + (f", {skipped} of them skipped (the ECU announces no XCP)" if skipped else "")
           + (f" (stopped early: {trace.aborted})" if trace.aborted else ""))
     write_json_atomic(out / "conformance.json", json_safe({
         "controller": who, "bus": endpoint.label, "deadline_ms": args.deadline_ms,

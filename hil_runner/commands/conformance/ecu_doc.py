@@ -36,8 +36,8 @@ _BLOCK = re.compile(
 EXAMPLES = (
     ("BENCH_CONTROL", {"BenchCommand": 1, "BenchDbcHash": 0x12345678,
                        "BenchProtocolVersion": 2, "BenchSessionNonce": 0xA7}, 3),
-    ("CTRL_HELLO", {"HelloStrategyId": 2, "HelloDbcHash": 0x345678, "HelloSessionNonce": 0xA7,
-                    "HelloCalibrationHash": 0xBEEF}, 0),
+    ("CTRL_HELLO", {"HelloStrategyId": 2, "HelloXcp": 1, "HelloDbcHash": 0x345678,
+                    "HelloSessionNonce": 0xA7, "HelloCalibrationHash": 0xBEEF}, 0),
     ("CTRL_COMMAND", {"EngineOnReq": 1, "ModeReq": 2, "CmdStep": 1234, "EngSpeedReq": 1500.0,
                       "EngTorqueReq": 120.5}, 7),
     ("CTRL_DIAG", {"StrategyId": 3, "DiagStep": 1234, "ExecTime": 850, "OverrunCount": 0,
@@ -49,7 +49,8 @@ def values_block(codec: Codec) -> str:
     rows = ["| signal | value | meaning |", "|---|---|---|"]
     for msg, sig in (("BENCH_CONTROL", "BenchCommand"),
                      ("BENCH_CONTROL", "BenchProtocolVersion"),
-                     ("CTRL_HELLO", "HelloStrategyId"), ("CTRL_DIAG", "StrategyId")):
+                     ("CTRL_HELLO", "HelloStrategyId"), ("CTRL_HELLO", "HelloXcp"),
+                     ("CTRL_DIAG", "StrategyId")):
         for v, m in value_meanings(codec, msg, sig).items():
             rows.append(f"| {msg}.{sig} | {v} | {m} |")
     for b, m in bit_meanings(codec, "CTRL_DIAG", "FaultFlags").items():

@@ -196,9 +196,12 @@ class ConformanceSession:
             tr.probe_sent = True
             self._probe(tr.bench_dbc_hash, UNKNOWN_VERSION, tr.version_rx, "version")
             tr.version_sent = True
-            if self._handshake(tr.rehello_rx, self._nonce("rehello")):
+            nonce = self._nonce("rehello")
+            if self._handshake(tr.rehello_rx, nonce):
                 tr.xcp = self._xcp.trace
-                self._xcp.setup()
+                hello = first_hello(tr.rehello_rx, nonce)
+                assert hello is not None  # the handshake found it
+                self._xcp.setup(announced=bool(hello.signal("HelloXcp")))
                 self._steps()
                 self._xcp.stop()
         self._shutdown()

@@ -52,7 +52,9 @@ class XcpTrace:
 
     cmd_id: int = 0
     res_id: int = 0
-    supported: bool | None = None  #: None: never asked (the session stopped before)
+    #: CTRL_HELLO.HelloXcp of the session's hello; None: no session hello came
+    announced: bool | None = None
+    supported: bool | None = None  #: None: never asked (not announced, or the session stopped)
     connect: bytes = b""
     upload: bytes | None = None
     upload_want: tuple[int, ...] = ()

@@ -52,8 +52,9 @@ CASE_TEXT = {
     "fallback flags clear within 2 steps, and stays there",
     "shutdown": "after BENCH_CONTROL shutdown no plant frame is answered (a spawned "
     "controller also exits with code 0)",
-    "xcp.connect": "an ECU that answers XCP CONNECT on XCP_CMD gets the XCP cases (else all "
-    "four are SKIP and say so): MAX_CTO and MAX_DTO 8, the DAQ resource",
+    "xcp.connect": "an ECU whose hello announces XCP (CTRL_HELLO.HelloXcp = 1) answers XCP "
+    "CONNECT on XCP_CMD: MAX_CTO and MAX_DTO 8, the DAQ resource (HelloXcp = 0: all four "
+    "XCP cases are SKIP and say so)",
     "xcp.upload": "UPLOAD of `tables.batt_voc` at its A2L address equals the calibration "
     "file's raw values",
     "xcp.daq": "a dynamic DAQ list on event 0 (the control step) gives one sample per "

@@ -1,8 +1,9 @@
 """The XCP conformance cases: connect, UPLOAD = calibration, DAQ on the step, DOWNLOAD next step.
 
-The tester asks with an XCP CONNECT on the DBC's ``XCP_CMD`` id after the session's hello
-(CTRL_HELLO has no spare bit for a flag): an ECU that answers supports XCP and gets the four
-cases; one that stays silent gets them as SKIP, and the report says why. Addresses are the
+An ECU announces its XCP slave in its session hello (``CTRL_HELLO.HelloXcp`` = 1): the
+tester then CONNECTs on the DBC's ``XCP_CMD`` id and runs the four cases; an ECU that
+announces XCP and does not answer fails them. One that announces none gets them as SKIP,
+and the report says why; it is not probed. Addresses are the
 bench's A2L (``hil-run a2l``, :mod:`controller.xcp.memory`): an ECU with another layout
 fails the upload and DAQ cases with the address it refused.
 """
@@ -76,16 +77,21 @@ class XcpProbe:
                 self.on_frame(msg)
         raise _NoAnswer(f"no answer to command 0x{cto[0]:02X} in {REQUEST_TIMEOUT_S:g} s")
 
-    def setup(self) -> None:
-        """CONNECT; then UPLOAD the table and start a DAQ list (step, calibration CRC)."""
+    def setup(self, announced: bool) -> None:
+        """CONNECT if the hello ``announced`` XCP; then UPLOAD the table and start a DAQ
+        list (step, calibration CRC)."""
         tr = self.trace
+        tr.announced = announced
+        if not announced:
+            return
         for _ in range(CONNECT_TRIES):
             try:
                 tr.connect = self._request(0xFF, 0x00)
                 tr.supported = True
                 break
-            except _NoAnswer:
+            except _NoAnswer as exc:
                 tr.supported = False
+                tr.errors.append(f"connect: {exc}")
         if not tr.supported:
             return
         try:
@@ -137,11 +143,14 @@ class XcpProbe:
 
 # ---------------------------------------------------------------------------- the cases
 def _skip(name: str, x: XcpTrace | None) -> CaseResult | None:
-    if x is None or x.supported is None:
-        return err(name, "the session stopped before XCP was asked")
+    if x is None or x.announced is None:
+        return err(name, "the session stopped before its hello said whether it has XCP")
+    if not x.announced:
+        return CaseResult(name, True, "skipped: the ECU announces no XCP "
+                          "(CTRL_HELLO.HelloXcp = 0)", skipped=True)
     if not x.supported:
-        return CaseResult(name, True, f"skipped: no answer to XCP CONNECT on "
-                          f"0x{x.cmd_id:03X} (the ECU offers no XCP)", skipped=True)
+        return fail(name, f"the hello announces XCP (HelloXcp = 1) but no answer to "
+                          f"CONNECT on 0x{x.cmd_id:03X}: {x.errors[0]}")
     return None
 
 

@@ -15,6 +15,7 @@ from controller.calibration import Calibration
 from controller.firmware.host import FirmwareNode
 from controller.xcp.memory import CalibrationPage
 from dbc import dbc_hash
+from dbc.codec import Codec
 
 
 @pytest.fixture()
@@ -40,6 +41,7 @@ def test_the_node_answers_xcp_between_steps_with_the_c_slave(lib: ccore.CCore) -
     cal = Calibration.load_default()
     node = FirmwareNode(cal, "ecms", dbc_hash(None), 0.01, 0.1, ident="AHS2 host test")
     assert node.hello().arbitration_id == 0x81
+    assert Codec().decode(node.hello()).signals["HelloXcp"] == 1  # the slave is announced
     connect = can.Message(arbitration_id=0x6F0, is_extended_id=False,
                           data=bytes([0xFF, 0, 0, 0, 0, 0, 0, 0]))
     (res,) = node.on_message(connect, 0.0)
@@ -53,3 +55,12 @@ def test_the_node_answers_xcp_between_steps_with_the_c_slave(lib: ccore.CCore) -
     assert bytes(res.data)[1:5] == b"".join(v.to_bytes(2, "little") for v in raw[:2])
     assert node.poll_xcp() == []  # no step ran: no step event
     assert node.xcp_report()["commands"] == 2
+
+
+def test_a_node_without_its_slave_announces_no_xcp(lib: ccore.CCore) -> None:
+    codec = Codec()
+    node = FirmwareNode(Calibration.load_default(), "rb", dbc_hash(None), 0.01, 0.1,
+                        ident="AHS2 host test")
+    node._lib.ahs2_node_attach_xcp(node._node, None)  # as ahs2_ecu without --xcp
+    got = codec.decode(node.hello()).signals
+    assert got["HelloXcp"] == 0 and got["HelloStrategyId"] == 1

@@ -58,5 +58,6 @@ def test_controller_process_runs_on_the_c_core(c_core: ccore.CCore,
     assert isinstance(got["hello"], can.Message) and isinstance(got["command"], can.Message)
     hello = codec.decode(got["hello"]).signals
     assert hello["HelloCalibrationHash"] == Calibration.load_default().hash & 0xFFFF
+    assert hello["HelloXcp"] == 0  # started without --xcp
     cmd = codec.decode(got["command"]).signals
     assert cmd["CmdStep"] == 3 and cmd["EngineOnReq"] == 1 and cmd["EngSpeedReq"] > 0

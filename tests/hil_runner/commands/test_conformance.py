@@ -45,6 +45,8 @@ MISBEHAVIOURS: dict[str, str] = _double().MISBEHAVIOURS
 #: ranges, so those two leave nothing to judge the answers by; a controller that never
 #: sees stale data fails every stale-data reaction.
 ALSO_FAILS = {
+    # an announced XCP that never answers CONNECT: none of the XCP cases can pass
+    "xcp-silent": {"xcp.upload", "xcp.daq", "xcp.download"},
     "wrong-crc": {"e2e.counter", "step_echo", "deadline", "command_ranges",
                   "reaction.stale_frame", "reaction.corrupted_frame",
                   "reaction.missing_frame", "recovery"},
@@ -103,7 +105,7 @@ def test_python_controller_passes_every_case(
     # started without --xcp: the XCP cases say they did not apply, and why
     skipped = [r for r in results if r.skipped]
     assert [r.name for r in skipped] == XCP_CASES
-    assert all("offers no XCP" in r.line for r in skipped)
+    assert all("announces no XCP (CTRL_HELLO.HelloXcp = 0)" in r.line for r in skipped)
 
 
 def test_python_controller_with_xcp_passes_the_xcp_cases(hub: LoopbackHub, tmp_path: Path) -> None:

@@ -47,7 +47,8 @@ def window(k: int, *, rtt_ms: float = 1.0, sid: int = 1, flags: int = 0,
 
 
 def hello(nonce: int, t: float, counter: int, sid: int = 1) -> Rx:
-    return rx("CTRL_HELLO", {"HelloStrategyId": sid, "HelloDbcHash": dbc_hash() & 0xFFFFFF,
+    return rx("CTRL_HELLO", {"HelloStrategyId": sid, "HelloXcp": 0,
+                             "HelloDbcHash": dbc_hash() & 0xFFFFFF,
                              "HelloSessionNonce": nonce, "HelloCalibrationHash": 1}, t, counter)
 
 

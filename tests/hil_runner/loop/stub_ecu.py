@@ -14,9 +14,9 @@ CODEC = Codec()
 
 
 def hello(nonce: int, strategy_id: int = 2, cal: int = 0x1234, dbc: int | None = None,
-          codec: Codec = CODEC) -> can.Message:
+          codec: Codec = CODEC, xcp: bool = False) -> can.Message:
     return codec.encode("CTRL_HELLO", {
-        "HelloStrategyId": strategy_id,
+        "HelloStrategyId": strategy_id, "HelloXcp": int(xcp),
         "HelloDbcHash": (dbc_hash() if dbc is None else dbc) & 0xFFFFFF,
         "HelloSessionNonce": nonce, "HelloCalibrationHash": cal})
 
