@@ -173,9 +173,10 @@ def _add_controller_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--xcp-set", action="append", default=None, metavar="STEP:NAME=VALUE",
-        help="with --xcp: the runner DOWNLOADs a scalar characteristic before step STEP, "
-        "e.g. 300:ecms.soc_ref=0.58 (repeatable); in lock-step the change acts from exactly "
-        "that step",
+        help="with --xcp (or an external ECU whose hello announces XCP): the runner DOWNLOADs "
+        "a scalar characteristic before step STEP, e.g. 300:ecms.soc_ref=0.58 (repeatable); "
+        "in lock-step the change acts from exactly that step; run.json records its old and "
+        "new value",
     )
     p.add_argument(
         "--controller",

@@ -109,8 +109,9 @@ def _check_controller_args(args: argparse.Namespace) -> None:
                          "offline there is no bus, and an external controller is started "
                          "with its own --xcp")
     if getattr(args, "xcp_set", None):
-        if not getattr(args, "xcp", False):
-            raise InputError("--xcp-set needs --xcp (the controller must serve XCP)")
+        if not getattr(args, "xcp", False) and not _external(args):
+            raise InputError("--xcp-set needs --xcp (the controller must serve XCP; an "
+                             "external one announces it in its hello)")
         from controller.calibration import Calibration
 
         from ..loop.xcp_script import parse_xcp_set
@@ -324,7 +325,8 @@ def _prepare(
     if _external(args):
         assert endpoint is not None  # _check_controller_args
         ext = ExternalController(args.hello_timeout_s or HELLO_TIMEOUT_S,
-                                 args.expect_calibration_hash)
+                                 args.expect_calibration_hash,
+                                 needs_xcp=bool(getattr(args, "xcp_set", None)))
         specs[:] = _specs(args, _external_strategy(args, endpoint, ext, cal_hash))
         summary["controller"] = "external"
         summary["balance"] = (

@@ -45,6 +45,7 @@ class ExternalController:
     expect_calibration_hash: int | None = None  #: low 16 bits that must match (None: record)
     hellos: list[Hello] = field(default_factory=list)
     session: SessionStart | None = None  #: the current session's, for the run's guard
+    needs_xcp: bool = False  #: the run calibrates it over XCP (--xcp-set): its hello must say XCP
 
     def begin(self, bus: can.BusABC, codec: Codec, dbc_hash: int, *, label: str,
               strategy: str | None, calibration_hash: int, record: Record | None = None
@@ -69,6 +70,11 @@ class ExternalController:
                 f"the external controller on {label} carries calibration "
                 f"{hello.calibration_hash:04x}, expected {want & 0xFFFF:04x} "
                 "(--expect-calibration-hash)"
+            )
+        if self.needs_xcp and not hello.xcp:
+            raise ControllerStartError(
+                f"the external controller on {label} announces no XCP (CTRL_HELLO.HelloXcp "
+                "= 0); --xcp-set needs an ECU that serves it (start it with its --xcp)"
             )
         self.hellos.append(hello)
         return hello
@@ -98,5 +104,6 @@ class ExternalController:
                 "dbc_hash": f"{h.dbc_hash:06x}",  # the low 24 bits the hello carries
                 "calibration_hash": f"{h.calibration_hash:04x}",
                 "calibration_match": h.calibration_hash == bench_calibration_hash & 0xFFFF,
+                "xcp": h.xcp,
             })
         return out

@@ -541,6 +541,9 @@ class CycleRun:
             summary["xcp"] = json_safe(controller_counts["xcp"])
         if self.xcp_script is not None:
             summary["xcp_script"] = self.xcp_script.done
+            if "xcp" not in summary:  # an ECU that reports nothing: the runner's own record
+                summary["xcp"] = {"calibration_changes": self.xcp_script.done,
+                                  "recorded_by": "the runner (--xcp-set)"}
         if self.proc is not None:
             summary["controller_peak_rss_mb"] = self.proc.last_peak_rss_mb
         if self.external is not None:

@@ -1,9 +1,12 @@
 """``--xcp-set STEP:NAME=VALUE``: the runner as XCP master, a calibration change at a step.
 
 In lock-step the runner sends nothing of step ``STEP`` before the controller answered the
-XCP commands: CONNECT (once), SET_MTA and the DOWNLOADs of the value. The controller
-serves them between steps and takes the working page at the next step boundary, the
-``STEP``'s demand, so the change acts from exactly that step on, run after run.
+XCP commands: CONNECT (once), SET_MTA and UPLOADs of the value it holds, SET_MTA and the
+DOWNLOADs of the new one. The controller serves them between steps and takes the working
+page at the next step boundary, the ``STEP``'s demand, so the change acts from exactly that
+step on, run after run. :attr:`XcpScript.done` records each change with the old value the
+controller held, so a run against an ECU that reports nothing itself (``--controller
+external``) still records every change it made.
 """
 
 from __future__ import annotations
@@ -38,6 +41,15 @@ class ScriptedSet:
     value: Any
     address: int
     data: bytes
+    fmt: str  #: its struct format (little-endian)
+    enum: tuple[str, ...] = ()  #: the names its raw index stands for, if an enum
+
+    def value_of(self, raw: bytes) -> Any:
+        """The physical value of the characteristic's bytes, as ``--xcp-set`` names it."""
+        (v,) = struct.unpack(self.fmt, raw)
+        if self.enum:
+            return self.enum[v] if 0 <= v < len(self.enum) else v
+        return v
 
 
 def parse_xcp_set(text: str, calibration: Calibration) -> ScriptedSet:
@@ -73,8 +85,9 @@ def parse_xcp_set(text: str, calibration: Calibration) -> ScriptedSet:
     if not it.enum and not it.lower <= raw <= it.upper:
         raise XcpSetError(f"{where}: {it.name} = {raw} outside its limits "
                           f"[{it.lower:g}, {it.upper:g}]")
-    data = struct.pack("<" + DTYPES[it.dtype][0], raw)
-    return ScriptedSet(step, it.name, value.strip() if it.enum else raw, it.address, data)
+    fmt = "<" + DTYPES[it.dtype][0]
+    return ScriptedSet(step, it.name, value.strip() if it.enum else raw, it.address,
+                       struct.pack(fmt, raw), fmt, tuple(it.enum or ()))
 
 
 class XcpScript:
@@ -93,11 +106,18 @@ class XcpScript:
             if not self.connected:
                 self._request(bus, log, bytes([0xFF, 0x00]))
                 self.connected = True
-            self._request(bus, log, bytes([0xF6, 0, 0, 0]) + struct.pack("<I", s.address))
+            set_mta = bytes([0xF6, 0, 0, 0]) + struct.pack("<I", s.address)
+            self._request(bus, log, set_mta)
+            old = b""
+            while len(old) < len(s.data):  # UPLOAD: at most 7 bytes per answer on CAN
+                n = min(7, len(s.data) - len(old))
+                old += self._request(bus, log, bytes([0xF5, n]))[1:1 + n]
+            self._request(bus, log, set_mta)
             for j in range(0, len(s.data), 6):
                 part = s.data[j:j + 6]
                 self._request(bus, log, bytes([0xF0, len(part)]) + part)
-            self.done.append({"step": s.step, "characteristic": s.name, "value": s.value})
+            self.done.append({"step": s.step, "characteristic": s.name,
+                              "old": s.value_of(old), "new": s.value})
 
     def _request(self, bus: can.BusABC, log: Any, cto: bytes) -> bytes:
         msg = can.Message(arbitration_id=self.cmd_id, data=cto.ljust(8, b"\0"),

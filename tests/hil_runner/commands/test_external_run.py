@@ -122,3 +122,42 @@ def test_one_serving_controller_answers_run_after_run(tmp_path: Path) -> None:
         ctl.terminate()
         ctl.wait(timeout=10)
         log.close()
+
+
+def _serve(port: int, log_path: Path, *extra: str) -> subprocess.Popen[bytes]:
+    log = open(log_path, "wb")  # noqa: SIM115 - the child holds it; closed with the process
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-m", "controller", "--strategy", "ecms", "--bus",
+             f"loopback:{port}", "--step-clock-ms", "100", *extra],
+            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    finally:
+        log.close()
+
+
+@pytest.mark.parametrize("xcp", [True, False])
+def test_xcp_set_against_an_external_ecu_is_recorded_by_the_runner(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], xcp: bool
+) -> None:
+    port = _free_port()
+    ctl = _serve(port, tmp_path / "terminal1.log", *(["--xcp"] if xcp else []))
+    try:
+        time.sleep(0.5)
+        code = main(["cycle", "ftp75", "--controller", "external", "--bus", f"loopback:{port}",
+                     "--xcp-set", "50:ecms.s_dis=0.3", "--duration-s", "10", "--quiet",
+                     "--out", str(tmp_path / "ext")])
+    finally:
+        ctl.terminate()
+        ctl.wait(timeout=10)
+    if not xcp:  # the hello says no XCP: refused at the handshake, in one line
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("hil-run")]
+        assert code == 1 and len(err) == 1, err
+        assert "announces no XCP (CTRL_HELLO.HelloXcp = 0)" in err[0]
+        return
+    assert code == 0
+    run = json.loads((tmp_path / "ext" / "ftp75_ecms" / "run.json").read_text())
+    assert run["controller"]["xcp"] is True
+    # the ECU reports nothing itself: the runner's record, with the value it read back
+    assert run["xcp"] == {"calibration_changes": [
+        {"step": 50, "characteristic": "ecms.s_dis", "old": 0.905, "new": 0.3}],
+        "recorded_by": "the runner (--xcp-set)"}

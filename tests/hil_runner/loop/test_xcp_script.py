@@ -65,7 +65,8 @@ def test_scripted_change_acts_from_its_step(tmp_path: Path) -> None:
     run = json.loads((tmp_path / "bus" / "ftp75_ecms" / "run.json").read_text())
     assert run["xcp"]["calibration_changes"] == [
         {"step": at, "characteristic": "ecms.s_dis", "old": 0.905, "new": 0.3}]
-    assert run["xcp_script"] == [{"step": at, "characteristic": "ecms.s_dis", "value": 0.3}]
+    # the runner's own record: the old value read back from the controller before the change
+    assert run["xcp_script"] == run["xcp"]["calibration_changes"]
     assert run["e2e"]["ok"]
     bus = pd.read_csv(tmp_path / "bus" / "ftp75_ecms" / "timeseries.csv")
     off = pd.read_csv(tmp_path / "off" / "ftp75_ecms" / "timeseries.csv")
