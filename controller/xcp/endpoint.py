@@ -62,9 +62,10 @@ def internals(s: _Step) -> dict[str, Any]:
         else:
             factors = ecms_factors(cal, i.soc)
         out["strategy.s_dis"], out["strategy.s_chg"] = factors
-        if d.engine_on and not d.reason.startswith("safe"):
+        if d.engine_on and d.mode in (1, 2) and not d.reason.startswith("safe"):
             # the candidate search of this step again, after the command went out: its
-            # cost and counts are not part of the Decision the strategy returns
+            # cost and counts are not part of the Decision the strategy returns (a fixed
+            # gear's point comes from gears.py, not from this search: none then)
             r = ecms_point(cal, battery_state(cal, i.soc), i, d.mode, "+steer" in d.reason,
                            factors)
             out["strategy.cost_gps"] = r.cost_gps if np.isfinite(r.cost_gps) else 0.0

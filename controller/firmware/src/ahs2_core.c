@@ -622,7 +622,8 @@ static int32_t steer_pick(const choice_t *c, const double speeds[N_SPEEDS], doub
  * the four step-dependent ones); while it cranks, every grid speed. *best_cost: the cost of
  * the point taken (EcmsResult.cost_gps: the steering or fallback point's when it is one). */
 static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t mode, bool steer,
-                          const factors_t *factors, ahs2_decision_t *d, double *best_cost)
+                          const factors_t *factors, ahs2_decision_t *d, double *best_cost,
+                          uint32_t *counts)
 {
     const double n0 = in->eng_speed_rpm;
     const double step = AHS2_LIMITS_ENG_SPEED_RATE_MAX_RPM_PER_S * AHS2_CONTROL_PERIOD_S;
@@ -636,6 +637,7 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
     choice_t c;
     int32_t best;
     bool steering = false;
+    uint32_t n_evaluated = 0u, n_feasible = 0u; /* EcmsResult's counts, for measurement */
 
     ecms_speeds(in, step, n_sync, speeds);
     for (int32_t j = 0; j < N_TORQUES; j++) {
@@ -681,7 +683,13 @@ static void ecms_decision(const ahs2_inputs_t *in, const battery_t *b, int32_t m
                        ? ecms_cost(fuel, chemical_power(b, f.p_batt_w), factors)
                        : 0.0;
             choice_offer(&c, s * N_TORQUES + j, s, reach, cost, f.violation);
+            n_evaluated++;
+            n_feasible += (reach && f.violation <= 0.0) ? 1u : 0u;
         }
+    }
+    if (counts != NULL) {
+        counts[0] = n_evaluated;
+        counts[1] = n_feasible;
     }
 
     best = c.best.idx;
@@ -1021,7 +1029,7 @@ static void ecms_branch(const ahs2_inputs_t *in, const ahs2_memory_t *mem, const
     rb_setpoint(in->out_torque_req_nm, in->soc, &n_rule, &t_rule);
     double cost = 0.0;
     mode = mode_plan(in, mem, may_shift, n_rule, &steer);
-    ecms_decision(in, b, mode, steer, factors, d, &cost);
+    ecms_decision(in, b, mode, steer, factors, d, &cost, NULL);
     gear_decision(in, b, mode, may_shift, factors, cost, d);
 }
 
@@ -1069,7 +1077,7 @@ static free_point_t free_point(const ahs2_inputs_t *in, const battery_t *b, int3
 {
     free_point_t p;
     memset(&p, 0, sizeof p);
-    ecms_decision(in, b, mode, steer, f, &p.d, &p.cost);
+    ecms_decision(in, b, mode, steer, f, &p.d, &p.cost, NULL);
     return p;
 }
 
@@ -1426,4 +1434,17 @@ void ahs2_core_factors(const struct ahs2_cal *cal, int32_t strategy, double soc,
     }
     *s_dis = f.s_dis;
     *s_chg = f.s_chg;
+}
+
+void ahs2_core_ecms_search(const struct ahs2_cal *cal, const ahs2_inputs_t *in, int32_t mode,
+                           bool steer, double s_dis, double s_chg, double *cost_gps,
+                           uint32_t counts[2])
+{
+    const factors_t f = {s_dis, s_chg};
+    ahs2_decision_t d;
+    battery_t b;
+    ahs2_core_cal = cal;
+    b = battery_state(in->soc);
+    memset(&d, 0, sizeof d);
+    ecms_decision(in, &b, mode, steer, &f, &d, cost_gps, counts);
 }

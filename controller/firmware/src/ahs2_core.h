@@ -128,6 +128,14 @@ uint32_t ahs2_core_calibration_size(void);
 void ahs2_core_factors(const struct ahs2_cal *cal, int32_t strategy, double soc,
                        double integral, double *s_dis, double *s_chg);
 
+/* ECMS's candidate search in eCVT mode 1 or 2 at these factors, as a step on *cal ran it
+ * (ecms.ecms_point): the cost of the point it takes (*cost_gps, g/s; not finite when
+ * none) and counts[0] candidates evaluated, counts[1] of them feasible and commandable.
+ * For measurement (XCP): the decision does not carry them. */
+void ahs2_core_ecms_search(const struct ahs2_cal *cal, const ahs2_inputs_t *in, int32_t mode,
+                           bool steer, double s_dis, double s_chg, double *cost_gps,
+                           uint32_t counts[2]);
+
 /* CRC-32 of the calibration the core was compiled with (Calibration.hash). */
 uint32_t ahs2_core_calibration_crc32(void);
 

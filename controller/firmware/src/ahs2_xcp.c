@@ -304,7 +304,8 @@ static void put_u32(ahs2_xcp_t *x, uint32_t off, uint32_t v)
 void ahs2_xcp_measure(ahs2_xcp_t *x, int64_t step, int32_t strategy, const ahs2_inputs_t *in,
                       const ahs2_decision_t *d, const ahs2_memory_t *next, uint32_t exec_us)
 {
-    double s_dis = 0.0, s_chg = 0.0;
+    double s_dis = 0.0, s_chg = 0.0, cost = 0.0;
+    uint32_t counts[2] = {0u, 0u};
     const double v[7] = {in->out_torque_req_nm, in->out_speed_radps, in->veh_speed_mps,
                          in->soc, in->batt_voltage_v, in->batt_current_a, in->eng_speed_rpm};
     bool finite = true;
@@ -321,11 +322,18 @@ void ahs2_xcp_measure(ahs2_xcp_t *x, int64_t step, int32_t strategy, const ahs2_
     put_u32(x, AHS2_XCP_M_STEP, (uint32_t)step);
     put_f32(x, AHS2_XCP_M_STRATEGY_S_DIS, s_dis);
     put_f32(x, AHS2_XCP_M_STRATEGY_S_CHG, s_chg);
-    /* cost and candidate counts: the Python node runs its candidate search again for them;
-     * the C core returns no such figures, so they stay 0 here */
-    put_f32(x, AHS2_XCP_M_STRATEGY_COST_GPS, 0.0);
-    put_u32(x, AHS2_XCP_M_STRATEGY_CANDIDATES_EVALUATED, 0u);
-    put_u32(x, AHS2_XCP_M_STRATEGY_CANDIDATES_FEASIBLE, 0u);
+    /* cost and candidate counts are not in the decision: the step's candidate search again,
+     * after the command went out (as the Python node does), for an engine-on eCVT point */
+    if (finite && (strategy == AHS2_STRATEGY_ECMS || strategy == AHS2_STRATEGY_AECMS
+                   || strategy == AHS2_STRATEGY_ECMS_FREE)
+        && d->engine_on && (d->mode == 1 || d->mode == 2)) {
+        ahs2_core_ecms_search(&x->active, in, d->mode,
+                              (d->reason_flags & AHS2_REASON_FLAG_STEER) != 0u, s_dis, s_chg,
+                              &cost, counts);
+    }
+    put_f32(x, AHS2_XCP_M_STRATEGY_COST_GPS, isfinite(cost) ? cost : 0.0);
+    put_u32(x, AHS2_XCP_M_STRATEGY_CANDIDATES_EVALUATED, counts[0]);
+    put_u32(x, AHS2_XCP_M_STRATEGY_CANDIDATES_FEASIBLE, counts[1]);
     put_f32(x, AHS2_XCP_M_STRATEGY_AECMS_INTEGRAL, next->soc_error_integral);
     x->meas[AHS2_XCP_M_CHOSEN_ENGINE_ON] = d->engine_on;
     x->meas[AHS2_XCP_M_CHOSEN_MODE] = (uint8_t)d->mode;

@@ -77,8 +77,9 @@ class CXcp:
                 ccore.from_c_memory(nxt))
 
     def sample(self, inp: Inputs, dec: Decision, nxt: Memory, strategy: str) -> list[bytes]:
+        steer = 0x02 if "+steer" in dec.reason else 0  # AHS2_REASON_FLAG_STEER
         d = ccore.CDecision(dec.engine_speed_rpm, dec.engine_torque_nm, dec.mode,
-                            int(dec.engine_on), int(dec.fallback), 0, 0)
+                            int(dec.engine_on), int(dec.fallback), 0, steer)
         self.lib.ahs2_xcp_measure(self.buf, inp.step, ccore.STRATEGY_IDS[strategy],
                                   ctypes.byref(_c_inputs(inp)), ctypes.byref(d),
                                   ctypes.byref(ccore.to_c_memory(nxt)), 0)
@@ -270,3 +271,38 @@ def test_daq_gives_the_python_slaves_samples(c_core: ccore.CCore, cal: Calibrati
         assert [d.ljust(8, b"\0") for d in want] == got, k
         mem = dataclasses.replace(nxt)
     assert py.dtos_sent == 3 * 120
+
+
+def search_daq_setup() -> list[bytes]:
+    """One list of three ODTs: the candidate search's cost and its two counts."""
+    names = ("strategy.cost_gps", "strategy.candidates_evaluated",
+             "strategy.candidates_feasible")
+    out = [cto(0xD6), cto(0xD5, 0, 1, 0), cto(0xD4, 0, 0, 0, 3)]
+    out += [cto(0xD3, 0, 0, 0, k, 1) for k in range(3)]
+    for k, name in enumerate(names):
+        out += [cto(0xE2, 0, 0, 0, k, 0),
+                cto(0xE1, 0xFF, 4, 0, *struct.pack("<I", meas(name)))]
+    return [*out, cto(0xE0, 0, 0, 0, 0, 0, 1, 0), cto(0xDE, 2, 0, 0), cto(0xDD, 1)]
+
+
+@pytest.mark.parametrize("strategy", ["ecms", "aecms", "ecms-free"])
+def test_the_c_slave_measures_the_candidate_search_as_the_python_one(
+    c_core: ccore.CCore, cal: Calibration, strategy: str
+) -> None:
+    py, c = XcpSlave(cal, IDENT), CXcp(c_core)
+    for f in [cto(0xFF, 0), *search_daq_setup()]:
+        assert c.on_command(f) == py.on_command(f)
+    c.commit(0)
+    rng = np.random.default_rng(11)
+    mem, searched = Memory(), 0
+    for k in range(150):
+        inp, _ = random_case(rng, k)
+        dec, nxt = decide(inp, mem, cal, strategy)
+        want = py.sample(internals(_Step(inp, dec, nxt, cal, strategy, 0)))
+        got = c.sample(inp, dec, nxt, strategy)
+        assert [d.ljust(8, b"\0") for d in want] == got, (k, dec)
+        evaluated = struct.unpack_from("<I", got[1], 1)[0]
+        searched += evaluated > 0
+        mem = dataclasses.replace(nxt)
+    assert searched > 20, "hardly any engine-on step: the comparison shows little"
+
