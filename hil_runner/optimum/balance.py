@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,9 @@ class Balance:
     extrapolated: bool
     converged: bool
     method: str = "SOC iteration + linear interpolation of fuel to NEC = 0 (SAE J1711 style)"
+    core: str = "python"  #: the controller core the offline runs decided on
+    #: wall time of each offline run (s), in the order of ``points``: the balance phase's cost
+    run_wall_s: tuple[float, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -118,6 +122,30 @@ def _fuel_line_mpg(a: BalancePoint, b: BalancePoint) -> float:
     return mpg_from(fuel0, a.distance_km * 1000.0)
 
 
+@dataclass
+class _Runs:
+    """The offline runs of one balance, each timed."""
+
+    spec: RunSpec
+    plant_config: PlantConfig
+    calibration: Calibration
+    calibration_path: Path
+    points: list[BalancePoint] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)
+
+    def run(self, soc: float) -> BalancePoint | None:
+        """One offline run from ``soc``, appended to ``points``; None if it did not complete."""
+        t0 = time.perf_counter()
+        res = run_cycle(replace(self.spec, soc_init=soc, realtime=False), None,
+                        plant_config=self.plant_config, calibration=self.calibration,
+                        calibration_path=self.calibration_path, out_dir=None)
+        self.walls.append(round(time.perf_counter() - t0, 3))
+        if not res.complete:
+            return None
+        self.points.append(_point(res.summary))
+        return self.points[-1]
+
+
 def find_balance(
     spec: RunSpec,
     plant_config: PlantConfig,
@@ -128,21 +156,13 @@ def find_balance(
     max_iterations: int = MAX_ITERATIONS,
 ) -> Balance:
     soc = plant_config.soc_init if spec.soc_init is None else spec.soc_init
-    points: list[BalancePoint] = []
+    runs = _Runs(spec, plant_config, calibration, calibration_path)
+    points = runs.points
     converged = False
     for _ in range(max_iterations):
-        res = run_cycle(
-            replace(spec, soc_init=soc, realtime=False),
-            None,
-            plant_config=plant_config,
-            calibration=calibration,
-            calibration_path=calibration_path,
-            out_dir=None,
-        )
-        if not res.complete:
+        p = runs.run(soc)
+        if p is None:
             break
-        p = _point(res.summary)
-        points.append(p)
         if abs(p.nec_share) <= tolerance:
             converged = True
             break
@@ -151,7 +171,7 @@ def find_balance(
             break  # a fixed point or a cycle that is still not balanced: bisect, or report it
         soc = nxt
     if not converged:
-        converged = _bisect(spec, plant_config, calibration, calibration_path, points, tolerance)
+        converged = _bisect(runs, tolerance)
     best = min(points, key=lambda q: abs(q.nec_share)) if points else None
     mpg0, extrapolated = mpg_at_zero_nec(tuple(points))
     return Balance(
@@ -162,13 +182,15 @@ def find_balance(
         mpg_at_zero_nec=mpg0,
         extrapolated=extrapolated,
         converged=converged,
+        core=spec.core,
+        run_wall_s=tuple(runs.walls),
     )
 
 
-def _bisect(spec: RunSpec, plant_config: PlantConfig, calibration: Calibration,
-            calibration_path: Path, points: list[BalancePoint], tolerance: float) -> bool:
+def _bisect(runs: _Runs, tolerance: float) -> bool:
     """Bisect the start SOC between the closest runs on either side of NEC = 0 (appending
-    to ``points``); True when a run lands within ``tolerance``."""
+    to ``runs.points``); True when a run lands within ``tolerance``."""
+    points = runs.points
     for _ in range(MAX_BISECTIONS):
         pos = [p for p in points if math.isfinite(p.nec_j) and p.nec_j >= 0]
         neg = [p for p in points if math.isfinite(p.nec_j) and p.nec_j < 0]
@@ -178,13 +200,10 @@ def _bisect(spec: RunSpec, plant_config: PlantConfig, calibration: Calibration,
         soc = 0.5 * (a.soc_start + b.soc_start)
         if abs(a.soc_start - b.soc_start) < 2e-4:
             return False  # NEC jumps across zero here: the interpolation is what is left
-        res = run_cycle(replace(spec, soc_init=soc, realtime=False), None,
-                        plant_config=plant_config, calibration=calibration,
-                        calibration_path=calibration_path, out_dir=None)
-        if not res.complete:
+        p = runs.run(soc)
+        if p is None:
             return False
-        points.append(_point(res.summary))
-        if abs(points[-1].nec_share) <= tolerance:
+        if abs(p.nec_share) <= tolerance:
             return True
     return False
 
