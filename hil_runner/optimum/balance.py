@@ -200,6 +200,11 @@ def _bisect(runs: _Runs, tolerance: float) -> bool:
         soc = 0.5 * (a.soc_start + b.soc_start)
         if abs(a.soc_start - b.soc_start) < 2e-4:
             return False  # NEC jumps across zero here: the interpolation is what is left
+        if any(q.soc_start == soc for q in points):
+            # NEC is not monotone in the start SOC (RB's hysteresis): the midpoint landed
+            # outside the bracket and the bracket did not move, so the (deterministic) run
+            # would repeat one already made, and so would every one after it
+            return False
         p = runs.run(soc)
         if p is None:
             return False

@@ -84,3 +84,34 @@ def test_a_cycling_iteration_is_bisected_to_a_balanced_start(
     assert starts[:2] == [0.57, 0.596]  # the plain iteration would cycle: not run again
     assert b.converged and abs(b.soc_start - 0.583) < 1e-3
     assert abs(b.points[-1].nec_share) <= NEC_TOLERANCE
+
+
+def test_a_bisection_that_cannot_move_its_bracket_stops_instead_of_repeating_a_run(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """NEC not monotone in the start SOC (RB on HWFET: +1.26 % from 0.583, -1.85 % from
+    0.589, -1.53 % from 0.596): the midpoint's run lands outside the bracket, the bracket
+    stays, and the next midpoint is the same start SOC; the runs are deterministic, so a
+    repeat only costs time."""
+    from types import SimpleNamespace
+
+    from hil_runner.optimum import balance
+
+    starts: list[float] = []
+
+    def fake_run(spec: RunSpec, *_: object, **__: object) -> SimpleNamespace:
+        s0 = float(spec.soc_init)
+        starts.append(s0)
+        nec_share = 0.013 if s0 < 0.575 else 0.012 if s0 < 0.585 else -0.018 if s0 < 0.593 else -0.015
+        s1 = 0.596 if nec_share > 0 else 0.570
+        summary = {"soc_start": s0, "soc_end": s1, "fuel_kg": 0.8 + nec_share,
+                   "distance_km": 16.5, "nec_j": nec_share * FUEL_J, "nec_share": nec_share,
+                   "mpg": mpg_from(0.8 + nec_share, 16500.0)}
+        return SimpleNamespace(complete=True, summary=summary)
+
+    monkeypatch.setattr(balance, "run_cycle", fake_run)
+    cfg = PlantConfig.default().with_soc_init(0.570)
+    b = find_balance(RunSpec("hwfet", "rb"), cfg, None, tmp_path / "cal.toml")  # type: ignore[arg-type]
+    assert [round(s, 4) for s in starts] == [0.57, 0.596, 0.583, 0.5895]
+    assert len(b.run_wall_s) == len(b.points) == 4
+    assert not b.converged and b.soc_start == starts[2]  # the closest to NEC = 0
