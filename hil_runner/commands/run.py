@@ -33,7 +33,7 @@ from ..loop.session import (
     run_name,
 )
 from ..loop.stop import interrupted_reason, is_interrupted
-from ..optimum.balance import Balance, find_balances
+from ..optimum.balance import Balance, balance_core, find_balances
 from ..report.data import run_folder_name
 from ..report.write import write_report
 from ..results.atomic import write_json_atomic
@@ -333,7 +333,11 @@ def _prepare(
         )
         return [None] * len(specs), ext
     if args.soc_init is None and not args.no_balance:
-        balances = list(_balance(args, specs, cfg, cal_path))
+        core, note = balance_core(args.core, cal_hash, {s.strategy for s in specs})
+        summary["balance_core"] = core if note is None else f"{core} ({note})"
+        if note is not None and not args.quiet:
+            print(f"balance on the {core} core: {note}")
+        balances = list(_balance(args, specs, cfg, cal_path, core))
         specs[:] = [
             dataclasses.replace(spec, soc_init=b.soc_start) if b and b.points else spec
             for spec, b in zip(specs, balances, strict=True)
@@ -476,15 +480,16 @@ def _mpg(x: float | None) -> str:
 
 
 def _balance(
-    args: argparse.Namespace, specs: list[RunSpec], cfg: PlantConfig, cal_path: Path
+    args: argparse.Namespace, specs: list[RunSpec], cfg: PlantConfig, cal_path: Path, core: str
 ) -> list[Balance]:
-    """Each run's charge-balanced start SOC, by offline SOC iteration (2 worker processes)."""
+    """Each run's charge-balanced start SOC, by offline SOC iteration (2 worker processes)
+    on ``core`` (:func:`balance_core`)."""
     if not args.quiet:
         print(
             "finding each run's charge-balanced start SOC (offline SOC iteration, SAE J1711 style)"
         )
     t0 = time.perf_counter()
-    clean = [dataclasses.replace(s, faults=(), realtime=False) for s in specs]
+    clean = [dataclasses.replace(s, faults=(), realtime=False, core=core) for s in specs]
     balances = find_balances(clean, cfg, cal_path)
     if not args.quiet:
         for b in balances:
@@ -498,7 +503,7 @@ def _balance(
                 f"NEC {b.points[-1].nec_share * 100:+.2f} % of fuel"
                 + ("" if b.converged else " (did not converge)")
             )
-        print(f"  ({time.perf_counter() - t0:.0f} s)")
+        print(f"  ({time.perf_counter() - t0:.0f} s on the {core} core)")
     return balances
 
 

@@ -25,11 +25,13 @@ from __future__ import annotations
 import math
 import multiprocessing
 import time
+from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from controller import ccore
 from controller.calibration import Calibration
 from plant.config import PlantConfig
 
@@ -211,6 +213,29 @@ def _bisect(runs: _Runs, tolerance: float) -> bool:
         if abs(p.nec_share) <= tolerance:
             return True
     return False
+
+
+def balance_core(core: str, cal_hash: int, strategies: Iterable[str]) -> tuple[str, str | None]:
+    """The core the balance's offline runs decide on, and why not the C core if not.
+
+    The job's own core, except that a job on the Python core balances on the C core when it
+    is built (or builds: ``make lib`` once, about 3 s, cached per user) for the job's
+    calibration and has each strategy: the two are bit-exact on whole cycles
+    (tests/controller/firmware), so the balanced start SOC is the same float, in half the
+    time or less. No compiler, another calibration, a strategy it lacks: the Python core."""
+    if core != "python":
+        return core, None
+    missing = sorted(set(strategies) - set(ccore.STRATEGY_IDS))
+    if missing:
+        return "python", f"the C core has no {', '.join(missing)}"
+    try:
+        c = ccore.load()
+    except (ccore.CCoreError, OSError) as exc:  # OSError: a cache folder it cannot write
+        return "python", str(exc)
+    if c.calibration_crc32 != cal_hash:
+        return "python", (f"the C core {c.path} was built for calibration "
+                          f"{c.calibration_crc32:08x}, the job runs {cal_hash:08x}")
+    return "c", None
 
 
 def _find_balance_job(args: tuple[RunSpec, PlantConfig, Path]) -> Balance:
