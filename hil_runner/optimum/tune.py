@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from controller.calibration import Calibration
 from plant.config import PlantConfig
@@ -89,6 +88,8 @@ def tune(cycle: str, cfg: PlantConfig | None = None, cal: Calibration | None = N
          tolerance: float = TUNE_TOLERANCE, curve_points: int = 0,
          max_widen: int = 6) -> TuneResult:  # fmt: skip
     """Find the factor on s_dis/s_chg with |nec_share| <= ``tolerance`` (brentq)."""
+    from scipy.optimize import brentq  # here: scipy costs every hil-run command 0.2-0.3 s
+
     cfg = cfg or PlantConfig.default()
     cal = cal or build_calibration(cfg)
     with tempfile.TemporaryDirectory() as tmp:
