@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -486,17 +488,57 @@ def make_figures(folder: RunFolder, out_dir: Path, dpi: int = DEFAULT_DPI,
 MAX_FIGURE_WORKERS = 2
 
 
+#: how long :func:`idle_cpus` watches the CPU counters (/proc/stat ticks at 100 Hz)
+IDLE_WINDOW_S = 0.1
+
+
 def figure_workers() -> int:
-    """2 processes when a CPU is idle (1-minute load below CPUs - 1), else 1: on a machine
-    whose cores are all busy a second process only adds its start-up (measured: 14 paper
-    figures 5.1 s in one process, 6.1 s in two at load 4.5 on 2 cores)."""
+    """2 processes when a CPU is idle now, else 1: on a machine whose cores are all busy a
+    second process only adds its start-up (measured: 14 paper figures 5.1 s in one process,
+    6.1 s in two at load 4.5 on 2 cores). Without /proc/stat: the 1-minute load average."""
     cpus = os.cpu_count() or 1
+    idle = idle_cpus()
+    if idle is None:
+        try:
+            idle = cpus - os.getloadavg()[0]
+        except OSError:
+            return 1
+    return min(MAX_FIGURE_WORKERS, cpus) if idle >= 0.9 else 1
+
+
+def idle_cpus(window_s: float = IDLE_WINDOW_S) -> float | None:
+    """How many CPUs were idle over the last ``window_s``; None without /proc/stat.
+
+    Not the load average: at the end of a paper job its 1-minute mean still counts the
+    job's own bus runs (runner and controller, about one core for over a minute), so it
+    said "busy" on an idle machine and the figures were always drawn in one process."""
     try:
-        load = os.getloadavg()[0]
-    except OSError:
-        return 1
-    return min(MAX_FIGURE_WORKERS, cpus) if load < cpus - 1 else 1
+        idle0, total0 = _cpu_ticks()
+        time.sleep(window_s)
+        idle1, total1 = _cpu_ticks()
+    except (OSError, ValueError, IndexError):
+        return None
+    if total1 <= total0:
+        return None
+    return (os.cpu_count() or 1) * (idle1 - idle0) / (total1 - total0)
+
+
+def _cpu_ticks() -> tuple[int, int]:
+    """(idle + iowait, all) ticks of every CPU since boot, from /proc/stat's first line."""
+    with open("/proc/stat", encoding="ascii") as f:
+        ticks = [int(x) for x in f.readline().split()[1:9]]
+    return ticks[3] + ticks[4], sum(ticks)
+
+
 _JOBS: list[Callable[[], FigureInfo]] = []  #: what the forked workers draw, by index
+
+
+def _worker_signals() -> None:
+    """A forked worker ends quietly when the pool is closed (SIGTERM) and leaves Ctrl-C to
+    the parent: the handler ``hil-run paper`` installs (raise in the main thread) came with
+    the fork and printed a traceback from each worker at every pool exit."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _draw_one(i: int) -> FigureInfo:
@@ -510,7 +552,7 @@ def _draw_all(jobs: list[Callable[[], FigureInfo]], workers: int) -> list[Figure
     global _JOBS
     _JOBS = jobs  # inherited by the forked workers: nothing but the index is pickled
     try:
-        with multiprocessing.get_context("fork").Pool(n) as pool:
+        with multiprocessing.get_context("fork").Pool(n, initializer=_worker_signals) as pool:
             return pool.map(_draw_one, range(len(jobs)), chunksize=1)
     finally:
         _JOBS = []
