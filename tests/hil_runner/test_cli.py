@@ -82,6 +82,11 @@ def test_paper_offline_end_to_end(tmp_path, capsys: pytest.CaptureFixture[str]) 
     assert set(s["composite"]) == {"rb", "ecms"}
     assert set(s["improvement"]) == {"city", "highway", "composite"}
     assert len(s["balance"]) == 4
+    # balanced on the C core where it builds, each offline run timed
+    core = s["balance_core"].split()[0]
+    assert core in ("c", "python") and (core == "c") == (s["balance_core"] == "c")
+    assert all(b["core"] == core and len(b["run_wall_s"]) == len(b["points"])
+               for b in s["balance"])
     for r in s["runs"]:
         assert r["soc_start"] == pytest.approx(
             next(

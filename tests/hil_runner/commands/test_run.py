@@ -85,3 +85,18 @@ def test_band_reading_builds_the_runs_calibration_and_is_recorded(tmp_path: Path
     shaft, wheel = run("output_shaft"), run("wheel")
     # read on K_f times the torque, Table 2 picks other set-points: another fuel figure
     assert wheel["runs"][0]["fuel_kg"] != pytest.approx(shaft["runs"][0]["fuel_kg"], rel=1e-6)
+
+
+def test_a_balance_without_the_c_core_runs_on_the_python_core_and_says_why(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from controller import ccore
+
+    monkeypatch.setenv(ccore.LIB_ENV, str(tmp_path / "missing.so"))
+    args = [a for a in _short(tmp_path / "o") if a not in ("--no-balance", "--quiet")]
+    assert main(args) == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["balance_core"].startswith("python (") and "not built" in s["balance_core"]
+    assert s["balance"][0]["core"] == "python" and s["balance"][0]["points"]
+    notes = [ln for ln in capsys.readouterr().out.splitlines() if "balance on the" in ln]
+    assert len(notes) == 1 and "not built" in notes[0]
