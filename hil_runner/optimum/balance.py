@@ -17,7 +17,9 @@ test engineer does on a dynamometer, offline and in seconds:
 
 The runs are offline (in-process, through the DBC codec), which gives the same
 numbers as a bus run (tests show it), so the bus run itself can then start at the
-balanced SOC.
+balanced SOC. They decide on the C core when it is there for the calibration, since it
+gives the Python core's decisions bit for bit in a third to half of the time
+(:func:`balance_core`).
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ class Balance:
     converged: bool
     method: str = "SOC iteration + linear interpolation of fuel to NEC = 0 (SAE J1711 style)"
     core: str = "python"  #: the controller core the offline runs decided on
-    #: wall time of each offline run (s), in the order of ``points``: the balance phase's cost
+    #: wall time of each offline run (s), in order (as ``points``, plus a last run that did
+    #: not complete, if one did not): what the balance phase is made of
     run_wall_s: tuple[float, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
