@@ -38,15 +38,13 @@ from http import HTTPStatus
 from pathlib import Path
 from typing import Any
 
-import can
-from can_remote.protocol import RemoteProtocolBase
-from can_remote.server import RemoteServerProtocol
 from can_remote.websocket import WebSocket, get_accept_key
 
 from controller.busspec import LOOPBACK_HOST, BusSpec, loopback_spec
 from controller.hubsecret import HubSecretError, remove_secret, tool_secret_file, write_secret
 
 from ..errors import BusOpenError
+from .relay import SEND_TIMEOUT_S, PeerProtocol, Relay
 
 log = logging.getLogger(__name__)
 
@@ -149,23 +147,6 @@ def send_status(sock: socket.socket, status: HTTPStatus) -> None:
                      "Connection: close\r\n\r\n".encode("ascii"))
 
 
-class PeerProtocol(RemoteServerProtocol):
-    """can_remote's server side for one peer, on a bus of the hub's choosing only: the
-    peer's own bus config (interface, channel, config files) is ignored."""
-
-    def __init__(self, bus_config: dict[str, Any], websocket: WebSocket, timeout_s: float) -> None:
-        RemoteProtocolBase.__init__(self, websocket)
-        event = self.recv(timeout_s)
-        if not isinstance(event, dict) or event.get("type") != "bus_request":
-            raise ConnectionError("peer sent no bus request")
-        self.config = dict(bus_config)
-        self.bus = can.Bus(**self.config)
-        self.send_bus_response(self.bus.channel_info)
-        self.running = True
-        self._send_tasks: dict[int, Any] = {}
-        self._send_thread = threading.Thread(target=self._send_to_client, daemon=True)
-
-
 class _Handler(socketserver.BaseRequestHandler):
     server: _Server
 
@@ -221,6 +202,7 @@ class LoopbackHub:
         self._live = dict.fromkeys(ROLE_LIMITS, 0)
         self._closing = False
         self.clients: list[PeerProtocol] = []
+        self._relay = Relay()
         try:
             self._server = _Server((LOOPBACK_HOST, port), _Handler)
         except OSError as exc:
@@ -299,27 +281,34 @@ class LoopbackHub:
             f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n".encode("ascii")
         )
         try:
-            peer = PeerProtocol(self._bus_config, WebSocket(None, protocol, sock=sock),
-                                HANDSHAKE_TIMEOUT_S)
+            peer = PeerProtocol(self._bus_config, self._relay,
+                                WebSocket(None, protocol, sock=sock), HANDSHAKE_TIMEOUT_S)
         except Exception as exc:  # can_remote raises what json/socket/python-can raise
             log.debug("hub: %s peer failed its bus request: %s", role, exc)
             return
-        sock.settimeout(None)  # can_remote waits with select(); frames may be far apart
-        # the peer may have its bus response (and so be connected) before close() looks at
-        # the clients: register under the lock close() takes, and leave if it already ran
-        with self._slots:
-            closing = self._closing
-            if not closing:
-                self.clients.append(peer)
-        if closing:
-            with contextlib.suppress(Exception):
-                peer.close()
-            return
         try:
+            if not peer.connect(self._admit):
+                return  # the hub is closing
+            # can_remote waits for a frame with select(), so this bounds only a write to a
+            # peer whose socket stays full (the relay then drops it) and a frame stalled
+            # half-sent
+            sock.settimeout(SEND_TIMEOUT_S)
             peer.run()
         finally:
             with self._slots:
-                self.clients.remove(peer)
+                if peer in self.clients:
+                    self.clients.remove(peer)
+            self._relay.remove(peer)
+
+    def _admit(self, peer: PeerProtocol) -> bool:
+        """Register a peer about to get its bus response (and so be connected) under the lock
+        close() takes; False if close() already ran."""
+        with self._slots:
+            if self._closing:
+                return False
+            self.clients.append(peer)
+            self._relay.add(peer)
+            return True
 
     def close(self) -> None:
         with self._slots:
