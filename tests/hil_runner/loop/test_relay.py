@@ -1,0 +1,170 @@
+"""The hub's direct relay: frames reach every other peer (not the sender), stamped by the hub,
+as can_remote would encode them; periodic tasks still run; a dead or stuck peer is dropped and
+the others carry on. Loopback only, bounded waits."""
+
+from __future__ import annotations
+
+import itertools
+import socket
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import pytest
+from can_remote.protocol import RemoteProtocolBase
+
+from hil_runner.loop import hub as hub_module
+from hil_runner.loop.buses import open_bus
+from hil_runner.loop.hub import LoopbackHub
+from hil_runner.loop.relay import frame_payload
+
+
+@pytest.fixture()
+def hub() -> Iterator[LoopbackHub]:
+    h = LoopbackHub()
+    yield h
+    h.close()
+
+
+def _frame(i: int) -> can.Message:
+    return can.Message(arbitration_id=0x100 + i, data=bytes([i % 256] * 8), is_extended_id=False)
+
+
+def _until(cond: Any, wait_s: float = 5.0) -> bool:
+    t_end = time.monotonic() + wait_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+class _Capture:
+    protocol: str
+
+    def __init__(self, binary: bool) -> None:
+        self.protocol = "can.binary+json.v1" if binary else "can.json.v1"
+        self.sent: list[Any] = []
+
+    def send(self, obj: Any) -> None:
+        self.sent.append(obj)
+
+
+@pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.parametrize("msg", [
+    can.Message(timestamp=1.5, arbitration_id=0x1AB, data=b"\x01\x02\x03", is_extended_id=False),
+    can.Message(timestamp=2.25, arbitration_id=0x1ABCDEF, data=bytes(8), is_extended_id=True),
+    can.Message(timestamp=3.0, arbitration_id=0x10, is_remote_frame=True, dlc=4,
+                is_extended_id=False),
+    can.Message(timestamp=4.0, arbitration_id=0x20, data=bytes(range(12)), is_fd=True,
+                bitrate_switch=True, is_extended_id=False),
+])
+def test_payload_is_what_can_remote_would_send(msg: can.Message, binary: bool) -> None:
+    ws = _Capture(binary)
+    RemoteProtocolBase(ws).send_msg(msg)
+    assert frame_payload(msg, binary) == ws.sent[0]
+
+
+def test_frames_reach_the_others_only_stamped_by_the_hub(hub: LoopbackHub) -> None:
+    plant, ctl, tool = open_bus(hub.spec), open_bus(hub.controller_spec), open_bus(hub.tool_spec)
+    try:
+        assert _until(lambda: len(hub.clients) == 3)
+        t0 = time.time()
+        for i in range(10):
+            plant.send(can.Message(timestamp=123.0, arbitration_id=0x100 + i, data=bytes([i]),
+                                   is_extended_id=False))
+        for bus in (ctl, tool):
+            got = [bus.recv(timeout=2.0) for _ in range(10)]
+            assert all(m is not None for m in got), "frame lost on the relay"
+            assert [m.arbitration_id for m in got if m] == [0x100 + i for i in range(10)]
+            assert all(t0 <= m.timestamp <= time.time() for m in got if m)
+        assert plant.recv(timeout=0.2) is None  # receive_own_messages=False
+    finally:
+        _close(plant, ctl, tool)
+
+
+def test_periodic_tasks_still_run(hub: LoopbackHub) -> None:
+    plant, ctl = open_bus(hub.spec), open_bus(hub.controller_spec)
+    try:
+        assert _until(lambda: len(hub.clients) == 2)
+        task = ctl.send_periodic(_frame(7), 0.01)
+        got = [plant.recv(timeout=2.0) for _ in range(5)]
+        task.stop()
+        assert all(m is not None and m.arbitration_id == 0x107 for m in got)
+    finally:
+        _close(plant, ctl)
+
+
+def _close(*buses: can.BusABC) -> None:
+    for bus in buses:  # a dropped peer's client finds its connection already gone
+        try:
+            bus.shutdown()
+        except OSError:
+            can.BusABC.shutdown(bus)  # as done: no second try when it is collected
+
+
+def _hub_side(hub: LoopbackHub, n_before: int) -> Any:
+    """The hub's peer for the client that joined after the first ``n_before``."""
+    assert _until(lambda: len(hub.clients) == n_before + 1)
+    return hub.clients[n_before]
+
+
+def test_a_dead_peer_is_dropped_and_the_sender_carries_on(hub: LoopbackHub) -> None:
+    plant = open_bus(hub.spec)
+    ctl = open_bus(hub.controller_spec)
+    dead = _hub_side(hub, 1)
+    tool = open_bus(hub.tool_spec)
+    try:
+        _hub_side(hub, 2)
+        dead._ws.socket.shutdown(socket.SHUT_WR)  # the hub's writes to it now fail
+        for i in range(5):
+            plant.send(_frame(i))
+        got = [tool.recv(timeout=2.0) for _ in range(5)]
+        assert [m.arbitration_id for m in got if m] == [0x100 + i for i in range(5)]
+        assert _until(lambda: dead not in hub.clients)
+        tool.send(_frame(9))  # the sender's own connection still carries frames both ways
+        back = plant.recv(timeout=2.0)
+        assert back is not None and back.arbitration_id == 0x109
+    finally:
+        _close(plant, ctl, tool)
+
+
+def test_a_peer_that_stops_reading_is_dropped(
+    hub: LoopbackHub, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(hub_module, "SEND_TIMEOUT_S", 0.3)
+    plant = open_bus(hub.spec)
+    stuck = socket.create_connection(("127.0.0.1", hub.port), timeout=5.0)
+    stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    stuck.sendall(f"GET /{hub.controller_spec.secret}/ HTTP/1.1\r\nHost: x\r\n"
+                  "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
+                  "Sec-WebSocket-Key: MDEyMzQ1Njc4OWFiY2RlZg==\r\n"
+                  "Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n".encode())
+    head = b""
+    while b"\r\n\r\n" not in head:  # the 101 first: the hub refuses data sent before it
+        head += stuck.recv(1)
+    assert head.startswith(b"HTTP/1.1 101")
+    # a masked bus_request, then never read again
+    body = b'{"type": "bus_request", "payload": {"config": {}}}'
+    stuck.sendall(bytes([0x81, 0x80 | len(body)]) + bytes(4) + body)
+    peer = _hub_side(hub, 1)
+    peer._ws.socket.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    try:
+        t_end = time.monotonic() + 20.0
+        sent = 0
+        while peer in hub.clients and time.monotonic() < t_end:
+            plant.send(_frame(sent % 200))
+            sent += 1
+        assert peer not in hub.clients, f"still relaying to a stuck peer after {sent} frames"
+        tool = open_bus(hub.tool_spec)
+        try:
+            _hub_side(hub, 1)
+            plant.send(_frame(255))  # after what the plant sent while the peer was stuck
+            ids = iter(lambda: getattr(tool.recv(timeout=2.0), "arbitration_id", None), None)
+            assert 0x1FF in itertools.islice(ids, sent + 1)
+        finally:
+            _close(tool)
+    finally:
+        stuck.close()
+        _close(plant)
