@@ -5,8 +5,9 @@
 1. **A real lock-step run** on the loopback hub (``hil-run cycle ftp75 --bus loopback
    --no-balance``, in this process as run_cycle does it, the controller a child process), with
    the plant side's pieces timed per step around the functions that do them: encoding the
-   step's state frames (``PlantNode.state_frames``), each frame's ``RemoteBus.send``
-   (python-can-remote's encoding and the socket write), the CAN log's per-frame write (a bus
+   step's state frames (``PlantNode.state_frames``), each frame's send (in-process: the
+   relay's encoding and its write to the controller's socket; ``--plant socket``:
+   python-can-remote's client and its socket write), the CAN log's per-frame write (a bus
    run writes frame by frame), and the receive side's ``CommandReceiver.feed`` (decode, E2E
    checks). The run's own RTT (state sent -> command received) and the controller's own
    execution time (CTRL_DIAG: PLANT_DEMAND received -> command encoded) come from its records.
@@ -16,9 +17,11 @@
    codec, no decide. What is left of the run's RTT beyond this and the timed pieces is the
    controller process's own receive of the frames before the demand, and scheduling.
 
-``--relay direct`` is an experiment, not what the bench ships: the hub's reader threads write
-each frame straight to the other peers' sockets (no virtual bus, no writer-thread hop), to
-see what a relay with one thread handoff per frame would give.
+The hub relays each frame from the thread that reads it straight to the other peers'
+sockets, and the plant (in the hub's process) attaches to it without a socket
+(hil_runner/loop/relay.py). ``--plant socket`` makes the plant a WebSocket client of the hub
+again, as every other process is. The hub before that relay (a python-can virtual bus and a
+writer thread per peer) is measured by running this script at a commit from before it.
 
 Medians (p50) per step. The machine is shared: quote them with the load printed.
 """
@@ -31,7 +34,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -41,13 +43,11 @@ from typing import Any
 
 import can
 from can_remote.client import RemoteBus
-from can_remote.websocket import WebsocketClosed
 
 from hil_runner.calibrate import build_calibration
-from hil_runner.loop import canlog
-from hil_runner.loop import hub as hub_module
-from hil_runner.loop.buses import bus_endpoint
+from hil_runner.loop import buses, canlog
 from hil_runner.loop.hub import LoopbackHub
+from hil_runner.loop.relay import LocalPeer
 from hil_runner.loop.session import LOOP_SWITCH_INTERVAL_S, RunSpec, run_cycle
 from plant import node
 from plant.config import PlantConfig
@@ -101,9 +101,10 @@ def real_run(duration_s: float, core: str) -> None:
     base = Path(tempfile.mkdtemp(prefix="bench-rtt-"))
     cal.save(base / "cal.toml")
     spec = RunSpec(cycle="ftp75", strategy="rb", core=core, duration_s=duration_s)
-    with (bus_endpoint("loopback") as endpoint,
+    with (buses.bus_endpoint("loopback") as endpoint,
           timed(node.PlantNode, "state_frames", spent),
           timed(RemoteBus, "send", spent),
+          timed(LocalPeer, "send", spent),
           timed(canlog.CanLog, "write", spent),
           timed(node.CommandReceiver, "feed", spent)):
         res = run_cycle(spec, endpoint, plant_config=cfg, calibration=cal,
@@ -118,7 +119,7 @@ def real_run(duration_s: float, core: str) -> None:
     print(f"real run: FTP-75 RB {core} core, {n} lock-step steps, wall {res.summary['wall_s']} s")
     print(f"  RTT p50 {rtt:7.1f} us   controller exec p50 {exe:6.1f} us (its own, CTRL_DIAG)")
     for k, label in (("state_frames", "encode the state frames"),
-                     ("send", "RemoteBus.send (all frames)"),
+                     ("send", "bus send (all frames)"),
                      ("write", "CAN log writes (sent + received)"),
                      ("feed", "CommandReceiver.feed (received)")):
         calls = len(spent[k]) / n
@@ -134,7 +135,7 @@ def echo_hub(steps: int, frames: int) -> None:
                              stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None and child.stdout.readline().strip() == "ready"
-        bus = can.Bus(**hub.spec.bus_kwargs())
+        bus = buses.open_bus(hub.spec)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)  # as the runner sets it for a bus run
         try:
@@ -168,32 +169,10 @@ def echo_hub(steps: int, frames: int) -> None:
         hub.close()
 
 
-def direct_relay() -> None:
-    """Patch the hub (this process only) to relay each frame to the other peers itself."""
-    hubs: list[LoopbackHub] = []
-    locks: dict[int, threading.Lock] = defaultdict(threading.Lock)
-    init = LoopbackHub.__init__
-
-    def hub_init(self: LoopbackHub, *args: Any, **kwargs: Any) -> None:
-        init(self, *args, **kwargs)
-        hubs[:] = [self]
-
-    def receive(self: Any) -> None:
-        while self.running:
-            try:
-                event = self.recv()
-            except WebsocketClosed:
-                break
-            if not isinstance(event, can.Message):
-                continue
-            event.timestamp = time.time()  # as the virtual bus stamps it
-            for peer in list(hubs[0].clients):
-                if peer is not self:
-                    with locks[id(peer)]:
-                        peer.send_msg(event)
-
-    LoopbackHub.__init__ = hub_init  # type: ignore[method-assign]
-    hub_module.PeerProtocol._receive_from_client = receive  # type: ignore[method-assign]
+def plant_over_socket() -> None:
+    """The plant as a python-can-remote client of the hub, as other processes are (this
+    process only): the hub's relay without the in-process attachment."""
+    buses.attach_local = lambda spec: None
 
 
 def main() -> int:
@@ -201,12 +180,12 @@ def main() -> int:
     ap.add_argument("--duration-s", type=float, default=120.0)
     ap.add_argument("--core", default="c", choices=("c", "python"))
     ap.add_argument("--echo-steps", type=int, default=3000)
-    ap.add_argument("--relay", default="hub", choices=("hub", "direct"),
-                    help="direct: the experiment above (the hub patched in this process)")
+    ap.add_argument("--plant", default="local", choices=("local", "socket"),
+                    help="socket: the plant as a WebSocket client of the hub (see above)")
     args = ap.parse_args()
-    if args.relay == "direct":
-        direct_relay()
-    print(f"relay: {args.relay}; load {os.getloadavg()[0]:.2f} at start, {os.cpu_count()} CPUs; "
+    if args.plant == "socket":
+        plant_over_socket()
+    print(f"plant: {args.plant}; load {os.getloadavg()[0]:.2f} at start, {os.cpu_count()} CPUs; "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     real_run(args.duration_s, args.core)
     n_frames = 4  # PLANT_BATTERY, PLANT_POWERTRAIN, PLANT_MG, PLANT_DEMAND

@@ -1,9 +1,9 @@
 """Bus selection for runs: ``offline``, ``loopback`` (embedded hub), ``vcan0``, any python-can bus.
 
 ``loopback`` starts the bench's hub (:mod:`.hub`: python-can-remote's protocol behind a
-per-run secret) bound to 127.0.0.1 on an ephemeral port; every client (plant node,
-controller process) gets its own virtual bus on one private channel inside the hub, so
-frames never leave the machine and no root or kernel CAN is needed. ``auto`` picks
+per-run secret) bound to 127.0.0.1 on an ephemeral port; the controller process connects to
+it, the plant node (in the hub's process) attaches to its relay directly, so frames never
+leave the machine and no root or kernel CAN is needed. ``auto`` picks
 ``vcan0`` when it is up, else ``loopback``.
 """
 
@@ -21,7 +21,7 @@ from controller.busspec import BusSpec, BusSpecError, parse_bus_spec
 from controller.hubsecret import default_secret_file
 
 from ..errors import BusOpenError
-from .hub import LoopbackHub, announce
+from .hub import LoopbackHub, announce, attach_local
 
 __all__ = ["BusEndpoint", "LoopbackHub", "bus_endpoint", "check_bus_name", "open_bus",
            "resolve_bus_name", "vcan0_is_up"]
@@ -88,7 +88,11 @@ class BusEndpoint:
 
 
 def open_bus(spec: BusSpec) -> can.BusABC:
-    """Open a python-can bus, turning any failure into one clear line."""
+    """Open a python-can bus, turning any failure into one clear line. The bench's own
+    client of a hub this process hosts attaches to it in-process."""
+    local = attach_local(spec)
+    if local is not None:
+        return local
     try:
         return can.Bus(**spec.bus_kwargs())
     except Exception as exc:  # python-can raises many types (OSError, CanError, ImportError...)

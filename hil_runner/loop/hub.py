@@ -3,15 +3,17 @@
 python-can-remote's own server also serves files for its trace web page (any file, with
 ``../`` in the path), checks no secret and no Origin. This hub keeps only what clients
 need: the WebSocket upgrade at ``/SECRET/`` and the frame protocol (``WebSocket``,
-``get_accept_key`` and ``RemoteServerProtocol`` from can_remote, unpatched). Every other
-request gets a bodiless error status and the connection is closed:
+``get_accept_key`` and ``RemoteServerProtocol``'s events from can_remote; the relay between
+peers is ours, :mod:`.relay`). Every other request gets a bodiless error status and the
+connection is closed:
 
 - any method but GET: 405; any other path, however encoded: 404;
 - an ``Origin`` header (only browsers send one; a web page must not reach the bus): 403;
 - a malformed request or no WebSocket upgrade: 400; headers over 8 KiB: 431;
 - the role's peers all connected (after a short grace for one that is leaving): 409.
 
-Three secrets, three roles: the bench's own clients (the plant node; a handshake probe), the
+Three secrets, three roles: the bench's own clients (the plant node; a handshake probe; in
+this process they attach without a socket, :meth:`LoopbackHub.attach`), the
 controller, and one measurement tool (an XCP master such as pyxcp; its secret goes to
 ``tool_secret_file`` beside the controller's). At most one controller at a time, so a
 second one -- a forgotten ``--serve`` in another terminal -- cannot join a run, and the
@@ -38,13 +40,14 @@ from http import HTTPStatus
 from pathlib import Path
 from typing import Any
 
+import can
 from can_remote.websocket import WebSocket, get_accept_key
 
 from controller.busspec import LOOPBACK_HOST, BusSpec, loopback_spec
 from controller.hubsecret import HubSecretError, remove_secret, tool_secret_file, write_secret
 
 from ..errors import BusOpenError
-from .relay import SEND_TIMEOUT_S, PeerProtocol, Relay
+from .relay import SEND_TIMEOUT_S, LocalPeer, PeerProtocol, Relay
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,9 @@ BENCH, CONTROLLER, TOOL = "bench", "controller", "tool"
 #: measurement/calibration tool (an XCP master)
 ROLE_LIMITS = {BENCH: 2, CONTROLLER: 1, TOOL: 1}
 WS_PROTOCOLS = ("can.binary+json.v1", "can.json.v1")
+#: the hubs this process hosts, by port: a bench client here attaches without a socket
+_HOSTED: dict[int, LoopbackHub] = {}
+_HOSTED_LOCK = threading.Lock()
 
 
 class Refused(Exception):
@@ -187,22 +193,21 @@ class _Server(socketserver.ThreadingTCPServer):
 
 
 class LoopbackHub:
-    """The bench's hub on 127.0.0.1: one private virtual channel, two secret addresses."""
+    """The bench's hub on 127.0.0.1: one relay (:mod:`.relay`), a secret address per role."""
 
     def __init__(self, port: int = 0, secret_file: Path | None = None) -> None:
         """``port`` 0: an ephemeral one; else the port both terminals name (``loopback:PORT``).
         ``secret_file``: where to leave the controller's secret (0600) for a controller the
         runner does not start; removed again by :meth:`close`."""
         self._tokens = {role: secrets.token_urlsafe(32) for role in ROLE_LIMITS}
-        self._bus_config = {"interface": "virtual",
-                            "channel": f"ahs2-bench-{uuid.uuid4().hex[:12]}",
-                            "receive_own_messages": False}
+        # what a peer's bus response names (python-can-remote's client keeps it as channel_info)
+        self._channel_info = f"ahs2-bench hub {uuid.uuid4().hex[:12]}"
         self.pending = threading.BoundedSemaphore(MAX_PENDING)
         self._slots = threading.Condition()
         self._live = dict.fromkeys(ROLE_LIMITS, 0)
         self._closing = False
         self.clients: list[PeerProtocol] = []
-        self._relay = Relay()
+        self.relay = Relay()
         try:
             self._server = _Server((LOOPBACK_HOST, port), _Handler)
         except OSError as exc:
@@ -211,6 +216,8 @@ class LoopbackHub:
             ) from exc
         self._server.hub = self
         self.port: int = self._server.server_address[1]
+        with _HOSTED_LOCK:
+            _HOSTED[self.port] = self
         self.secret_file = secret_file
         if secret_file is not None:  # after the bind: a port in use keeps its owner's file
             try:
@@ -281,7 +288,7 @@ class LoopbackHub:
             f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n".encode("ascii")
         )
         try:
-            peer = PeerProtocol(self._bus_config, self._relay,
+            peer = PeerProtocol(self._channel_info, self.relay,
                                 WebSocket(None, protocol, sock=sock), HANDSHAKE_TIMEOUT_S)
         except Exception as exc:  # can_remote raises what json/socket/python-can raise
             log.debug("hub: %s peer failed its bus request: %s", role, exc)
@@ -298,7 +305,7 @@ class LoopbackHub:
             with self._slots:
                 if peer in self.clients:
                     self.clients.remove(peer)
-            self._relay.remove(peer)
+            self.relay.remove(peer)
 
     def _admit(self, peer: PeerProtocol) -> bool:
         """Register a peer about to get its bus response (and so be connected) under the lock
@@ -307,8 +314,17 @@ class LoopbackHub:
             if self._closing:
                 return False
             self.clients.append(peer)
-            self._relay.add(peer)
+            self.relay.add(peer)
             return True
+
+    def attach(self) -> LocalPeer:
+        """A bench client in this process, on the relay without a socket (the plant node:
+        no WebSocket client, no reader thread between its sends and the controller's socket).
+        It takes a bench slot like a socket client."""
+        if not self.take_slot(BENCH):
+            raise BusOpenError(f"loopback hub on {LOOPBACK_HOST}:{self.port}: the bench's "
+                               f"{ROLE_LIMITS[BENCH]} clients are all connected")
+        return LocalPeer(self.relay, lambda: self.free_slot(BENCH))
 
     def close(self) -> None:
         with self._slots:
@@ -323,12 +339,32 @@ class LoopbackHub:
         for client in peers:
             with contextlib.suppress(Exception):
                 client.close()
+        for peer in self.relay.peers:
+            if isinstance(peer, LocalPeer):
+                peer.detach()
+        with _HOSTED_LOCK:
+            if _HOSTED.get(self.port) is self:
+                del _HOSTED[self.port]
         self._server.shutdown()
         self._server.server_close()
         self._thread.join(timeout=2.0)
         if self.secret_file is not None:
             remove_secret(self.secret_file, self._tokens[CONTROLLER])
             remove_secret(tool_secret_file(self.secret_file), self._tokens[TOOL])
+
+
+def attach_local(spec: BusSpec) -> can.BusABC | None:
+    """The bench's own client of a hub this process hosts, attached in-process (``spec`` is
+    that hub's, with the bench's secret); None for any other spec, which then connects over
+    the socket as every other process must."""
+    if spec.hub_port is None or spec.secret is None:
+        return None
+    with _HOSTED_LOCK:
+        hub = _HOSTED.get(spec.hub_port)
+    if hub is None or not hmac.compare_digest(spec.secret.encode(),
+                                              hub._tokens[BENCH].encode()):
+        return None
+    return hub.attach()
 
 
 def announce(hub: LoopbackHub) -> None:

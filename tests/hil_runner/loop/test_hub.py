@@ -167,7 +167,8 @@ def test_clients_without_the_secret_cannot_join(hub: LoopbackHub, channel: str) 
 
 def test_the_client_sends_the_secret_path_and_frames_pass(hub: LoopbackHub) -> None:
     assert hub.spec.secret and hub.spec.secret not in hub.spec.channel + repr(hub.spec)
-    plant, ctl = open_bus(hub.spec), open_bus(hub.controller_spec)
+    # the plant as a client in another process would be (in this one it attaches without one)
+    plant, ctl = can.Bus(**hub.spec.bus_kwargs()), open_bus(hub.controller_spec)
     try:
         for i in range(20):
             ctl.send(_frame(i))
@@ -354,7 +355,7 @@ def _free_port() -> int:
 
 
 def test_hub_close_is_prompt_with_peers_connected(hub: LoopbackHub) -> None:
-    bus = open_bus(hub.spec)
+    bus = can.Bus(**hub.spec.bus_kwargs())
     t = threading.Thread(target=hub.close)
     t0 = time.monotonic()
     t.start()
