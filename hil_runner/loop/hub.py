@@ -216,8 +216,6 @@ class LoopbackHub:
             ) from exc
         self._server.hub = self
         self.port: int = self._server.server_address[1]
-        with _HOSTED_LOCK:
-            _HOSTED[self.port] = self
         self.secret_file = secret_file
         if secret_file is not None:  # after the bind: a port in use keeps its owner's file
             try:
@@ -226,6 +224,8 @@ class LoopbackHub:
             except (OSError, HubSecretError) as exc:
                 self._server.server_close()
                 raise BusOpenError(f"cannot write the loopback hub's secret: {exc}") from exc
+        with _HOSTED_LOCK:
+            _HOSTED[self.port] = self
         self._thread = threading.Thread(  # a short poll: close() returns at once
             target=self._server.serve_forever, args=(0.05,), name="loopback-hub", daemon=True
         )
@@ -324,7 +324,11 @@ class LoopbackHub:
         if not self.take_slot(BENCH):
             raise BusOpenError(f"loopback hub on {LOOPBACK_HOST}:{self.port}: the bench's "
                                f"{ROLE_LIMITS[BENCH]} clients are all connected")
-        return LocalPeer(self.relay, lambda: self.free_slot(BENCH))
+        with self._slots:  # close() detaches what is on the relay once it is closing
+            if not self._closing:
+                return LocalPeer(self.relay, lambda: self.free_slot(BENCH))
+        self.free_slot(BENCH)
+        raise BusOpenError(f"loopback hub on {LOOPBACK_HOST}:{self.port} is closed")
 
     def close(self) -> None:
         with self._slots:

@@ -254,3 +254,17 @@ def test_the_in_process_bus_fails_once_the_hub_closes() -> None:
     with pytest.raises(can.CanOperationError):
         plant.send(_frame(1))
     plant.shutdown()
+    with pytest.raises(BusOpenError):
+        open_bus(hub.spec)
+
+
+def test_an_in_process_bench_client_holds_a_bench_slot_until_it_shuts_down(
+    hub: LoopbackHub, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(hub_module, "ADMIT_GRACE_S", 0.3)
+    first, second = open_bus(hub.spec), open_bus(hub.spec)
+    with pytest.raises(AssertionError, match="status"):  # python-can-remote: no 101
+        can.Bus(**hub.spec.bus_kwargs())  # the socket's bench slots are the same two
+    first.shutdown()
+    third = open_bus(hub.spec)
+    _close(second, third)
