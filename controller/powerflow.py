@@ -27,9 +27,10 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import Calibration
-from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques
+from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques, speeds_by_mode, torques_by_mode
 
 FloatArray = npt.NDArray[np.float64]
+_EV_MODES = np.array([1, 2])
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,36 @@ def evaluate(cal: Calibration, batt: BatteryState, mode: Any, w_e_radps: Any, t_
     viol += engine_violation
     _add_battery_violation(cal, batt, p_batt, viol)
     return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
+
+
+def evaluate_ev(cal: Calibration, batt: BatteryState, w_out_radps: float,
+                t_out_nm: float) -> PowerFlow:
+    """:func:`evaluate` of the engine at rest in modes 1 and 2 (``evaluate(cal, batt,
+    np.array([1, 2]), 0.0, 0.0, w_out, t_out)``), bit for bit: every strategy asks it each
+    step, and its four machine points cost less as floats than as numpy arrays of two."""
+    pt, lim, tab = cal.powertrain, cal.limits, cal.tables
+    w1_m1, w2_m1, w1_m2, w2_m2 = speeds_by_mode(0.0, w_out_radps, pt.i1, pt.i2)
+    t1_m1, t1_m2, t2 = torques_by_mode(0.0, t_out_nm, pt.i1, pt.i2)
+    t2 = t2 + 0.0  # as mg_torques
+    inv_n, inv_t, inv_p = 1.0 / lim.mg_speed_max_rpm, 1.0 / _t_ref(cal), 1.0 / lim.mg_power_max_w
+    points = ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2))  # MG1 x2, MG2 x2
+    p, v = [], []
+    for w, t in points:  # evaluate's per-machine terms, in its order of operations
+        n = w * RPM_PER_RADPS
+        an = abs(n)
+        p.append(tab.mg_elec_power.lookup(n, t))
+        viol = max(an - lim.mg_speed_max_rpm, 0.0) * inv_n
+        viol += max(abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t
+        viol += max(abs(t * w) - lim.mg_power_max_w, 0.0) * inv_p
+        v.append(viol)
+    p1, p2 = np.array(p[:2]), np.array(p[2:])
+    p_batt = p1 + p2
+    viol_arr = np.array(v[:2]) + np.array(v[2:])
+    viol_arr += 0.0  # evaluate's engine_violation
+    _add_battery_violation(cal, batt, p_batt, viol_arr)
+    return PowerFlow(_EV_MODES, np.array([w1_m1, w1_m2]), np.array([w2_m1, w2_m2]),
+                     np.array([t1_m1, t1_m2]), np.array([t2, t2]), p1, p2, p_batt,
+                     chemical_power(batt, p_batt), viol_arr)
 
 
 def _add_battery_violation(cal: Calibration, batt: BatteryState, p_batt: FloatArray,

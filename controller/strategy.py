@@ -23,8 +23,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
 from .calibration import Calibration
 from .ecms import aecms_factor, aecms_integral_next, ecms_factors, ecms_point
 from .ecms_free import free_decision, free_integral_next
@@ -32,13 +30,12 @@ from .errors import StrategyError
 from .gears import base_mode, gear_decision, is_gear, rb_gear_decision
 from .interface import STEPS_SATURATED, STRATEGIES, Decision, Inputs, Memory
 from .mode import dwell_ok, ev_mode, is_synchronous, natural_mode, sync_speed_next_rpm
-from .powerflow import battery_state, evaluate
+from .powerflow import battery_state, evaluate_ev
 from .rules import rb_setpoint
 from .switch import engine_switch
 
 __all__ = ["STRATEGIES", "Decision", "Inputs", "Memory", "decide"]
 
-_EV_MODES = np.array([1, 2])
 
 
 def _next_memory(memory: Memory, d: Decision, latch: bool, integral: float) -> Memory:
@@ -100,7 +97,7 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
     t_out = inputs.out_torque_req_nm
     may_shift = dwell_ok(cal, memory.mode_steps)
 
-    ev = evaluate(cal, batt, _EV_MODES, 0.0, 0.0, w_out, t_out)
+    ev = evaluate_ev(cal, batt, w_out, t_out)
     traction = t_out > cal.switch.zero_demand_torque_nm
     ev_ok = ev.feasible & (ev.p_batt_w <= cal.switch.ev_power_margin * batt.p_max_w)
     ev_feasible = (not traction) or bool(ev_ok.any())
