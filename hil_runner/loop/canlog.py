@@ -25,15 +25,20 @@ from ..results.mdf import Frames
 from .canlog_batch import Row, write_blf_rows, write_candump_rows
 
 FLUSH_S = 0.5
+#: on a bus the pending frames are formatted at a step boundary once this many wait
+#: (about 40 steps: a fraction of a millisecond, never inside a step's exchange)
+DRAIN_FRAMES = 256
 
 
 class CanLog:
     def __init__(
         self, directory: Path | None, *, flush_s: float = FLUSH_S, channel: str = "vcan0",
-        batched: bool = True,
+        batched: bool = True, flush_in_write: bool = True,
     ) -> None:
         """``channel``: the interface name candump shows (vcan0, loopback, offline, can0).
-        ``batched`` False: every frame through python-can's writers at once (the reference)."""
+        ``batched`` False: every frame through python-can's writers at once (the reference).
+        ``flush_in_write`` False (bus runs): batches are formatted and files flushed only
+        in :meth:`between_steps`, so a step's exchange never waits for them."""
         self._writers: list[can.Listener] = []
         self._text: can.CanutilsLogWriter | None = None
         self.kept: Frames | None = None
@@ -52,6 +57,7 @@ class CanLog:
         #: plain frames not yet handed to the writers (written at the next flush)
         self._pending: list[Row] = []
         self.batched = batched
+        self._flush_in_write = flush_in_write
 
     def on_flush(self, fn: Callable[[], None]) -> None:
         """Also call ``fn`` whenever the candump file is flushed (e.g. the time series)."""
@@ -72,6 +78,16 @@ class CanLog:
             self._drain()
             for w in self._writers:
                 w.on_message_received(msg)
+        if self._flush_in_write:
+            self._flush_due()
+
+    def between_steps(self) -> None:
+        """A step boundary on a bus: format a batch once enough frames wait, flush on time."""
+        if len(self._pending) >= DRAIN_FRAMES:
+            self._drain()
+        self._flush_due()
+
+    def _flush_due(self) -> None:
         if self._text is not None:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_s:

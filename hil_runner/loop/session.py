@@ -222,10 +222,13 @@ class CycleRun:
         self.dt = spec.control_period_s
         self.injector = FaultInjector(self.plan, self.codec, self.dt)
         self.receiver = CommandReceiver(self.codec, self.dt)
-        # batched files offline only: on a bus a flush inside a step's exchange would write
-        # 0.5 s of frames and rows at once and stall that step past its deadline
-        batched = self.fast and endpoint is None
-        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=batched)
+        # batched files; on a bus formatted and flushed only between steps, a little at a
+        # time (a flush inside a step's exchange wrote 0.5 s of frames and rows at once and
+        # stalled that step past its deadline)
+        batched = self.fast
+        self.between_steps = batched and endpoint is not None
+        self.log = CanLog(out_dir, channel=_channel(endpoint), batched=batched,
+                          flush_in_write=not self.between_steps)
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
         self.use_rtt = endpoint is not None or self.plan.has_delay
@@ -422,6 +425,9 @@ class CycleRun:
         reply = self._exchange()
         self._apply(reply)
         self._record(reply)
+        if self.between_steps:
+            self.log.between_steps()
+            self.stream.between_steps()
         if self.spec.realtime:
             delay = self.t_next - time.perf_counter()
             if delay > 0:

@@ -3,9 +3,10 @@
 Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever the
 candump log is (``CanLog.on_flush``); at the end of the run the complete table
 (with the columns only known then) replaces the file atomically. A folder whose
-runner died with SIGKILL therefore has every step up to the last flush. Offline, rows
-wait in memory until that flush and are written together (one ``writerows``, not one call
-each); on a bus each row is written as it comes, so no step waits for a batch.
+runner died with SIGKILL therefore has every step up to the last flush. Rows wait in
+memory and are written together (one ``writerows``, not one call each): offline at that
+flush, on a bus in small batches between steps (:meth:`TimeseriesStream.between_steps`),
+so no step's exchange waits for them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import IO, Any
 
 FILE = "timeseries.csv"
+#: rows written at once between steps on a bus (a fraction of a millisecond)
+DRAIN_ROWS = 40
 
 
 class TimeseriesStream:
@@ -25,8 +28,7 @@ class TimeseriesStream:
     def __init__(
         self, directory: Path | None, columns: Sequence[str], *, batched: bool = True
     ) -> None:
-        """``batched`` False: each row is written as it comes (bus runs: a flush that writes
-        hundreds of rows at once would stall a timed step)."""
+        """``batched`` False: each row is written as it comes (the reference path)."""
         self._batched = batched
         self.rows = 0
         self._fh: IO[str] | None = None
@@ -49,6 +51,11 @@ class TimeseriesStream:
         self._pending.append(row)
         self.rows += 1
         if not self._batched:
+            self._write_pending()
+
+    def between_steps(self) -> None:
+        """A step boundary on a bus: write the waiting rows once a small batch is there."""
+        if len(self._pending) >= DRAIN_ROWS:
             self._write_pending()
 
     def _write_pending(self) -> None:

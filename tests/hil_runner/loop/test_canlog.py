@@ -39,3 +39,36 @@ def test_flush_also_flushes_what_is_registered(tmp_path: Path) -> None:
     log.write(can.Message(arbitration_id=0x100, data=b"\x01", timestamp=1.0))
     assert seen and "offline" in (tmp_path / "can.log").read_text()
     log.close()
+
+
+def _frames(n: int) -> list[can.Message]:
+    return [can.Message(arbitration_id=0x100 + k % 4, data=bytes([k % 256] * 8),
+                        timestamp=1000.0 + 0.01 * k) for k in range(n)]
+
+
+def test_a_bus_log_formats_and_flushes_only_between_steps(tmp_path: Path) -> None:
+    from hil_runner.loop.canlog import DRAIN_FRAMES
+
+    ref = CanLog(tmp_path / "ref", channel="loopback", batched=False)
+    bus = CanLog(tmp_path / "bus", channel="loopback", flush_s=0.0, flush_in_write=False)
+    seen: list[int] = []
+    bus.on_flush(lambda: seen.append(1))
+    frames = _frames(3 * DRAIN_FRAMES + 5)
+    for k, m in enumerate(frames):
+        ref.write(m)
+        bus.write(m)  # a step's exchange: nothing is formatted or flushed here
+        assert not seen and bus._pending, k
+        if k == DRAIN_FRAMES - 2:  # not enough waiting: a boundary formats nothing yet...
+            bus._flush_s = 1e9
+            bus.between_steps()
+            assert len(bus._pending) == DRAIN_FRAMES - 1
+        if k == DRAIN_FRAMES:  # ...then one batch, and the flush when it is due
+            bus.between_steps()
+            assert not bus._pending and not seen
+            bus._flush_s = 0.0
+    bus.between_steps()
+    assert seen == [1] and not bus._pending
+    ref.close()
+    bus.close()
+    for name in ("can.log", "can.blf"):  # the same bytes as python-can frame by frame
+        assert (tmp_path / "bus" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()

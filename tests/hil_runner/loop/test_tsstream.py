@@ -35,3 +35,20 @@ def test_rows_wait_for_the_flush_only_when_batched(tmp_path: Path, batched: bool
     s.flush()
     assert (tmp_path / "timeseries.csv").read_text().splitlines() == ["step,soc", "0,0.5"]
     s.close()
+
+
+def test_between_steps_writes_small_batches(tmp_path: Path) -> None:
+    from hil_runner.loop.tsstream import DRAIN_ROWS
+
+    s = TimeseriesStream(tmp_path, ["step", "soc"], batched=True)
+    for k in range(DRAIN_ROWS - 1):
+        s.write([k, 0.5])
+        s.between_steps()
+    s._fh.flush()  # type: ignore[union-attr]
+    assert len((tmp_path / "timeseries.csv").read_text().splitlines()) == 1  # header only
+    s.write([DRAIN_ROWS - 1, 0.5])
+    s.between_steps()
+    s._fh.flush()  # type: ignore[union-attr]
+    lines = (tmp_path / "timeseries.csv").read_text().splitlines()
+    assert len(lines) == 1 + DRAIN_ROWS and lines[-1] == f"{DRAIN_ROWS - 1},0.5"
+    s.close()
