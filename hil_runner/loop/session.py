@@ -226,9 +226,9 @@ class CycleRun:
         # time (a flush inside a step's exchange wrote 0.5 s of frames and rows at once and
         # stalled that step past its deadline)
         batched = self.fast
-        self.between_steps = batched and endpoint is not None
+        self.batch_between_steps = batched and endpoint is not None
         self.log = CanLog(out_dir, channel=_channel(endpoint), batched=batched,
-                          flush_in_write=not self.between_steps)
+                          flush_in_write=not self.batch_between_steps)
         self.n_steps = self.plant.n_steps
         self.records = StepRecords(self.n_steps)
         self.use_rtt = endpoint is not None or self.plan.has_delay
@@ -425,7 +425,7 @@ class CycleRun:
         reply = self._exchange()
         self._apply(reply)
         self._record(reply)
-        if self.between_steps:
+        if self.batch_between_steps:
             self.log.between_steps()
             self.stream.between_steps()
         if self.spec.realtime:
