@@ -236,8 +236,7 @@ def balance_core(core: str, cal_hash: int, strategies: Iterable[str]) -> tuple[s
     except (ccore.CCoreError, OSError) as exc:  # OSError: a cache folder it cannot write
         return "python", str(exc)
     if c.calibration_crc32 != cal_hash:
-        return "python", (f"the C core {c.path} was built for calibration "
-                          f"{c.calibration_crc32:08x}, the job runs {cal_hash:08x}")
+        return "python", ccore.calibration_mismatch(c.path, c.calibration_crc32, cal_hash)
     return "c", None
 
 
