@@ -65,9 +65,11 @@ $(OBJ)/ahs2_bench.o: $(GEN)/ahs2_bench.c $(GEN)/ahs2_bench.h Makefile
 $(BUILD)/bench_decide: src/host/bench_decide.c $(CORE_OBJ)
 	$(CC) $(ALL_CFLAGS) -o $@ $^ -lm
 
-# the library also carries the portable node and the generated codec, so that tests can drive
-# the whole firmware (without a CAN socket) from Python
-$(BUILD)/libahs2core.so: $(CORE_OBJ) $(OBJ)/ahs2_node.o $(OBJ)/ahs2_xcp.o $(OBJ)/ahs2_bench.o
+# the library also carries the portable node and the generated codec, so that tests and the
+# runner's offline C node can drive the whole firmware (without a CAN socket) from Python,
+# and a host clock for the node's ExecTime
+$(BUILD)/libahs2core.so: $(CORE_OBJ) $(OBJ)/ahs2_node.o $(OBJ)/ahs2_xcp.o $(OBJ)/ahs2_bench.o \
+                         $(OBJ)/ahs2_host_clock.o
 	$(CC) -shared -o $@ $^ -lm
 
 $(BUILD)/ahs2_ecu: $(ECU_OBJ) $(CORE_OBJ)

@@ -15,13 +15,18 @@ from __future__ import annotations
 
 import ctypes
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 
+from dbc.tracker import COUNTER_KEYS
+
 from ..calibration import Calibration
-from ..ccore import STRATEGY_IDS, CCoreError, load
+from ..carstate import STATE_MESSAGES
+from ..ccore import REASONS, STRATEGY_IDS, CCoreError, load
+from ..interface import DRIVABILITY_REASONS
 from ..xcp.memory import CalibrationPage
 
 EV_SHUTDOWN, EV_DBC_MISMATCH, EV_VERSION_MISMATCH = 1, 2, 3  # ahs2_node_event_t
@@ -29,6 +34,7 @@ HELLO_ID = 0x081  # CTRL_HELLO: the node's answer to a BENCH_CONTROL start
 MAX_DTOS = 32  # AHS2_XCP_MAX_ODT
 COUNT_KEYS = ("steps", "overruns", "stale_steps", "fallback_steps", "fallback_entries",
               "old_demands", "refused_starts", "bench_rx_errors")
+N_REASONS = 16  # AHS2_NODE_N_REASONS
 
 
 class Frame(ctypes.Structure):
@@ -67,6 +73,9 @@ def _setup(lib: ctypes.CDLL) -> None:
             ("ahs2_node_attach_xcp", None, [vp, vp]),
             ("ahs2_node_xcp_poll", u32, [vp, ctypes.POINTER(Frame), u32]),
             ("ahs2_node_counts", None, [vp, ctypes.POINTER(u32)]),
+            ("ahs2_node_message_name", ctypes.c_char_p, [u32]),
+            ("ahs2_node_rx_counts", None, [vp, u32, ctypes.POINTER(u32)]),
+            ("ahs2_node_reason_steps", None, [vp, ctypes.POINTER(u32), u32]),
             ("ahs2_xcp_init", None, [vp, ctypes.c_char_p]),
             ("ahs2_xcp_counts", None, [vp, ctypes.POINTER(u32)]),
             ("ahs2_xcp_changes", u32, [vp, ctypes.POINTER(ctypes.POINTER(Change))])):
@@ -78,32 +87,63 @@ def _message(f: Frame) -> can.Message:
     return can.Message(arbitration_id=f.id, is_extended_id=False, data=bytes(f.data[:f.dlc]))
 
 
+_DATA_OFFSET = Frame.data.offset
+
+
+def _address(fn: Any) -> int:
+    """A C function's address, to hand it to C as a function pointer (no Python between)."""
+    addr = ctypes.cast(fn, ctypes.c_void_p).value
+    if addr is None:
+        raise CCoreError("C firmware: a library function has no address")
+    return addr
+
+
 class FirmwareNode:
-    """ahs2_node_t + ahs2_xcp_t in the shared library, fed with python-can messages."""
+    """ahs2_node_t (+ ahs2_xcp_t unless ``xcp=False``) in the shared library, fed with
+    python-can messages.
+
+    ``clock_ns`` (ns) times ExecTime; None: the library's CLOCK_MONOTONIC, read in C, so the
+    figure is the C node's own work as on the Linux ECU (a Python clock would add its call).
+    """
 
     def __init__(self, calibration: Calibration, strategy: str, dbc_hash: int,
-                 deadline_s: float, step_clock_s: float | None, ident: str) -> None:
+                 deadline_s: float, step_clock_s: float | None, ident: str, *,
+                 xcp: bool = True, clock_ns: Callable[[], int] | None = None) -> None:
         core = load()
         core.check_calibration(calibration)  # the page's reference is the compiled one
         if strategy not in STRATEGY_IDS:
             raise CCoreError(f"C firmware: unknown strategy {strategy!r}")
         lib = ctypes.CDLL(str(core.path))
         _setup(lib)
+        names = tuple(lib.ahs2_node_message_name(i).decode() for i in range(len(STATE_MESSAGES)))
+        if names != STATE_MESSAGES:  # the report names the C node's counters by these
+            raise CCoreError(f"C firmware {core.path}: state messages {names}, expected "
+                             f"{STATE_MESSAGES}")
         self._lib, self.strategy = lib, strategy
         self._names = [it.name for it in CalibrationPage(calibration).items]
         self._shape = {it.name: it.shape for it in CalibrationPage(calibration).items}
         self._node = ctypes.create_string_buffer(lib.ahs2_node_size())
-        self._xcp = ctypes.create_string_buffer(lib.ahs2_xcp_size())
-        self._clock = _CLOCK(lambda ctx: time.perf_counter_ns())  # ExecTime, as the binary
+        self._clock = (_CLOCK(_address(lib.ahs2_host_clock_ns)) if clock_ns is None
+                       else _CLOCK(lambda ctx: clock_ns()))
         lib.ahs2_node_init(self._node, STRATEGY_IDS[strategy], dbc_hash,
                            core.calibration_crc32, int(deadline_s * 1e9), self._clock, None)
         if step_clock_s is not None:
             lib.ahs2_node_set_step_clock(self._node, int(round(step_clock_s * 1e9)))
-        lib.ahs2_xcp_init(self._xcp, ident.encode("ascii"))
-        lib.ahs2_node_attach_xcp(self._node, self._xcp)
+        self._xcp: ctypes.Array[ctypes.c_char] | None = None
+        if xcp:
+            self._xcp = ctypes.create_string_buffer(lib.ahs2_xcp_size())
+            lib.ahs2_xcp_init(self._xcp, ident.encode("ascii"))
+            lib.ahs2_node_attach_xcp(self._node, self._xcp)
+        # one input frame and the answers, reused: a frame per call costs more than the node
+        self._in = Frame()
+        self._in_data = ctypes.addressof(self._in) + _DATA_OFFSET
+        self._in_ref = ctypes.byref(self._in)
         self._out = (Frame * 2)()
+        self._out_data = [ctypes.addressof(self._out[k]) + _DATA_OFFSET for k in range(2)]
+        self._on_frame = lib.ahs2_node_on_frame
         self._dtos = (Frame * MAX_DTOS)()
         self._n = ctypes.c_uint32(0)
+        self._n_ref = ctypes.byref(self._n)
         self._answered = 0
         self._poll_ns, self._polls = 0, 0
         self.shutdown_requested = False
@@ -115,22 +155,29 @@ class FirmwareNode:
         return _message(f)
 
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
-        f = Frame(id=msg.arbitration_id, dlc=min(msg.dlc, 8),
-                  flags=(1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0)
-                  | (4 if msg.is_error_frame else 0))
-        f.data[:] = list(bytes(msg.data).ljust(8, b"\0")[:8])
-        ev = self._lib.ahs2_node_on_frame(self._node, ctypes.byref(f), int(now_s * 1e9),
-                                          self._out, ctypes.byref(self._n))
-        self._answered = self._n.value
+        f, data = self._in, msg.data
+        f.id, f.dlc = msg.arbitration_id, min(msg.dlc, 8)
+        f.flags = ((1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0)
+                   | (4 if msg.is_error_frame else 0))
+        raw = bytes(data) if len(data) == 8 else bytes(data).ljust(8, b"\0")[:8]
+        ctypes.memmove(self._in_data, raw, 8)
+        ev = self._on_frame(self._node, self._in_ref, int(now_s * 1e9), self._out, self._n_ref)
+        n = self._answered = self._n.value
         if ev == EV_SHUTDOWN:
             self.shutdown_requested = True
-        elif self._answered and self._out[0].id == HELLO_ID:  # a start was answered
+        elif n and self._out[0].id == HELLO_ID:  # a start was answered
             self.shutdown_requested = False
         if ev in (EV_DBC_MISMATCH, EV_VERSION_MISMATCH):
             self.refusal = ("bench DBC hash != controller DBC hash: session refused"
                             if ev == EV_DBC_MISMATCH else "bench protocol version: session "
                             "refused")
-        return [_message(self._out[k]) for k in range(self._answered)]
+        if not n:
+            return []
+        out, at = self._out, ctypes.string_at
+        # as dbc.codec's encoder builds a frame (bytearray data, dlc): the same log bytes
+        return [can.Message(arbitration_id=out[k].id, is_extended_id=False, dlc=out[k].dlc,
+                            data=bytearray(at(self._out_data[k], out[k].dlc)))
+                for k in range(n)]
 
     def poll_xcp(self) -> list[can.Message]:
         """The step event's DTOs, after the step's own frames (as platform_linux.c)."""
@@ -163,7 +210,10 @@ class FirmwareNode:
         return f"{name}[{element}]" if shape else name
 
     def xcp_report(self) -> dict[str, Any]:
-        """The C slave's record, with the keys of controller/xcp/endpoint.py's report."""
+        """The C slave's record, with the keys of controller/xcp/endpoint.py's report
+        (empty without a slave)."""
+        if self._xcp is None:
+            return {}
         ptr = ctypes.POINTER(Change)()
         n = self._lib.ahs2_xcp_changes(self._xcp, ctypes.byref(ptr))
         counts = (ctypes.c_uint32 * 5)()
@@ -183,8 +233,36 @@ class FirmwareNode:
                 if self._polls else None,
                 "calibration_hash": f"{counts[4]:08x}"}
 
+    def rx_counters(self) -> dict[str, dict[str, int]]:
+        """Per-message receive counts, as ``dbc.tracker.RxMonitor.counters`` names them."""
+        out: dict[str, dict[str, int]] = {}
+        buf = (ctypes.c_uint32 * len(COUNTER_KEYS))()
+        for i, name in enumerate(STATE_MESSAGES):
+            self._lib.ahs2_node_rx_counts(self._node, i, buf)
+            out[name] = dict(zip(COUNTER_KEYS, buf, strict=True))
+        # ahs2_node.c answers only its own messages: a frame it does not monitor is never
+        # counted, as in node.py, whose monitor sees only PLANT_* state messages
+        out["_bus"] = {"unknown": 0, "ignored": 0}
+        return out
+
+    def drivability_overrides(self) -> dict[str, int]:
+        """Steps whose decision's reason is a drivability override, by reason (node.py's)."""
+        buf = (ctypes.c_uint32 * N_REASONS)()
+        self._lib.ahs2_node_reason_steps(self._node, buf, N_REASONS)
+        steps = dict(zip(REASONS, buf, strict=False))
+        return {r: steps[r] for r in sorted(DRIVABILITY_REASONS) if steps.get(r)}
+
     def report(self) -> dict[str, Any]:
+        """The Python node's report (``ControllerNode.report``) from the C node's counts,
+        with ``firmware_node`` and, when attached, the C slave's ``xcp`` record."""
         counts = self.counts()
-        return dict(counts, bench_rx_errors={"DecodeError": counts["bench_rx_errors"]}
-                    if counts["bench_rx_errors"] else {}, firmware_node=True,
-                    xcp=self.xcp_report())
+        return dict(
+            (k, counts[k]) for k in ("steps", "overruns", "stale_steps", "fallback_steps",
+                                     "fallback_entries", "refused_starts")) | {
+            "drivability_overrides": self.drivability_overrides(),
+            "old_demands": counts["old_demands"],
+            "bench_rx_errors": {"DecodeError": counts["bench_rx_errors"]}
+            if counts["bench_rx_errors"] else {},
+            "rx": self.rx_counters(),
+            "firmware_node": True,
+        } | ({"xcp": self.xcp_report()} if self._xcp is not None else {})

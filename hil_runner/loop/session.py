@@ -31,6 +31,7 @@ import pandas as pd
 
 from controller import ccore
 from controller.calibration import Calibration
+from controller.firmware.host import FirmwareNode
 from controller.node import ControllerNode, DecideFn
 from controller.strategy import decide
 from dbc import dbc_hash, dbc_path, load_database
@@ -242,7 +243,7 @@ class CycleRun:
             write_json_atomic(out_dir / "run.json", _start_record(spec, endpoint, self.n_steps))
         self.rt = RtSession() if spec.rt else None
         self.proc: ControllerProcess | None = None
-        self.cnode: ControllerNode | None = None
+        self.cnode: ControllerNode | FirmwareNode | None = None
         self.bus: can.BusABC | None = None
         #: --xcp-set: the runner's own XCP downloads, each before its step
         self.xcp_script = XcpScript([parse_xcp_set(t, calibration) for t in spec.xcp_set],
@@ -293,6 +294,35 @@ class CycleRun:
             self._tear_down(switch_interval)
         self.wall_s = time.perf_counter() - self.t_wall0
 
+    def _python_node(self, step_clock_s: float | None) -> ControllerNode:
+        """controller/node.py in this process, deciding on the run's core."""
+        spec = self.spec
+        return ControllerNode(
+            self.calibration,
+            spec.strategy,
+            Codec(self.db, compiled=self.fast),
+            dbc_hash=self.the_hash,
+            deadline_s=spec.deadline_ms / 1000.0,
+            decide_fn=decide_fn(spec.core, self.calibration),
+            step_clock_s=step_clock_s,
+        )
+
+    def _offline_node(self, step_clock_s: float | None) -> ControllerNode | FirmwareNode:
+        """The fast path's node. On the C core that is the C firmware's whole node
+        (ahs2_node.c from the core's library): the Python node's frames byte for byte
+        (tests/controller/firmware/test_firmware_node.py), its receive checks, decisions
+        and encoding in C, so ExecTime is the C node's. On the Python core, the Python node."""
+        spec = self.spec
+        if spec.core != "c":
+            return self._python_node(step_clock_s)
+        decide_fn("c", self.calibration)  # built for this calibration, or one line
+        try:
+            return FirmwareNode(self.calibration, spec.strategy, self.the_hash,
+                                spec.deadline_ms / 1000.0, step_clock_s,
+                                ident="AHS2 C firmware offline", xcp=False)
+        except ccore.CCoreError as exc:
+            raise RunnerError(str(exc)) from None
+
     def _connect(self) -> None:
         """The controller: a node in this process (offline) or a process on the bus."""
         spec = self.spec
@@ -301,21 +331,14 @@ class CycleRun:
         if self.rt is not None:
             self.rt.pin_plant()
         if self.endpoint is None:
-            self.cnode = ControllerNode(
-                self.calibration,
-                spec.strategy,
-                Codec(self.db, compiled=self.fast),
-                dbc_hash=self.the_hash,
-                deadline_s=spec.deadline_ms / 1000.0,
-                decide_fn=decide_fn(spec.core, self.calibration),
-                step_clock_s=step_clock_s,
-            )
             if self.fast and self.plan.empty:
+                self.cnode = self._offline_node(step_clock_s)
                 self.transport = FastOfflineTransport(
                     self.cnode, self.codec, self.log, self.dt, receiver=self.receiver,
                     response_timeout_s=self.timeout_s,
                 )
                 return
+            self.cnode = self._python_node(step_clock_s)
             self.transport = OfflineTransport(
                 self.cnode, self.codec, self.log, self.dt,
                 injector=self.injector, receiver=self.receiver, response_timeout_s=self.timeout_s,

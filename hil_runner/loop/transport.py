@@ -28,7 +28,6 @@ from typing import Protocol
 
 import can
 
-from controller.node import ControllerNode
 from dbc.codec import Codec, Decoded
 from plant.node import CommandReceiver, answered_step
 
@@ -55,6 +54,13 @@ class Reply:
     #: PLANT_DEMAND did not reach the wire intact: no answer can come), "timeout"
     #: (nothing valid within the wait), "dead" (the controller process exited)
     why: str | None = None
+
+
+class InProcessNode(Protocol):
+    """What an in-process transport calls: controller/node.py's ``ControllerNode`` or the
+    C firmware's node (controller/firmware/host.py's ``FirmwareNode``)."""
+
+    def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]: ...
 
 
 class Transport(Protocol):
@@ -137,7 +143,7 @@ class InProcessTransport:
 
     def __init__(
         self,
-        node: ControllerNode,
+        node: InProcessNode,
         codec: Codec,
         log: CanLog,
         dt_s: float,
@@ -175,7 +181,7 @@ class OfflineTransport(InProcessTransport):
 
     def __init__(
         self,
-        node: ControllerNode,
+        node: InProcessNode,
         codec: Codec,
         log: CanLog,
         dt_s: float,

@@ -320,6 +320,24 @@ static uint8_t fault_flags(const ahs2_node_t *node, bool stale)
                      | (node->in_fallback ? AHS2_FAULT_FALLBACK : 0u));
 }
 
+/* The strategy's inputs: the step's demand and the latest data of the other messages. */
+static void step_inputs(const ahs2_node_t *node, const ahs2_state_frame_t *dem,
+                        ahs2_inputs_t *in)
+{
+    memset(in, 0, sizeof *in);
+    in->out_torque_req_nm = dem->v[0];
+    in->out_speed_radps = dem->v[1];
+    in->soc = node->latest[I_BATTERY].v[0];
+    in->batt_voltage_v = node->latest[I_BATTERY].v[1];
+    in->batt_current_a = node->latest[I_BATTERY].v[2];
+    in->eng_speed_rpm = node->latest[I_POWERTRAIN].v[0];
+    in->veh_speed_mps = node->latest[I_POWERTRAIN].v[1];
+    in->engine_on = (uint8_t)(node->latest[I_POWERTRAIN].i[0] != 0);
+    /* a fixed gear (GearActual 1..4) is mode 3..6, as controller/carstate.py */
+    in->mode = (node->latest[I_MG].i[0] != 0) ? 2 + node->latest[I_MG].i[0]
+                                               : node->latest[I_POWERTRAIN].i[1];
+}
+
 /* CarState.update for a usable PLANT_DEMAND, then decide and answer. */
 static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint64_t now_ns,
                           uint64_t t0, ahs2_frame_t *out)
@@ -375,18 +393,7 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     for (uint32_t i = 0u; i < AHS2_N_STATE_MSGS - 1u; i++) {
         too_old = too_old || !is_fresh(node, &node->rx[i], now_ns);
     }
-    memset(&in, 0, sizeof in);
-    in.out_torque_req_nm = dem->v[0];
-    in.out_speed_radps = dem->v[1];
-    in.soc = node->latest[I_BATTERY].v[0];
-    in.batt_voltage_v = node->latest[I_BATTERY].v[1];
-    in.batt_current_a = node->latest[I_BATTERY].v[2];
-    in.eng_speed_rpm = node->latest[I_POWERTRAIN].v[0];
-    in.veh_speed_mps = node->latest[I_POWERTRAIN].v[1];
-    in.engine_on = (uint8_t)(node->latest[I_POWERTRAIN].i[0] != 0);
-    /* a fixed gear (GearActual 1..4) is mode 3..6, as controller/carstate.py */
-    in.mode = (node->latest[I_MG].i[0] != 0) ? 2 + node->latest[I_MG].i[0]
-                                              : node->latest[I_POWERTRAIN].i[1];
+    step_inputs(node, dem, &in);
     if (too_old) {
         if (!node->in_fallback) {
             node->fallback_entries++;
@@ -400,6 +407,9 @@ static uint32_t on_demand(ahs2_node_t *node, const ahs2_state_frame_t *dem, uint
     } else {
         node->in_fallback = false;
         (void)ahs2_decide_cal(cal, &in, &node->memory, node->strategy, &d, &node->memory);
+        if (d.reason < AHS2_NODE_N_REASONS) {
+            node->reason_steps[d.reason]++;
+        }
     }
     command_frame(node, raw_step, &d, &out[0]);
     exec_ns = node_clock(node) - t0;
@@ -565,6 +575,35 @@ uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max)
         memcpy(out[k].data, dto[k], 8u);
     }
     return n;
+}
+
+void ahs2_node_rx_counts(const ahs2_node_t *node, uint32_t i,
+                         uint32_t out[AHS2_NODE_N_RX_COUNTS])
+{
+    const ahs2_rx_counters_t *n;
+    if (i >= AHS2_N_STATE_MSGS) {
+        memset(out, 0, AHS2_NODE_N_RX_COUNTS * sizeof out[0]);
+        return;
+    }
+    n = &node->rx[i].n;
+    out[0] = n->received;
+    out[1] = n->ok;
+    out[2] = n->initial;
+    out[3] = n->some_lost;
+    out[4] = n->lost;
+    out[5] = n->crc_errors;
+    out[6] = n->repeated;
+    out[7] = n->wrong_sequence;
+    out[8] = n->format_errors;
+    out[9] = n->range_errors;
+    out[10] = n->timeouts;
+}
+
+void ahs2_node_reason_steps(const ahs2_node_t *node, uint32_t *out, uint32_t n)
+{
+    for (uint32_t k = 0u; k < n && k < AHS2_NODE_N_REASONS; k++) {
+        out[k] = node->reason_steps[k];
+    }
 }
 
 void ahs2_node_counts(const ahs2_node_t *node, uint32_t out[8])

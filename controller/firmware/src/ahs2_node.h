@@ -31,6 +31,8 @@
 #define AHS2_PROTOCOL_VERSION (2u) /* BENCH_CONTROL.BenchProtocolVersion this node speaks */
 #define AHS2_N_STATE_MSGS (4) /* BATTERY, POWERTRAIN, MG, then DEMAND */
 #define AHS2_NODE_MAX_OUT (2u)
+#define AHS2_NODE_N_REASONS (16u) /* > the largest enum ahs2_reason */
+#define AHS2_NODE_N_RX_COUNTS (11u) /* the counters of ahs2_rx_counters_t */
 
 #define AHS2_FRAME_EXTENDED (0x01u)
 #define AHS2_FRAME_REMOTE (0x02u)
@@ -113,6 +115,10 @@ typedef struct {
     int32_t xcp_strategy;
     ahs2_inputs_t xcp_in;
     ahs2_decision_t xcp_decision;
+
+    /* steps decided per enum ahs2_reason (not counting the safe strategy's): the run's
+     * drivability overrides, as node.py's NodeStats.drivability_overrides */
+    uint32_t reason_steps[AHS2_NODE_N_REASONS];
 } ahs2_node_t;
 
 void ahs2_node_init(ahs2_node_t *node, int32_t strategy, uint32_t dbc_crc32,
@@ -144,6 +150,14 @@ uint32_t ahs2_node_xcp_poll(ahs2_node_t *node, ahs2_frame_t *out, uint32_t max);
 /* The run's counts for a foreign caller: steps, overruns, stale_steps, fallback_steps,
  * fallback_entries, old_demands, refused_starts, bench_rx_errors. */
 void ahs2_node_counts(const ahs2_node_t *node, uint32_t out[8]);
+
+/* The receive counters of state message i (0..AHS2_N_STATE_MSGS-1, ahs2_node_message_name)
+ * in ahs2_rx_counters_t's order (dbc/tracker.py COUNTER_KEYS), this session's. */
+void ahs2_node_rx_counts(const ahs2_node_t *node, uint32_t i,
+                         uint32_t out[AHS2_NODE_N_RX_COUNTS]);
+
+/* Steps decided per enum ahs2_reason, out[0..n-1] (n at most AHS2_NODE_N_REASONS). */
+void ahs2_node_reason_steps(const ahs2_node_t *node, uint32_t *out, uint32_t n);
 
 /* sizeof(ahs2_node_t), for a foreign caller that allocates the node (ctypes). */
 uint32_t ahs2_node_size(void);

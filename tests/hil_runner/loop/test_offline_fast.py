@@ -6,6 +6,10 @@ the heap-and-fault-layer offline transport) and once with the fast path, and com
 the files byte for byte. The controller's execution time is the one timing value that
 reaches a frame (CTRL_DIAG.ExecTime) and the time series (exec_us, deadline_miss), so
 both runs get the same deterministic clock instead of the wall clock.
+
+On the C core the fast path runs the C firmware's whole node (``FirmwareNode`` without its
+XCP slave) where the reference runs the Python node deciding on the C core: the same bytes
+again, down to every receive counter in run.json.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 import pytest
 
 from controller.calibration import Calibration
+from controller.firmware.host import FirmwareNode
 from controller.node import ControllerNode
 from hil_runner.errors import RunnerError
 from hil_runner.loop import session
@@ -47,10 +52,17 @@ class _Node(ControllerNode):
         super().__init__(*args, **kwargs)
 
 
+class _CNode(FirmwareNode):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["clock_ns"] = _fake_clock()
+        super().__init__(*args, **kwargs)
+
+
 def _run(spec: RunSpec, fast: bool, out: Path, cfg: PlantConfig,
          cal: tuple[Calibration, Path], monkeypatch: pytest.MonkeyPatch) -> type:
     monkeypatch.setattr(session, "FAST_PATH", fast)
     monkeypatch.setattr(session, "ControllerNode", _Node)
+    monkeypatch.setattr(session, "FirmwareNode", _CNode)
     run = CycleRun(spec, None, plant_config=cfg, calibration=cal[0], calibration_path=cal[1],
                    out_dir=out)
     run.drive()
@@ -62,8 +74,11 @@ def _run(spec: RunSpec, fast: bool, out: Path, cfg: PlantConfig,
 
 
 def _results(out: Path) -> dict[str, Any]:
+    """run.json less timing; ``firmware_node`` (which node answered) in ``c_node``."""
     summary = json.loads((out / "run.json").read_text())
-    return {k: v for k, v in summary.items() if k not in TIMING_KEYS}
+    res = {k: v for k, v in summary.items() if k not in TIMING_KEYS}
+    res["c_node"] = res["faults"]["controller"].pop("firmware_node", False)
+    return res
 
 
 def _compare(spec: RunSpec, tmp_path: Path, cfg: PlantConfig, cal: tuple[Calibration, Path],
@@ -74,6 +89,8 @@ def _compare(spec: RunSpec, tmp_path: Path, cfg: PlantConfig, cal: tuple[Calibra
     for name in SAME_FILES:
         assert (fast / name).read_bytes() == (ref / name).read_bytes(), name
     a, b = _results(ref), _results(fast)
+    assert not a.pop("c_node")  # the reference: always the Python node
+    assert b.pop("c_node") == (spec.core == "c")
     assert a["steps_run"] == int(spec.duration_s / spec.control_period_s)  # type: ignore[operator]
     assert (b["mpg"], b["soc_end"], b["fuel_kg"]) == (a["mpg"], a["soc_end"], a["fuel_kg"])
     assert b == a  # every counter of the receive checks too
@@ -90,15 +107,16 @@ def test_python_core_fast_path_equals_reference(
     assert (t_ref, t_fast) == (OfflineTransport, FastOfflineTransport)
 
 
+@pytest.mark.parametrize("strategy", ["rb", "ecms", "aecms", "ecms-free"])
 def test_c_core_fast_path_equals_reference(
-    plant_config: PlantConfig, cal_file: tuple[Calibration, Path], tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
+    strategy: str, plant_config: PlantConfig, cal_file: tuple[Calibration, Path],
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     try:
         session.decide_fn("c", cal_file[0])
     except RunnerError as exc:  # no compiler here: the Python core cases still ran
         pytest.skip(f"C core not available: {exc}")
-    spec = RunSpec(cycle="ftp75", strategy="rb", duration_s=120.0, core="c")
+    spec = RunSpec(cycle="ftp75", strategy=strategy, duration_s=120.0, core="c")
     _compare(spec, tmp_path, plant_config, cal_file, monkeypatch)
 
 
