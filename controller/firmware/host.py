@@ -14,6 +14,7 @@ C slave's calibration changes from the exit line as from the Python node's.
 from __future__ import annotations
 
 import ctypes
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ from ..xcp.memory import CalibrationPage
 EV_SHUTDOWN, EV_DBC_MISMATCH, EV_VERSION_MISMATCH = 1, 2, 3  # ahs2_node_event_t
 HELLO_ID = 0x081  # CTRL_HELLO: the node's answer to a BENCH_CONTROL start
 MAX_DTOS = 32  # AHS2_XCP_MAX_ODT
+MAX_BATCH = 8  # frames per on_messages call (a step has four)
 COUNT_KEYS = ("steps", "overruns", "stale_steps", "fallback_steps", "fallback_entries",
               "old_demands", "refused_starts", "bench_rx_errors")
 N_REASONS = 16  # AHS2_NODE_N_REASONS
@@ -70,6 +72,7 @@ def _setup(lib: ctypes.CDLL) -> None:
             ("ahs2_node_hello", None, [vp, ctypes.POINTER(Frame)]),
             ("ahs2_node_on_frame", ctypes.c_int, [vp, ctypes.POINTER(Frame), ctypes.c_uint64,
                                                   ctypes.POINTER(Frame), ctypes.POINTER(u32)]),
+            ("ahs2_node_on_frames", u32, [vp, vp, u32, ctypes.c_uint64, vp, u32, vp]),
             ("ahs2_node_attach_xcp", None, [vp, vp]),
             ("ahs2_node_xcp_poll", u32, [vp, ctypes.POINTER(Frame), u32]),
             ("ahs2_node_counts", None, [vp, ctypes.POINTER(u32)]),
@@ -88,6 +91,20 @@ def _message(f: Frame) -> can.Message:
 
 
 _DATA_OFFSET = Frame.data.offset
+#: Frame's layout (id, dlc, flags, data, padding), to fill a batch with one call per frame
+_FRAME = struct.Struct("<IBB8s2x")
+assert _FRAME.size == ctypes.sizeof(Frame)
+
+
+def _flags(msg: can.Message) -> int:
+    return ((1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0)
+            | (4 if msg.is_error_frame else 0))
+
+
+def _data8(data: bytes | bytearray | None) -> bytes:
+    """The frame's first 8 data bytes, zero-padded: what the C frame holds."""
+    raw = bytes(data or b"")
+    return raw if len(raw) == 8 else raw.ljust(8, b"\0")[:8]
 
 
 def _address(fn: Any) -> int:
@@ -139,8 +156,12 @@ class FirmwareNode:
         self._in_data = ctypes.addressof(self._in) + _DATA_OFFSET
         self._in_ref = ctypes.byref(self._in)
         self._out = (Frame * 2)()
-        self._out_data = [ctypes.addressof(self._out[k]) + _DATA_OFFSET for k in range(2)]
         self._on_frame = lib.ahs2_node_on_frame
+        self._batch = (Frame * MAX_BATCH)()
+        self._batch_out = (Frame * (2 * MAX_BATCH))()
+        self._event = ctypes.c_int(0)
+        self._batch_args = (ctypes.addressof(self._batch), ctypes.addressof(self._batch_out),
+                            ctypes.addressof(self._event))
         self._dtos = (Frame * MAX_DTOS)()
         self._n = ctypes.c_uint32(0)
         self._n_ref = ctypes.byref(self._n)
@@ -157,15 +178,32 @@ class FirmwareNode:
     def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
         f, data = self._in, msg.data
         f.id, f.dlc = msg.arbitration_id, min(msg.dlc, 8)
-        f.flags = ((1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0)
-                   | (4 if msg.is_error_frame else 0))
-        raw = bytes(data) if len(data) == 8 else bytes(data).ljust(8, b"\0")[:8]
-        ctypes.memmove(self._in_data, raw, 8)
+        f.flags = _flags(msg)
+        ctypes.memmove(self._in_data, _data8(data), 8)
         ev = self._on_frame(self._node, self._in_ref, int(now_s * 1e9), self._out, self._n_ref)
-        n = self._answered = self._n.value
+        self._answered = self._n.value
+        return self._answers(ev, self._out, self._answered)
+
+    def on_messages(self, msgs: list[can.Message], now_s: float) -> list[can.Message]:
+        """:meth:`on_message` for each of ``msgs`` in order, all at ``now_s``, in one call
+        into C; the answers in order. For frames that end no session and start none (a
+        step's state frames): of several events in one call only the first is seen."""
+        if len(msgs) > MAX_BATCH:
+            return [a for m in msgs for a in self.on_message(m, now_s)]
+        batch, pack = self._batch, _FRAME.pack_into
+        for k, m in enumerate(msgs):
+            pack(batch, 16 * k, m.arbitration_id, min(m.dlc, 8), _flags(m), _data8(m.data))
+        in_addr, out_addr, ev_addr = self._batch_args
+        n = self._lib.ahs2_node_on_frames(self._node, in_addr, len(msgs), int(now_s * 1e9),
+                                          out_addr, 2 * MAX_BATCH, ev_addr)
+        self._answered = min(n, 2 * MAX_BATCH)
+        return self._answers(self._event.value, self._batch_out, self._answered)
+
+    def _answers(self, ev: int, out: ctypes.Array[Frame], n: int) -> list[can.Message]:
+        """The node's event applied, its ``n`` answers in ``out`` as python-can messages."""
         if ev == EV_SHUTDOWN:
             self.shutdown_requested = True
-        elif n and self._out[0].id == HELLO_ID:  # a start was answered
+        elif n and out[0].id == HELLO_ID:  # a start was answered
             self.shutdown_requested = False
         if ev in (EV_DBC_MISMATCH, EV_VERSION_MISMATCH):
             self.refusal = ("bench DBC hash != controller DBC hash: session refused"
@@ -173,10 +211,10 @@ class FirmwareNode:
                             "refused")
         if not n:
             return []
-        out, at = self._out, ctypes.string_at
+        base, at = ctypes.addressof(out), ctypes.string_at
         # as dbc.codec's encoder builds a frame (bytearray data, dlc): the same log bytes
         return [can.Message(arbitration_id=out[k].id, is_extended_id=False, dlc=out[k].dlc,
-                            data=bytearray(at(self._out_data[k], out[k].dlc)))
+                            data=bytearray(at(base + 16 * k + _DATA_OFFSET, out[k].dlc)))
                 for k in range(n)]
 
     def poll_xcp(self) -> list[can.Message]:

@@ -19,6 +19,7 @@ from collections import deque
 
 import can
 
+from controller.carstate import STATE_MESSAGES
 from dbc.codec import Decoded, DecodeError
 
 from .faults import C2P, P2C
@@ -42,6 +43,9 @@ class FastOfflineTransport(InProcessTransport):
 
     def _setup(self) -> None:
         self._queue: deque[_Item] = deque()
+        #: the node's batch entry (the C node's: one call into C for a step's frames)
+        self._batch = getattr(self._node, "on_messages", None)
+        self._state_ids = frozenset(self._codec.frame_id(n) for n in STATE_MESSAGES)
 
     def _command_queued(self) -> bool:
         cid = self._command_id
@@ -49,11 +53,12 @@ class FastOfflineTransport(InProcessTransport):
 
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         t0 = step * self._dt_s
-        q, log, node, guard, decode = (self._queue, self._log, self._node, self._guard,
-                                       self._codec.decode)
-        feed = self.receiver.feed
-        for frame in frames:
-            q.append((t0 + 0.0, P2C, frame, None))
+        q, log, feed = self._queue, self._log, self.receiver.feed
+        if self._batch is not None and not q and self._plain_state(frames):
+            self._to_node_at_once(frames, t0, step)
+        else:
+            for frame in frames:
+                q.append((t0 + 0.0, P2C, frame, None))
         ans = _Answer(step)
         end = t0 + self._timeout_s  # every demand goes out intact without faults
         while q and q[0][0] <= end:
@@ -64,21 +69,7 @@ class FastOfflineTransport(InProcessTransport):
             wire_msg.timestamp = t
             log.write(wire_msg)
             if direction == P2C:
-                answers = node.on_message(wire_msg, t)
-                decoded: list[Decoded | DecodeError] = []
-                for a in answers:
-                    a.timestamp = t  # as on the wire copy the receiver decodes
-                    try:
-                        c: Decoded | DecodeError = decode(a)
-                    except DecodeError as exc:
-                        c = exc
-                    decoded.append(c)
-                    guard.observe(a, step, c)
-                for a, c in zip(answers, decoded, strict=True):
-                    # the wire copy keeps id, bytes and DLC only: a flagged frame would
-                    # decode differently there, so the receiver decodes that one itself
-                    plain = not (a.is_remote_frame or a.is_error_frame or a.is_fd)
-                    q.append((t + 0.0, C2P, a, c if plain else None))
+                self._queue_answers(self._node.on_message(wire_msg, t), t, step)
                 continue
             dec = feed(wire_msg, t0, step, previous_diag=True, checked=checked)
             if dec is None:
@@ -90,3 +81,40 @@ class FastOfflineTransport(InProcessTransport):
             if settled:
                 break
         return ans.reply(None)  # no delay fault: no simulated round trip
+
+    def _plain_state(self, frames: list[can.Message]) -> bool:
+        """Only state messages, each its own wire copy: no frame of them starts or ends a
+        session, so the node may take them in one call."""
+        ids = self._state_ids
+        return all(f.arbitration_id in ids and not f.is_extended_id and _fresh(f)
+                   for f in frames)
+
+    def _to_node_at_once(self, frames: list[can.Message], t: float, step: int) -> None:
+        """What the loop does with an empty queue and these frames, in one node call: each
+        frame stamped and logged in order, then the node's answers queued in order (they
+        would have queued behind the last of them anyway)."""
+        log = self._log
+        for frame in frames:
+            frame.timestamp = t
+            log.write(frame)
+        assert self._batch is not None
+        self._queue_answers(self._batch(frames, t), t, step)
+
+    def _queue_answers(self, answers: list[can.Message], t: float, step: int) -> None:
+        """The controller's answers: each decoded once (for the session guard and the
+        plant's receiver alike) and queued for the plant."""
+        decode, guard, q = self._codec.decode, self._guard, self._queue
+        decoded: list[Decoded | DecodeError] = []
+        for a in answers:
+            a.timestamp = t  # as on the wire copy the receiver decodes
+            try:
+                c: Decoded | DecodeError = decode(a)
+            except DecodeError as exc:
+                c = exc
+            decoded.append(c)
+            guard.observe(a, step, c)
+        for a, c in zip(answers, decoded, strict=True):
+            # the wire copy keeps id, bytes and DLC only: a flagged frame would
+            # decode differently there, so the receiver decodes that one itself
+            plain = not (a.is_remote_frame or a.is_error_frame or a.is_fd)
+            q.append((t + 0.0, C2P, a, c if plain else None))

@@ -550,6 +550,28 @@ ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
     return AHS2_NODE_CONTINUE; /* our own frames echoed back, or traffic that is not ours */
 }
 
+uint32_t ahs2_node_on_frames(ahs2_node_t *node, const ahs2_frame_t *in, uint32_t n_in,
+                             uint64_t now_ns, ahs2_frame_t *out, uint32_t max_out,
+                             ahs2_node_event_t *event)
+{
+    ahs2_frame_t answers[AHS2_NODE_MAX_OUT];
+    uint32_t total = 0u;
+    *event = AHS2_NODE_CONTINUE;
+    for (uint32_t k = 0u; k < n_in; k++) {
+        uint32_t n = 0u;
+        ahs2_node_event_t ev = ahs2_node_on_frame(node, &in[k], now_ns, answers, &n);
+        if (*event == AHS2_NODE_CONTINUE) {
+            *event = ev;
+        }
+        for (uint32_t j = 0u; j < n; j++, total++) {
+            if (total < max_out) {
+                out[total] = answers[j];
+            }
+        }
+    }
+    return total;
+}
+
 void ahs2_node_attach_xcp(ahs2_node_t *node, void *xcp)
 {
     node->xcp = xcp;

@@ -139,6 +139,14 @@ void ahs2_node_hello(ahs2_node_t *node, ahs2_frame_t *out);
 ahs2_node_event_t ahs2_node_on_frame(ahs2_node_t *node, const ahs2_frame_t *in,
                                      uint64_t now_ns, ahs2_frame_t *out, uint32_t *n_out);
 
+/* ahs2_node_on_frame for in[0..n_in-1] in order, all at now_ns: their answers into
+ * out[0..max_out-1] (answers beyond max_out are dropped and counted in the return value
+ * minus max_out: the caller sizes out), the first event other than CONTINUE into *event
+ * (CONTINUE if none). One call for a step's frames: what a host pays per call is paid once. */
+uint32_t ahs2_node_on_frames(ahs2_node_t *node, const ahs2_frame_t *in, uint32_t n_in,
+                             uint64_t now_ns, ahs2_frame_t *out, uint32_t max_out,
+                             ahs2_node_event_t *event);
+
 /* Serve XCP from *xcp (an ahs2_xcp_t the caller owns and initialised with ahs2_xcp_init);
  * NULL: no XCP (XCP_CMD frames are then not ours). */
 void ahs2_node_attach_xcp(ahs2_node_t *node, void *xcp);

@@ -64,3 +64,44 @@ def test_a_node_without_its_slave_announces_no_xcp(lib: ccore.CCore) -> None:
     node._lib.ahs2_node_attach_xcp(node._node, None)  # as ahs2_ecu without --xcp
     got = codec.decode(node.hello()).signals
     assert got["HelloXcp"] == 0 and got["HelloStrategyId"] == 1
+
+
+def _state_steps(n_steps: int) -> list[list[can.Message]]:
+    """Four state frames a step from the plant's node on a short FTP-75 start (a few frames
+    broken on purpose: a CRC error, a lost step), as the fast offline path sends them."""
+    from plant.config import PlantConfig
+    from plant.cycles import load_cycle
+    from plant.model import Plant
+    from plant.node import PlantNode
+
+    codec = Codec()
+    plant = Plant(PlantConfig.default(), load_cycle("ftp75", dt_s=0.1).truncated(n_steps * 0.1))
+    pnode = PlantNode(codec)
+    steps = []
+    for k in range(n_steps):
+        frames = pnode.state_frames(plant.demand(), plant.measured())
+        if k == 20:
+            frames[0].data[3] ^= 0x10  # bad CRC on PLANT_BATTERY
+        if k != 30:  # step 30 never reaches the node
+            steps.append(frames)
+        plant.step(plant.safe_command())
+    return steps
+
+
+def test_a_batch_of_frames_gets_the_answers_and_counts_of_one_frame_at_a_time(
+        lib: ccore.CCore) -> None:
+    cal = Calibration.load_default()
+    one, batch = (FirmwareNode(cal, "rb", dbc_hash(None), 0.01, 0.1, ident="t", xcp=False,
+                               clock_ns=lambda: 0) for _ in range(2))
+    steps = _state_steps(120)
+    for k, frames in enumerate(steps):
+        want = [a for f in frames for a in one.on_message(f, k * 0.1)]
+        got = batch.on_messages(frames, k * 0.1)
+        assert [(a.arbitration_id, bytes(a.data), a.dlc) for a in got] == \
+            [(a.arbitration_id, bytes(a.data), a.dlc) for a in want], f"step {k}"
+    assert batch.report() == one.report()
+    rx = one.report()["rx"]
+    assert rx["PLANT_BATTERY"]["crc_errors"] == 1 and rx["PLANT_DEMAND"]["lost"] == 1
+    more = [f for frames in steps[:3] for f in frames]  # 12 frames: more than one batch holds
+    assert len(batch.on_messages(more, 200.0)) == len(
+        [a for f in more for a in one.on_message(f, 200.0)])
