@@ -332,6 +332,9 @@ class MotorMap:
         self.max_torque_lookup = Table1D(
             self.max_torque_speed_rpm * RPM_TO_RADPS, self.max_torque_curve_nm, "motor max torque"
         )
+        # bound once: power_at runs 2-4 times a step
+        self._eta_at = self.eta_lookup.at
+        self._loss_at = self.loss_lookup.at
 
     @property
     def peak_torque_nm(self) -> float:
@@ -382,13 +385,14 @@ class MotorMap:
             return 0.0, 0.0, 0.0
         pm = torque_nm * speed_radps
         if self.eq18:
-            eta = self.eta_lookup.at(abs(speed_radps), abs(torque_nm))
+            eta = self._eta_at(abs(speed_radps), abs(torque_nm))
             p_ac = pm / eta if pm > 0.0 else pm * eta
             loss = p_ac - pm
         else:
-            loss = self.loss_lookup.at(abs(speed_radps), abs(torque_nm))
+            loss = self._loss_at(abs(speed_radps), abs(torque_nm))
             p_ac = pm + loss
-        p_dc = p_ac / self.inverter_efficiency if p_ac > 0.0 else p_ac * self.inverter_efficiency
+        e = self.inverter_efficiency
+        p_dc = p_ac / e if p_ac > 0.0 else p_ac * e
         return p_dc, loss, p_dc - p_ac
 
     def max_torque_at(self, speed_radps: float) -> float:
@@ -621,20 +625,28 @@ class BatteryPack:
         """Scalar: (current A, Voc V, R ohm) for a terminal power (stable root, clipped)."""
         voc = self.voc_lookup.at(soc)
         r = self.r_dis_lookup.at(soc) if power_w >= 0.0 else self.r_chg_lookup.at(soc)
+        return self.current_from(power_w, voc, r), voc, r
+
+    @staticmethod
+    def current_from(power_w: float, voc: float, r: float) -> float:
+        """Scalar: the current of :meth:`current_at` from the Voc and R already looked up."""
         p = min(power_w, voc * voc / (4.0 * r))
         disc = voc * voc - 4.0 * r * p
-        return 2.0 * p / (voc + math.sqrt(disc if disc > 0.0 else 0.0)), voc, r
+        return 2.0 * p / (voc + math.sqrt(disc if disc > 0.0 else 0.0))
 
     def power_limits_at(self, soc: float) -> tuple[float, float]:
         """Scalar: (most negative = charging limit, most positive = discharging limit) in W."""
+        _, _, p_lo, p_hi = self.state_at(soc)
+        return p_lo, p_hi
+
+    def state_at(self, soc: float) -> tuple[float, float, float, float]:
+        """Scalar: (Voc, R_dis, charging limit, discharging limit) at ``soc``, each table
+        looked up once, so the step loop can reuse Voc and R_dis for the step's current."""
         voc = self.voc_lookup.at(soc)
-        p_dis = (
-            0.0
-            if soc <= 0.0
-            else min(self.max_discharge_power_w, voc * voc / (4.0 * self.r_dis_lookup.at(soc)))
-        )
+        r_dis = self.r_dis_lookup.at(soc)
+        p_dis = 0.0 if soc <= 0.0 else min(self.max_discharge_power_w, voc * voc / (4.0 * r_dis))
         p_chg = 0.0 if soc >= 1.0 else self.max_charge_power_w
-        return -p_chg, p_dis
+        return voc, r_dis, -p_chg, p_dis
 
 
 def load_battery(params: BatteryParams) -> BatteryPack:

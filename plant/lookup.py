@@ -31,7 +31,7 @@ def _axis(values: ArrayLike, name: str) -> FloatArray:
 class Table1D:
     """y(x) by linear interpolation between breakpoints, clamped at both ends."""
 
-    __slots__ = ("x", "y", "_x", "_y", "_n")
+    __slots__ = ("x", "y", "_x", "_y", "_n", "_x0", "_xn", "_y0", "_yn")
 
     def __init__(self, x: ArrayLike, y: ArrayLike, name: str = "table") -> None:
         self.x = _axis(x, f"{name} axis")
@@ -43,19 +43,23 @@ class Table1D:
         self._x = [float(v) for v in self.x]
         self._y = [float(v) for v in self.y]
         self._n = len(self._x)
+        # the edges as plain attributes: the step loop calls at() ~6 times a step
+        self._x0, self._xn = self._x[0], self._x[-1]
+        self._y0, self._yn = self._y[0], self._y[-1]
 
     def at(self, x: float) -> float:
         """Scalar lookup (clamped)."""
+        if x <= self._x0:
+            return self._y0
+        if x >= self._xn:
+            return self._yn
         xs = self._x
-        if x <= xs[0]:
-            return self._y[0]
-        if x >= xs[-1]:
-            return self._y[-1]
         i = bisect_right(xs, x) - 1
         x0 = xs[i]
         t = (x - x0) / (xs[i + 1] - x0)
-        y0 = self._y[i]
-        return y0 + (self._y[i + 1] - y0) * t
+        ys = self._y
+        y0 = ys[i]
+        return y0 + (ys[i + 1] - y0) * t
 
     def __call__(self, x: ArrayLike) -> FloatArray:
         """Vectorised lookup (clamped); returns an array shaped like ``x``."""
@@ -68,7 +72,8 @@ class Grid2D:
     ``z`` has shape ``(len(x), len(y))``: rows follow the first axis.
     """
 
-    __slots__ = ("x", "y", "z", "_x", "_y", "_z")
+    __slots__ = ("x", "y", "z", "_x", "_y", "_z", "_dx", "_dy", "_x0", "_xn", "_y0", "_yn",
+                 "_ix", "_jy")
 
     def __init__(self, x: ArrayLike, y: ArrayLike, z: ArrayLike, name: str = "grid") -> None:
         self.x = _axis(x, f"{name} first axis")
@@ -81,30 +86,37 @@ class Grid2D:
             )
         zz.setflags(write=False)
         self.z = zz
-        self._x = [float(v) for v in self.x]
-        self._y = [float(v) for v in self.y]
+        self._x = xs = [float(v) for v in self.x]
+        self._y = ys = [float(v) for v in self.y]
         self._z = [[float(v) for v in row] for row in self.z]
+        # per-cell widths and the edges, precomputed for at(): each is the very float the
+        # subtraction gives, so the result is the same to the bit
+        self._dx = [xs[i + 1] - xs[i] for i in range(len(xs) - 1)]
+        self._dy = [ys[j + 1] - ys[j] for j in range(len(ys) - 1)]
+        self._x0, self._xn, self._ix = xs[0], xs[-1], len(xs) - 2
+        self._y0, self._yn, self._jy = ys[0], ys[-1], len(ys) - 2
 
     def at(self, x: float, y: float) -> float:
         """Scalar bilinear lookup (clamped)."""
-        xs = self._x
-        if x <= xs[0]:
+        if x <= self._x0:
             i, tx = 0, 0.0
-        elif x >= xs[-1]:
-            i, tx = len(xs) - 2, 1.0
+        elif x >= self._xn:
+            i, tx = self._ix, 1.0
         else:
+            xs = self._x
             i = bisect_right(xs, x) - 1
-            tx = (x - xs[i]) / (xs[i + 1] - xs[i])
-        ys = self._y
-        if y <= ys[0]:
+            tx = (x - xs[i]) / self._dx[i]
+        if y <= self._y0:
             j, ty = 0, 0.0
-        elif y >= ys[-1]:
-            j, ty = len(ys) - 2, 1.0
+        elif y >= self._yn:
+            j, ty = self._jy, 1.0
         else:
+            ys = self._y
             j = bisect_right(ys, y) - 1
-            ty = (y - ys[j]) / (ys[j + 1] - ys[j])
-        r0 = self._z[i]
-        r1 = self._z[i + 1]
+            ty = (y - ys[j]) / self._dy[j]
+        z = self._z
+        r0 = z[i]
+        r1 = z[i + 1]
         a = r0[j] + (r1[j] - r0[j]) * tx
         b = r0[j + 1] + (r1[j + 1] - r0[j + 1]) * tx
         return a + (b - a) * ty

@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from operator import attrgetter
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -335,15 +335,27 @@ class Plant:
                 self._kin[m] = ((0.0, g.mg1_ratio), (0.0, g.mg2_ratio))
                 self._tq[m] = ((-g.engine_ratio, 1.0), (-g.engine_ratio, 1.0))  # of X, see _setup
                 self._inert[m] = lumped_inertias(tp, g.base_mode)
+        self._has_gears = bool(self._gears)
+        #: per mode, what _setup needs: (a1, b1, a2, b2, c1, d1, c2, d2, -c1 I_e, -c2 I_e,
+        #: I_mg1, I_mg2, gear); -cj I_e is the very product _setup's -cj * I_e * dw_e starts with
+        self._mc: dict[int, tuple[Any, ...]] = {}
+        for m, ((a1, b1), (a2, b2)) in self._kin.items():
+            (c1, d1), (c2, d2) = self._tq[m]
+            inert = self._inert[m]
+            self._mc[m] = (a1, b1, a2, b2, c1, d1, c2, d2, -c1 * inert.engine,
+                           -c2 * inert.engine, inert.mg1, inert.mg2, self._gears.get(m))
         self._sync_tol = tp.sync_tolerance_rpm * RPM_TO_RADPS
         eng = config.engine
         self._w_e_min = eng.min_running_speed_rpm * RPM_TO_RADPS
+        self._w_e_run = self._w_e_min - 1e-9  # the running test's threshold, as _setup had it
         self._w_e_max = eng.max_speed_rpm * RPM_TO_RADPS
         self._w_e_rate = eng.speed_rate_limit_rpm_per_s * RPM_TO_RADPS
         self._lhv = eng.fuel_lhv_j_per_kg
         self._v_ref = [float(v) for v in cycle.speed_mps]
         self._grade = [float(g) for g in 0.5 * (cycle.grade[1:] + cycle.grade[:-1])]
         self._time = [float(t) for t in cycle.time_s]
+        vr = self._v_ref
+        self._v_ref_mean = [0.5 * (vr[i] + vr[i + 1]) for i in range(len(vr) - 1)]
         self._n = cycle.n_steps
         # state at the start of the current step
         self._k = 0
@@ -363,6 +375,17 @@ class Plant:
         self._window = (0.0, 0.0)
         self._a_catch = float(config.catch_up_accel_mps2)
         self._records: list[StepRecord] = []
+        # the step loop's per-config constants and bound lookups, fetched once
+        comps = self.components
+        self._opv = self._veh.out_per_v
+        self._kf = self._veh.kf
+        self._power_at = comps.motor.power_at
+        self._mg_w_max = comps.motor.max_speed_radps
+        self._mg_tmax_at = comps.motor.max_torque_lookup.at
+        self._eng_tmax_at = comps.engine.max_torque_lookup.at
+        self._fuel_at = comps.engine.fuel_lookup.at
+        #: (SOC, Voc, R_dis) the step's power window looked up, reused for its current
+        self._batt_now = (math.nan, 0.0, 0.0)
         # audit accumulators
         self._soc0 = self._soc
         self._v0 = self._v
@@ -431,17 +454,20 @@ class Plant:
         """Apply ``command`` for one control step and advance; returns the step's record."""
         if self._k >= self._n:
             raise SimulationError(f"cycle {self.cycle.name} finished after {self.n_steps} steps")
-        cmd = _checked(command, bool(self._gears))
-        k, demand, v_target, load = self._current_demand()
+        cmd = _checked(command, self._has_gears)
+        cached = self._demand
+        if cached is None or cached[0] != self._k:
+            cached = self._current_demand()
+        k, demand, v_target, load = cached
         dt = self._dt
-        opv = self._veh.out_per_v
+        opv = self._opv
         v0 = self._v
         v1 = v_target
         grade = self._grade[k]
         events: list[str] = []
         mode = cmd.mode
         w_e0 = self._w_e
-        if self._gears:
+        if self._has_gears:
             mode = self._gear_mode(cmd, v0, v1, events)
         shift_loss = 0.0
         if mode != self._mode:
@@ -454,13 +480,14 @@ class Plant:
                 shift_loss, supply = self._shift_energy(mode, w_e0, v0 * opv, events)
                 self._shift_due_j += supply
         # a pure function of the SOC, which stays put until the step is committed
-        self._window = self._power_window()
+        self._window = window = self._power_window()
         if self._shift_due_j > 0.0:
-            cap = SHIFT_SUPPLY_SHARE * max(self._window[1], 0.0)
+            cap = SHIFT_SUPPLY_SHARE * max(window[1], 0.0)
             self._p_shift = min(self._shift_due_j / dt, cap)
 
         # engine speed trajectory over the step
-        if cmd.engine_on:
+        on = cmd.engine_on
+        if on:
             target = cmd.engine_speed_rpm * RPM_TO_RADPS
             if target > self._w_e_max:
                 events.append("eng_speed_clamped")
@@ -471,12 +498,11 @@ class Plant:
             target = 0.0
         step_max = self._w_e_rate * dt
         w_e1 = w_e0 + min(max(target - w_e0, -step_max), step_max)
-        te_cmd = cmd.engine_torque_nm if cmd.engine_on else 0.0
-        if cmd.engine_on and te_cmd < 0.0:
+        te_cmd = cmd.engine_torque_nm if on else 0.0
+        if on and te_cmd < 0.0:
             events.append("eng_torque_clamped")
 
-        on = cmd.engine_on
-        gear = self._gears.get(mode)
+        gear = self._gears.get(mode) if self._has_gears else None
         if gear is not None:
             w_e0 = gear.engine_ratio * v0 * opv  # the clutch locks
             w_e1 = gear.engine_ratio * v1 * opv
@@ -681,12 +707,12 @@ class Plant:
         full so that one step cannot carry SOC past 0 or 1."""
         batt = self.components.battery
         soc = self._soc
-        p_lo, p_hi = batt.power_limits_at(soc)
+        voc, r_dis, p_lo, p_hi = batt.state_at(soc)
+        self._batt_now = (soc, voc, r_dis)
         if soc < 0.02 or soc > 0.98:
-            voc = batt.voc_lookup.at(soc)
             if soc < 0.02:
                 i_max = max(soc, 0.0) * batt.capacity_c / self._dt
-                p_hi = min(p_hi, max(voc * i_max - batt.r_dis_lookup.at(soc) * i_max * i_max, 0.0))
+                p_hi = min(p_hi, max(voc * i_max - r_dis * i_max * i_max, 0.0))
             if soc > 0.98:
                 i_min = (
                     max(1.0 - soc, 0.0) * batt.capacity_c / (self._dt * batt.coulombic_efficiency)
@@ -701,43 +727,62 @@ class Plant:
         """Speeds, limits and the affine torque maps of one trajectory (``load``: its
         vehicle load, if already known)."""
         dt = self._dt
-        opv = self._veh.out_per_v
+        opv = self._opv
         if load is None:
             load = self._veh.step(v0, v1, grade, dt)
         w_out = load.out_speed_radps
         dw_out = (v1 - v0) * opv / dt
-        gear = self._gears.get(mode)
+        a1, b1, a2, b2, c1, d1, c2, d2, kc1, kc2, i1, i2, gear = self._mc[mode]
         if gear is not None:  # the engine turns with the output (a catch-up changes v1)
             w_e0 = gear.engine_ratio * v0 * opv
             w_e1 = gear.engine_ratio * v1 * opv
         w_e = 0.5 * (w_e0 + w_e1)
         dw_e = (w_e1 - w_e0) / dt
-        (a1, b1), (a2, b2) = self._kin[mode]
-        (c1, d1), (c2, d2) = self._tq[mode]
-        inert = self._inert[mode]
         w1 = a1 * w_e + b1 * w_out
         w2 = a2 * w_e + b2 * w_out
-        k1 = -c1 * inert.engine * dw_e + inert.mg1 * (a1 * dw_e + b1 * dw_out)
-        k2 = -c2 * inert.engine * dw_e + inert.mg2 * (a2 * dw_e + b2 * dw_out)
-        motor = self.components.motor
-        m1 = motor.max_torque_at(w1)
-        m2 = motor.max_torque_at(w2)
-        running = engine_on and w_e >= self._w_e_min - 1e-9 and w_e > 0.0
-        te_wot = self.components.engine.max_torque_lookup.at(w_e) if running else 0.0
-        te_cap = min(max(te_cmd, 0.0), te_wot) if running else 0.0
+        k1 = kc1 * dw_e + i1 * (a1 * dw_e + b1 * dw_out)
+        k2 = kc2 * dw_e + i2 * (a2 * dw_e + b2 * dw_out)
+        # MotorMap.max_torque_at, inlined
+        w_max = self._mg_w_max
+        s = abs(w1)
+        m1 = 0.0 if s > w_max else self._mg_tmax_at(s)
+        s = abs(w2)
+        m2 = 0.0 if s > w_max else self._mg_tmax_at(s)
+        running = engine_on and w_e >= self._w_e_run and w_e > 0.0
+        if running:
+            te_wot = self._eng_tmax_at(w_e)
+            te_cap = min(max(te_cmd, 0.0), te_wot)
+        else:
+            te_wot = te_cap = 0.0
         p_lo, p_hi = self._window
         # the machines' share: what the shift draws comes off the pack's window first
-        p_lo -= self._p_shift
-        p_hi -= self._p_shift
+        p_shift = self._p_shift
         r = _Pass()
-        r.load, r.w_e, r.dw_e, r.w_out, r.w1, r.w2 = load, w_e, dw_e, w_out, w1, w2
-        r.running, r.te_cap, r.p_lo, r.p_hi = running, te_cap, p_lo, p_hi
-        r.c1, r.d1, r.k1, r.c2, r.d2, r.k2, r.m1, r.m2 = c1, d1, k1, c2, d2, k2, m1, m2
-        r.fg, r.ma, r.mb, r.te_wot = gear, m1, m2, te_wot
+        r.load = load
+        r.w_e = w_e
+        r.dw_e = dw_e
+        r.w_out = w_out
+        r.w1 = w1
+        r.w2 = w2
+        r.running = running
+        r.te_cap = te_cap
+        r.p_lo = p_lo - p_shift
+        r.p_hi = p_hi - p_shift
+        r.c1 = c1
+        r.d1 = d1
+        r.k1 = k1
+        r.c2 = c2
+        r.d2 = d2
+        r.k2 = k2
+        r.m1 = r.ma = m1
+        r.m2 = r.mb = m2
+        r.fg = gear
+        r.te_wot = te_wot
         r.pb_te = r.pb_t_out = None
         if gear is not None:
             g, rho1, rho2 = gear.engine_ratio, gear.mg1_ratio, gear.mg2_ratio
             # rho1 T1 + rho2 T2 = T_out - g (T_e - I_e dw_e) + (I1 rho1^2 + I2 rho2^2) dw_out
+            inert = self._inert[mode]
             j_mg = inert.mg1 * rho1 * rho1 + inert.mg2 * rho2 * rho2
             kx = g * inert.engine * dw_e + j_mg * dw_out
             mx = rho1 * m1 + rho2 * m2
@@ -772,10 +817,10 @@ class Plant:
             r.p1, r.l1, r.inv1 = r.pb1
             r.p2, r.l2, r.inv2 = r.pb2
             return r
-        motor = self.components.motor
-        r.t1, r.t2 = self._mg_torques(r, te, t_out)
-        r.p1, r.l1, r.inv1 = motor.power_at(r.w1, r.t1)
-        r.p2, r.l2, r.inv2 = motor.power_at(r.w2, r.t2)
+        power_at = self._power_at
+        r.t1, r.t2 = t1, t2 = self._mg_torques(r, te, t_out)
+        r.p1, r.l1, r.inv1 = power_at(r.w1, t1)
+        r.p2, r.l2, r.inv2 = power_at(r.w2, t2)
         return r
 
     def _attempt(
@@ -810,11 +855,17 @@ class Plant:
 
     def _pb(self, r: _Pass, te: float, t_out: float) -> float:
         """Battery (DC bus) power of a trial split (kept in ``r`` for :meth:`_finish`)."""
-        motor = self.components.motor
-        r.pb_t = t1, t2 = self._mg_torques(r, te, t_out)
-        r.pb1 = pw1 = motor.power_at(r.w1, t1)
-        r.pb2 = pw2 = motor.power_at(r.w2, t2)
-        r.pb_te, r.pb_t_out = te, t_out
+        if r.fg is None:  # _mg_torques' eCVT case, inlined: the search's inner loop
+            t1 = r.c1 * te + r.d1 * t_out + r.k1
+            t2 = r.c2 * te + r.d2 * t_out + r.k2
+            r.pb_t = (t1, t2)
+        else:
+            r.pb_t = t1, t2 = self._mg_torques(r, te, t_out)
+        power_at = self._power_at
+        r.pb1 = pw1 = power_at(r.w1, t1)
+        r.pb2 = pw2 = power_at(r.w2, t2)
+        r.pb_te = te
+        r.pb_t_out = t_out
         return pw1[0] + pw2[0]
 
     def _te_max(self, r: _Pass, t_out: float) -> float | None:
@@ -929,14 +980,31 @@ class Plant:
     def _commit(self, k: int, demand: Demand, cmd: Command, r: _Pass, v0: float, v1: float,
                 w_e0: float, w_e1: float, mode: int, shift_loss: float,
                 events: list[str]) -> StepRecord:  # fmt: skip
+        """Book the solved step: events, engine and pack figures, the audit, the record, and
+        the state at its end. Runs once a step, so the helpers it once called are inlined
+        here (same float operations in the same order)."""
         dt = self._dt
         load = r.load
-        te, w_e = r.te, r.w_e
-        self._engine_events(cmd, r, events)
-        fuel_rate, p_eng, bsfc, eta_e = self._engine_figures(r)
+        te, w_e, running = r.te, r.w_e, r.running
+        # the engine's events: cranking, a torque request it clamped or could not give
+        if cmd.engine_on and not running:
+            events.append("eng_cranking")
+        if running:
+            if "eng_torque_clamped" not in events and cmd.engine_torque_nm > r.te_wot + 1e-9:
+                events.append("eng_torque_clamped")
+            if te < r.te_cap - 1e-6:
+                events.append("eng_torque_limited")
+        # fuel rate g/s, brake power W, BSFC g/kWh (NaN without power) and brake efficiency
+        fuel_rate = self._fuel_at(w_e, te) if running else 0.0
+        p_eng = te * w_e
+        if p_eng > 0.0 and fuel_rate > 0.0:
+            eta_e = p_eng / (fuel_rate * 1e-3 * self._lhv)
+            bsfc = fuel_rate * 3.6e6 / p_eng
+        else:
+            bsfc, eta_e = math.nan, 0.0
         fuel_g = fuel_rate * dt
         p_shift = self._p_shift
-        p_mg1, p_mg2, b = self._battery_step(r, events)
+        p_mg1, p_mg2, i_batt, voc, r_int, v_batt, i_eff, soc1 = self._battery_step(r, events)
         p_batt = p_mg1 + p_mg2
         # friction brakes and trace
         t_fric = load.out_torque_nm - r.t_pt  # <= 0 when braking
@@ -949,128 +1017,33 @@ class Plant:
             shortfall = 0.0
         else:
             self._misses += 1
-        self._check_overspeed(r, mode, v1, w_e1, events)
-        eta1 = _map_eff(r.t1 * r.w1, r.l1)
-        eta2 = _map_eff(r.t2 * r.w2, r.l2)
-
-        self._accumulate(r, fuel_g=fuel_g, p_eng=p_eng, p_batt=p_batt, i_batt=b.i_batt,
-                         i_eff=b.i_eff, voc=b.voc, r_int=b.r_int, fric_w=fric_w,
-                         shift_loss=shift_loss, shift_supply=p_shift * dt)
-
-        rec = _new_record(  # positional: 4x faster than by keyword (see plant.frozen)
-            k,  # step
-            self._time[k],  # time_s
-            0.5 * (self._v_ref[k] + self._v_ref[k + 1]),  # speed_ref_mps
-            load.v_mean_mps,  # speed_mps
-            load.accel_mps2,  # accel_mps2
-            demand.out_torque_req_nm,  # out_torque_req_nm
-            r.t_pt,  # out_torque_nm
-            r.w_out,  # out_speed_radps
-            r.running,  # engine_on
-            mode,  # mode
-            w_e * RADPS_TO_RPM,  # engine_speed_rpm
-            te,  # engine_torque_nm
-            p_eng,  # engine_power_w
-            fuel_rate,  # fuel_rate_gps
-            fuel_g,  # fuel_g
-            bsfc,  # engine_bsfc_g_per_kwh
-            eta_e,  # engine_efficiency
-            r.w1 * RADPS_TO_RPM,  # mg1_speed_rpm
-            r.t1,  # mg1_torque_nm
-            p_mg1,  # mg1_elec_w
-            eta1,  # mg1_efficiency
-            r.w2 * RADPS_TO_RPM,  # mg2_speed_rpm
-            r.t2,  # mg2_torque_nm
-            p_mg2,  # mg2_elec_w
-            eta2,  # mg2_efficiency
-            p_batt,  # batt_power_w
-            b.i_batt,  # batt_current_a
-            b.v_batt,  # batt_voltage_v
-            b.soc1,  # soc
-            fric_w,  # friction_brake_w
-            shift_loss,  # shift_loss_j
-            miss,  # trace_miss
-            shortfall,  # shortfall_nm
-            ";".join(events),  # events
-        )
-        self._records.append(rec)
-        self._advance(k, r, v1=v1, soc1=b.soc1, w_e1=w_e1, mode=mode, v_batt=b.v_batt,
-                      i_batt=b.i_batt, te=te, t_fric=t_fric, miss=miss)
-        return rec
-
-    def _engine_figures(self, r: _Pass) -> tuple[float, float, float, float]:
-        """(fuel rate g/s, brake power W, BSFC g/kWh or NaN, brake efficiency) of the step."""
-        te, w_e = r.te, r.w_e
-        fuel_rate = self.components.engine.fuel_lookup.at(w_e, te) if r.running else 0.0
-        p_eng = te * w_e
-        if p_eng > 0.0 and fuel_rate > 0.0:
-            eta_e = p_eng / (fuel_rate * 1e-3 * self._lhv)
-            return fuel_rate, p_eng, fuel_rate * 3.6e6 / p_eng, eta_e
-        return fuel_rate, p_eng, math.nan, 0.0
-
-    def _battery_step(self, r: _Pass, events: list[str]) -> tuple[float, float, _BattStep]:
-        """MG1 and MG2 electrical power with the shift's supply, and the pack over the step."""
-        batt = self.components.battery
-        # the shift's supply is booked on MG1, the machine that brings the clutch to speed
-        # (on MG2 in a gear that brakes MG1)
-        p_shift = self._p_shift
-        on_mg2 = r.fg is not None and r.fg.mg1_ratio == 0.0
-        p_mg1 = r.p1 + (0.0 if on_mg2 else p_shift)
-        p_mg2 = r.p2 + (p_shift if on_mg2 else 0.0)
-        p_batt = p_mg1 + p_mg2
-        i_batt, voc, r_int = batt.current_at(p_batt, self._soc)
-        v_batt = voc - r_int * i_batt
-        if abs(p_batt - p_shift - r.p_hi) < 1.0 and p_batt > 0.0:
-            events.append("batt_discharge_limit")
-        elif abs(p_batt - p_shift - r.p_lo) < 1.0 and p_batt < 0.0:
-            events.append("batt_charge_limit")
-        i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
-        soc1 = self._soc - i_eff * self._dt / batt.capacity_c
-        if soc1 < 0.0 or soc1 > 1.0:
-            # only reachable in a step that ran past the limits (mg_limit_exceeded): SOC stays
-            # physical and the charge that was not there is booked in the audit
-            edge = 0.0 if soc1 < 0.0 else 1.0
-            self._acc["batt_limit_j"] += voc * (edge - soc1) * batt.capacity_c
-            events.append("batt_empty" if edge == 0.0 else "batt_full")
-            soc1 = edge
-        return p_mg1, p_mg2, _BattStep(i_batt, voc, r_int, v_batt, i_eff, soc1)
-
-    def _engine_events(self, cmd: Command, r: _Pass, events: list[str]) -> None:
-        """Cranking, and a torque request the engine clamped or could not give."""
-        te = r.te
-        if cmd.engine_on and not r.running:
-            events.append("eng_cranking")
-        if (
-            r.running
-            and "eng_torque_clamped" not in events
-            and cmd.engine_torque_nm > r.te_wot + 1e-9
-        ):
-            events.append("eng_torque_clamped")
-        if r.running and te < r.te_cap - 1e-6:
-            events.append("eng_torque_limited")
-
-    def _check_overspeed(self, r: _Pass, mode: int, v1: float, w_e1: float,
-                         events: list[str]) -> None:  # fmt: skip
-        """MG over its speed limit at the start or the end of the step (an event, not a clamp)."""
-        comps = self.components
-        opv = self._veh.out_per_v
+        # an MG over its speed limit at the start or the end of the step (an event, not a clamp)
+        w1, w2, t1, t2 = r.w1, r.w2, r.t1, r.t2
         (a1, b1), (a2, b2) = self._kin[mode]
-        w_max = comps.motor.max_speed_radps
-        w_out1 = v1 * opv
+        w_max = self._mg_w_max
+        w_out1 = v1 * self._opv
         w1_end = a1 * w_e1 + b1 * w_out1
         w2_end = a2 * w_e1 + b2 * w_out1
-        if abs(r.w1) > w_max or abs(w1_end) > w_max:
+        if abs(w1) > w_max or abs(w1_end) > w_max:
             events.append("mg1_overspeed")
-        if abs(r.w2) > w_max or abs(w2_end) > w_max:
+        if abs(w2) > w_max or abs(w2_end) > w_max:
             events.append("mg2_overspeed")
+        # machine map efficiency at the point: NaN without mechanical power
+        pm = t1 * w1
+        if pm == 0.0:
+            eta1 = math.nan
+        else:
+            pm = abs(pm)
+            eta1 = pm / (pm + r.l1)
+        pm = t2 * w2
+        if pm == 0.0:
+            eta2 = math.nan
+        else:
+            pm = abs(pm)
+            eta2 = pm / (pm + r.l2)
 
-    def _accumulate(self, r: _Pass, *, fuel_g: float, p_eng: float, p_batt: float,
-                    i_batt: float, i_eff: float, voc: float, r_int: float, fric_w: float,
-                    shift_loss: float, shift_supply: float) -> None:  # fmt: skip
-        """The energy audit's accumulators for one committed step."""
-        dt = self._dt
+        # the energy audit's accumulators
         acc = self._acc
-        load = r.load
         acc["fuel_g"] += fuel_g
         acc["engine_j"] += p_eng * dt
         acc["mg1_loss_j"] += r.l1 * dt
@@ -1083,54 +1056,105 @@ class Plant:
         else:
             acc["batt_dis_gross_j"] += voc * i_batt * dt
         acc["friction_j"] += fric_w * dt
-        ds = load.v_mean_mps * dt
+        v_mean = load.v_mean_mps
+        ds = v_mean * dt
         acc["aero_j"] += load.aero_n * ds
         acc["rolling_j"] += load.rolling_n * ds
         acc["grade_j"] += load.grade_n * ds
         acc["shift_loss_j"] += shift_loss
-        acc["shift_supply_j"] += shift_supply
+        acc["shift_supply_j"] += p_shift * dt
         acc["distance_m"] += ds
 
-    def _advance(self, k: int, r: _Pass, *, v1: float, soc1: float, w_e1: float, mode: int,
-                 v_batt: float, i_batt: float, te: float, t_fric: float,
-                 miss: bool) -> None:  # fmt: skip
-        """Move the plant's state to the end of step ``k``."""
+        rec = _new_record(  # positional: 4x faster than by keyword (see plant.frozen)
+            k,  # step
+            self._time[k],  # time_s
+            self._v_ref_mean[k],  # speed_ref_mps
+            v_mean,  # speed_mps
+            load.accel_mps2,  # accel_mps2
+            demand.out_torque_req_nm,  # out_torque_req_nm
+            r.t_pt,  # out_torque_nm
+            r.w_out,  # out_speed_radps
+            running,  # engine_on
+            mode,  # mode
+            w_e * RADPS_TO_RPM,  # engine_speed_rpm
+            te,  # engine_torque_nm
+            p_eng,  # engine_power_w
+            fuel_rate,  # fuel_rate_gps
+            fuel_g,  # fuel_g
+            bsfc,  # engine_bsfc_g_per_kwh
+            eta_e,  # engine_efficiency
+            w1 * RADPS_TO_RPM,  # mg1_speed_rpm
+            t1,  # mg1_torque_nm
+            p_mg1,  # mg1_elec_w
+            eta1,  # mg1_efficiency
+            w2 * RADPS_TO_RPM,  # mg2_speed_rpm
+            t2,  # mg2_torque_nm
+            p_mg2,  # mg2_elec_w
+            eta2,  # mg2_efficiency
+            p_batt,  # batt_power_w
+            i_batt,  # batt_current_a
+            v_batt,  # batt_voltage_v
+            soc1,  # soc
+            fric_w,  # friction_brake_w
+            shift_loss,  # shift_loss_j
+            miss,  # trace_miss
+            shortfall,  # shortfall_nm
+            ";".join(events),  # events
+        )
+        self._records.append(rec)
+        # move the plant's state to the end of step k
         self._k = k + 1
         self._v = v1
         self._soc = soc1
         self._w_e = w_e1
         self._mode = mode
-        self._running = r.running
+        self._running = running
         self._last_v_batt = v_batt
         self._last_i_batt = i_batt
         self._last_te = te
-        self._last_fric_wheel_nm = -t_fric * self._veh.kf if t_fric < 0.0 else 0.0
+        self._last_fric_wheel_nm = -t_fric * self._kf if t_fric < 0.0 else 0.0
         self._last_miss = miss
         self._demand = None
-        due = self._shift_due_j - self._p_shift * self._dt
+        due = self._shift_due_j - p_shift * dt
         # below a microjoule it is rounding of due / dt * dt, not a debt
         self._shift_due_j = due if due > 1e-6 else 0.0
         self._p_shift = 0.0
+        return rec
 
-
-class _BattStep(NamedTuple):
-    """The pack over one step: current, open-circuit voltage, resistance, terminal voltage,
-    the current that moves charge (coulombic efficiency applied) and the SOC at the end."""
-
-    i_batt: float
-    voc: float
-    r_int: float
-    v_batt: float
-    i_eff: float
-    soc1: float
-
-
-def _map_eff(p_mech: float, loss: float) -> float:
-    """Machine efficiency implied by a mechanical power and its loss (NaN with no power)."""
-    if p_mech == 0.0:
-        return math.nan
-    a = abs(p_mech)
-    return a / (a + loss)
+    def _battery_step(self, r: _Pass, events: list[str]) -> tuple[float, ...]:
+        """MG1 and MG2 electrical power with the shift's supply, and the pack over the step:
+        (p_mg1, p_mg2, current, Voc, R, terminal voltage, the current that moves charge
+        (coulombic efficiency applied), SOC at the end)."""
+        batt = self.components.battery
+        # the shift's supply is booked on MG1, the machine that brings the clutch to speed
+        # (on MG2 in a gear that brakes MG1)
+        p_shift = self._p_shift
+        fg = r.fg
+        on_mg2 = fg is not None and fg.mg1_ratio == 0.0
+        p_mg1 = r.p1 + (0.0 if on_mg2 else p_shift)
+        p_mg2 = r.p2 + (p_shift if on_mg2 else 0.0)
+        p_batt = p_mg1 + p_mg2
+        soc = self._soc
+        soc_w, voc, r_dis = self._batt_now
+        if soc_w != soc:  # not looked up by this step's _power_window (never in step())
+            voc, r_dis, _, _ = batt.state_at(soc)
+        r_int = r_dis if p_batt >= 0.0 else batt.r_chg_lookup.at(soc)
+        i_batt = batt.current_from(p_batt, voc, r_int)
+        v_batt = voc - r_int * i_batt
+        if abs(p_batt - p_shift - r.p_hi) < 1.0 and p_batt > 0.0:
+            events.append("batt_discharge_limit")
+        elif abs(p_batt - p_shift - r.p_lo) < 1.0 and p_batt < 0.0:
+            events.append("batt_charge_limit")
+        i_eff = i_batt if i_batt >= 0.0 else i_batt * batt.coulombic_efficiency
+        soc1 = soc - i_eff * self._dt / batt.capacity_c
+        if soc1 < 0.0 or soc1 > 1.0:
+            # only reachable in a step that ran past the limits (mg_limit_exceeded): SOC stays
+            # physical and the charge that was not there is booked in the audit
+            edge = 0.0 if soc1 < 0.0 else 1.0
+            self._acc["batt_limit_j"] += voc * (edge - soc1) * batt.capacity_c
+            events.append("batt_empty" if edge == 0.0 else "batt_full")
+            soc1 = edge
+        return p_mg1, p_mg2, i_batt, voc, r_int, v_batt, i_eff, soc1
 
 
 def _checked(c: Command, fixed_gears: bool) -> Command:

@@ -90,11 +90,16 @@ class VehicleModel:
         self.kf = transmission.final_drive
         #: output shaft speed per vehicle speed, rad/s per m/s
         self.out_per_v = self.kf / self.r
+        self._f_r_flat = self.f_r * self.mg * 1.0  # f_r * mg * cos(atan(0)), as step() has it
 
     def step(self, v0: float, v1: float, grade: float, dt: float) -> StepLoad:
         v = 0.5 * (v0 + v1)
         a = (v1 - v0) / dt
-        if v > 0.0:
+        if v > 0.0 and grade == 0.0:
+            # the flat road of most cycles: atan(+-0) = +-0, cos = 1, sin(+-0) = +-0 exactly
+            f_r = self._f_r_flat
+            f_g = self.mg * grade
+        elif v > 0.0:
             alpha = math.atan(grade)
             f_r = self.f_r * self.mg * math.cos(alpha)
             f_g = self.mg * math.sin(alpha)
