@@ -42,6 +42,7 @@ class PlantNode:
     def state_frames(self, demand: Demand, measured: Measured) -> list[can.Message]:
         counter = demand.step % 16
         enc = self._codec.encode
+        mode_actual, gear_actual = can_modes(int(measured.mode))
         return [
             enc(
                 "PLANT_BATTERY",
@@ -56,7 +57,7 @@ class PlantNode:
                 "PLANT_POWERTRAIN",
                 {
                     "EngineOn": int(measured.engine_on),
-                    "ModeActual": can_modes(int(measured.mode))[0],
+                    "ModeActual": mode_actual,
                     "TraceMiss": int(measured.trace_miss),
                     "EngSpeed": measured.eng_speed_rpm,
                     "VehSpeed": measured.veh_speed_mps,
@@ -67,7 +68,7 @@ class PlantNode:
             enc(
                 "PLANT_MG",
                 {
-                    "GearActual": can_modes(int(measured.mode))[1],
+                    "GearActual": gear_actual,
                     "Mg1Speed": measured.mg1_speed_rpm,
                     "Mg2Speed": measured.mg2_speed_rpm,
                     "FrictionBrakeTorque": measured.friction_brake_torque_nm,
