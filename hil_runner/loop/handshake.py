@@ -32,6 +32,8 @@ BENCH_START = 1
 BENCH_SHUTDOWN = 2
 PROTOCOL_VERSION = 2
 START_REPEAT_S = 0.25
+#: how the handshake's account names a controller's start-up hello (nonce 0)
+STARTUP_HELLO = "start-up CTRL_HELLO (nonce 0)"
 #: CTRL_HELLO.HelloStrategyId of a hello that refuses the session (DBC comment: 0 = refused)
 REFUSED_ID = 0
 HELLO_DBC_MASK = 0xFFFFFF  #: CTRL_HELLO carries the low 24 bits of the DBC hash
@@ -146,8 +148,13 @@ def start_session(
         if msg is None:
             continue
         keep(msg)
+        up = heard[STARTUP_HELLO]
         hello = _hello_or_heard(codec, msg, session.nonce, heard)
         if hello is None:
+            if heard[STARTUP_HELLO] > up:
+                # a controller that has just come up missed the starts sent before it
+                # listened: start it now rather than at the next repeat (up to 0.25 s)
+                next_start = clock()
             continue
         session.answers = 1
         _check_answer(hello, dbc_hash, label)
@@ -178,7 +185,7 @@ def _hello_or_heard(codec: Codec, msg: can.Message, nonce: int,
         return None
     hello = hello_of(dec.signals)
     if hello.nonce != nonce:
-        what = "start-up CTRL_HELLO (nonce 0)" if hello.nonce == 0 else (
+        what = STARTUP_HELLO if hello.nonce == 0 else (
             f"CTRL_HELLO for another start (nonce {hello.nonce:02x})")
         heard[what] += 1
         return None

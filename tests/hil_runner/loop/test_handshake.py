@@ -51,6 +51,30 @@ def test_a_start_up_hello_is_heard_not_taken(pair: tuple[can.BusABC, can.BusABC]
     assert "CTRL_HELLO for another start (nonce 33) x1" in msg
 
 
+def test_a_start_up_hello_brings_the_next_start_at_once(
+    pair: tuple[can.BusABC, can.BusABC]
+) -> None:
+    """A controller that comes up after the first START missed it; its start-up hello makes
+    the bench start it again at once. The bench's clock barely moves here (1 ms a reading,
+    the run bounded at 0.2 s), so the 0.25 s repeat can never be what answers it."""
+    bench, ecu = pair
+    starts = 0
+
+    def answer(nonce: int) -> list[can.Message]:
+        nonlocal starts
+        starts += 1
+        return [hello(0)] if starts == 1 else [hello(nonce)]  # up only after the first
+
+    ticks = iter(range(10**6))
+    stub = StubEcu(ecu, answer)
+    try:
+        got, session = start_session(bench, CODEC, dbc_hash(), label="virtual", timeout_s=0.2,
+                                     clock=lambda: next(ticks) * 0.001)
+    finally:
+        stub.stop()
+    assert session.starts == 2 and got.nonce == session.nonce
+
+
 def test_silence_is_one_line_naming_the_bus_and_what_was_heard(
     pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
