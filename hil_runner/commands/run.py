@@ -484,8 +484,8 @@ def _mpg(x: float | None) -> str:
 def _balance(
     args: argparse.Namespace, specs: list[RunSpec], cfg: PlantConfig, cal_path: Path, core: str
 ) -> list[Balance]:
-    """Each run's charge-balanced start SOC, by offline SOC iteration (2 worker processes)
-    on ``core`` (:func:`balance_core`)."""
+    """Each run's charge-balanced start SOC, by offline SOC iteration (worker processes:
+    :func:`~..optimum.balance.balance_workers`) on ``core`` (:func:`balance_core`)."""
     if not args.quiet:
         print(
             "finding each run's charge-balanced start SOC (offline SOC iteration, SAE J1711 style)"

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -245,10 +246,23 @@ def _find_balance_job(args: tuple[RunSpec, PlantConfig, Path]) -> Balance:
     return find_balance(spec, cfg, Calibration.load(cal_path), cal_path)
 
 
+def balance_workers(jobs: int, cpus: int | None = None) -> int:
+    """Worker processes for ``jobs`` balances: one per job, up to twice the CPUs.
+
+    The jobs are unequal (a 6-run HWFET RB bisection beside 2-run FTP-75 ones): with one
+    worker per CPU the last long job runs alone on one CPU while the other idles. One per
+    job lets the kernel share the CPUs until only the long pole is left (paper job, 2 CPUs:
+    8.6-10.0 s against 9.4-10.8 s with 2 workers, 3 alternating pairs)."""
+    cpus = cpus if cpus is not None else (os.cpu_count() or 1)
+    return max(1, min(jobs, 2 * cpus))
+
+
 def find_balances(
-    specs: list[RunSpec], plant_config: PlantConfig, calibration_path: Path, workers: int = 2
+    specs: list[RunSpec], plant_config: PlantConfig, calibration_path: Path,
+    workers: int | None = None,
 ) -> list[Balance]:
-    """:func:`find_balance` for several runs, in parallel worker processes.
+    """:func:`find_balance` for several runs, in parallel worker processes
+    (:func:`balance_workers` of them unless ``workers`` says).
 
     Interrupted (SIGINT, SIGTERM, any error) the workers are terminated at once: the
     executor's own exit waits for the running jobs, which kept a SIGTERMed ``hil-run``
@@ -256,6 +270,7 @@ def find_balances(
     ``multiprocessing.Pool``: a worker that dies, e.g. out of memory, breaks it with an
     error instead of hanging the map forever.)"""
     jobs = [(s, plant_config, calibration_path) for s in specs]
+    workers = balance_workers(len(jobs)) if workers is None else workers
     if workers <= 1 or len(jobs) == 1:
         return [_find_balance_job(j) for j in jobs]
     before = set(multiprocessing.active_children())

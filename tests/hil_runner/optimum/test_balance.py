@@ -12,6 +12,7 @@ from hil_runner.optimum.balance import (
     NEC_TOLERANCE,
     BalancePoint,
     balance_core,
+    balance_workers,
     find_balance,
     mpg_at_zero_nec,
 )
@@ -161,3 +162,11 @@ def test_the_balance_falls_back_to_the_python_core_with_the_reason(
         calibration_crc32=cal_hash ^ 1, path=tmp_path / "lib.so"))
     core, note = balance_core("python", cal_hash, ["rb"])
     assert core == "python" and note is not None and f"{cal_hash:08x}" in note
+
+
+def test_one_worker_per_balance_up_to_twice_the_cpus() -> None:
+    assert balance_workers(4, cpus=2) == 4  # the paper job on this bench's 2 CPUs
+    assert balance_workers(6, cpus=2) == 4
+    assert balance_workers(4, cpus=16) == 4
+    assert balance_workers(1, cpus=1) == 1
+    assert balance_workers(0, cpus=2) == 1
