@@ -20,6 +20,7 @@ import pytest
 import hil_runner.commands.run as run_command
 from dbc.codec import Codec
 from hil_runner.cli import main
+from hil_runner.loop import hub as hub_module
 from hil_runner.loop.buses import BusEndpoint, open_bus
 
 SHORT = ["--duration-s", "20", "--quiet", "--no-balance"]
@@ -88,12 +89,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_the_hub_admits_one_controller_and_the_run_names_it(tmp_path: Path) -> None:
+def test_the_hub_admits_one_controller_and_the_run_names_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The issue's case (two controllers on one loopback:PORT: labelled rb, MPG mixed): the
     hub lets exactly one controller in (docs/reliability.md, threat model), the other is
     refused, and the run is labelled with the strategy that really drove it. Two controllers
     that do reach one session (a trusted bus such as vcan0) are ended by the session guard:
     tests/hil_runner/loop/test_guard.py and test_handshake.py."""
+    # the hub waits this long for a leaving peer's slot before it refuses the other: well
+    # inside the run (lock-step runs at CPU speed: 300 s of FTP-75 can take under 3 s)
+    monkeypatch.setattr(hub_module, "ADMIT_GRACE_S", 0.5)
     port = _free_port()
     procs = []
     for strategy in ("rb", "ecms"):
@@ -105,8 +110,8 @@ def test_the_hub_admits_one_controller_and_the_run_names_it(tmp_path: Path) -> N
     try:
         time.sleep(1.0)  # both wait for the hub, as a second terminal would
         out = tmp_path / "ext"
-        # long enough (lock-step runs at CPU speed) for the other to outlast the hub's grace
-        # for a leaving peer and be refused
+        # long enough for the other to outlast the hub's grace for a leaving peer and be
+        # refused
         code = main(["cycle", "ftp75", "--controller", "external", "--bus", f"loopback:{port}",
                      "--hello-timeout-s", "20", "--out", str(out), "--quiet", "--no-balance",
                      "--duration-s", "300"])
