@@ -22,6 +22,7 @@ from ..calibrate import build_calibration
 from ..errors import RunnerError
 from ..loop.buses import BusEndpoint, bus_endpoint, check_bus_name, open_bus, probe_bus
 from ..loop.external import ExternalController, strategy_of
+from ..loop.prespawn import NextController
 from ..loop.session import (
     RunResult,
     RunSpec,
@@ -523,57 +524,76 @@ def _run_all(
     external: ExternalController | None,
 ) -> str | None:
     failed: str | None = None
-    for spec, balance in zip(specs, balances, strict=True):
-        bar = (
-            None
-            if args.quiet or not sys.stderr.isatty()  # progress: a terminal's stderr only
-            else tqdm(
-                total=1,
-                file=sys.stderr,
-                unit="step",
-                leave=True,
-                dynamic_ncols=True,
-                desc=f"{spec.cycle} {spec.strategy}",
-                bar_format="{percentage:3.0f}%|{bar:24}| {desc}",
-            )
-        )
-
-        def progress(
-            k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec
-        ) -> None:
-            if bar is None:
-                return
-            bar.total = n
-            bar.n = k
-            bar.set_description_str(
-                f"{spec.cycle} {spec.strategy}: step {k}/{n}, "
-                f"sim {k * spec.control_period_s:.0f} s, "
-                f"wall {wall_s:.1f} s",
-                refresh=True,
-            )
-
-        res = run_cycle(
-            spec,
-            endpoint,
-            plant_config=cfg,
-            calibration=calibration,
-            calibration_path=cal_path,
-            out_dir=out / run_name(spec),
-            progress=progress,
-            external=external,
-        )
-        if bar is not None:
-            bar.close()
-        if balance is not None and balance.points and not spec.faults:
-            # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
-            # iteration's (same numbers offline and on the bus).
-            res.summary["mpg_balanced"] = balance.mpg_at_zero_nec
-            res.summary["balance_method"] = balance.method
-            res.summary["balance_extrapolated"] = balance.extrapolated
-        results.append(res)
-        summary["runs"].append(res.summary)
-        write_json_atomic(out / "summary.json", summary)
-        if not res.complete:
-            failed = f"{run_name(spec)}: {res.error}"
-            break
+    nxt = NextController(specs, endpoint, cal_path, out, external)
+    try:
+        for i, (spec, balance) in enumerate(zip(specs, balances, strict=True)):
+            failed = _run_one(args, out, i, spec, balance, endpoint, cfg, calibration, cal_path,
+                              summary, results, external, nxt)
+            if failed is not None:
+                break
+    finally:
+        nxt.discard()  # a run that failed or was interrupted: its successor's is reaped
     return failed
+
+
+def _run_one(
+    args: argparse.Namespace, out: Path, i: int, spec: RunSpec, balance: Balance | None,
+    endpoint: BusEndpoint | None, cfg: PlantConfig, calibration: Any, cal_path: Path,
+    summary: dict[str, Any], results: list[RunResult], external: ExternalController | None,
+    nxt: NextController,
+) -> str | None:
+    """Run ``spec`` (the job's run number ``i``), record it; one line if it did not complete."""
+    bar = (
+        None
+        if args.quiet or not sys.stderr.isatty()  # progress: a terminal's stderr only
+        else tqdm(
+            total=1,
+            file=sys.stderr,
+            unit="step",
+            leave=True,
+            dynamic_ncols=True,
+            desc=f"{spec.cycle} {spec.strategy}",
+            bar_format="{percentage:3.0f}%|{bar:24}| {desc}",
+        )
+    )
+
+    def progress(
+        k: int, n: int, wall_s: float, bar: Any = bar, spec: RunSpec = spec
+    ) -> None:
+        if bar is None:
+            return
+        bar.total = n
+        bar.n = k
+        bar.set_description_str(
+            f"{spec.cycle} {spec.strategy}: step {k}/{n}, "
+            f"sim {k * spec.control_period_s:.0f} s, "
+            f"wall {wall_s:.1f} s",
+            refresh=True,
+        )
+
+    res = run_cycle(
+        spec,
+        endpoint,
+        plant_config=cfg,
+        calibration=calibration,
+        calibration_path=cal_path,
+        out_dir=out / run_name(spec),
+        progress=progress,
+        external=external,
+        controller=nxt.take(),
+        after_drive=lambda run: nxt.start_after(i, run),
+    )
+    if bar is not None:
+        bar.close()
+    if balance is not None and balance.points and not spec.faults:
+        # The run starts at the balanced SOC; its charge-balanced MPG is the SOC
+        # iteration's (same numbers offline and on the bus).
+        res.summary["mpg_balanced"] = balance.mpg_at_zero_nec
+        res.summary["balance_method"] = balance.method
+        res.summary["balance_extrapolated"] = balance.extrapolated
+    results.append(res)
+    summary["runs"].append(res.summary)
+    write_json_atomic(out / "summary.json", summary)
+    if not res.complete:
+        return f"{run_name(spec)}: {res.error}"
+    return None

@@ -121,10 +121,16 @@ def run_cycle(
     out_dir: Path | None,
     progress: Callable[[int, int, float], None] | None = None,
     external: ExternalController | None = None,
+    controller: ControllerProcess | None = None,
+    after_drive: Callable[[CycleRun], None] | None = None,
 ) -> RunResult:
     """Drive one cycle; always leave the results so far in ``out_dir`` (incomplete on error).
 
     ``external``: the controller on ``endpoint`` is not the runner's to start (a real ECU).
+    ``controller``: this run's controller process, already started (:func:`spawn_controller`
+    with this run's spec, endpoint and folder); the run owns and reaps it.
+    ``after_drive``: called once the steps are over and the controller is gone, before the
+    run's files are written (a job starts its next run's controller there).
     """
     run = CycleRun(
         spec,
@@ -135,12 +141,33 @@ def run_cycle(
         out_dir=out_dir,
         progress=progress,
         external=external,
+        controller=controller,
     )
     try:
         run.drive()
+        if after_drive is not None:
+            after_drive(run)
     except KeyboardInterrupt as exc:  # the signal came during the tear-down: still say why
         run.error = run.error or interrupted_reason(exc)
     return run.finish()
+
+
+def spawn_controller(spec: RunSpec, endpoint: BusEndpoint, calibration_path: Path,
+                     out_dir: Path | None) -> ControllerProcess:
+    """Start the controller process of a bus run (``python -m controller`` on the endpoint's
+    controller side); its log goes to ``out_dir`` (a temporary folder without one)."""
+    log_dir = out_dir or Path(tempfile.mkdtemp(prefix="hil-run-"))
+    step_clock_s = None if spec.realtime else spec.control_period_s
+    return ControllerProcess(
+        strategy=spec.strategy,
+        calibration=calibration_path,
+        spec=endpoint.controller_spec,
+        log_path=log_dir / "controller.log",
+        deadline_ms=spec.deadline_ms,
+        core=spec.core,
+        step_clock_ms=None if step_clock_s is None else step_clock_s * 1000.0,
+        xcp=spec.xcp,
+    )
 
 
 #: the columns the runner adds to the plant's time series
@@ -201,6 +228,7 @@ class CycleRun:
         out_dir: Path | None,
         progress: Callable[[int, int, float], None] | None = None,
         external: ExternalController | None = None,
+        controller: ControllerProcess | None = None,
     ) -> None:
         self.spec, self.endpoint, self.out_dir, self.progress = spec, endpoint, out_dir, progress
         self.calibration, self.calibration_path = calibration, calibration_path
@@ -242,7 +270,9 @@ class CycleRun:
         if out_dir is not None:  # the start record; finish() writes the run's summary over it
             write_json_atomic(out_dir / "run.json", _start_record(spec, endpoint, self.n_steps))
         self.rt = RtSession() if spec.rt else None
-        self.proc: ControllerProcess | None = None
+        #: the controller process: given already started, or started by _connect; reaped
+        #: by _tear_down either way
+        self.proc: ControllerProcess | None = controller
         self.cnode: ControllerNode | FirmwareNode | None = None
         self.bus: can.BusABC | None = None
         #: --xcp-set: the runner's own XCP downloads, each before its step
@@ -349,17 +379,9 @@ class CycleRun:
         if self.external is not None:
             self._connect_external(self.external, self.bus)
             return
-        log_dir = self.out_dir or Path(tempfile.mkdtemp(prefix="hil-run-"))
-        self.proc = ControllerProcess(
-            strategy=spec.strategy,
-            calibration=self.calibration_path,
-            spec=self.endpoint.controller_spec,
-            log_path=log_dir / "controller.log",
-            deadline_ms=spec.deadline_ms,
-            core=spec.core,
-            step_clock_ms=None if step_clock_s is None else step_clock_s * 1000.0,
-            xcp=spec.xcp,
-        )
+        if self.proc is None:
+            self.proc = spawn_controller(spec, self.endpoint, self.calibration_path,
+                                         self.out_dir)
         if self.rt is not None:
             self.rt.pin_controller(self.proc.proc.pid)
         session = self.proc.handshake(
