@@ -240,8 +240,6 @@ def _print_counters(node: ControllerNode | FirmwareNode, args: argparse.Namespac
 def run(args: argparse.Namespace) -> int:
     import can
 
-    from .wsfast import send_messages
-
     def fail(text: str) -> int:
         print(f"controller: {text}", file=sys.stderr)
         return 2
@@ -296,7 +294,8 @@ def run(args: argparse.Namespace) -> int:
                 continue
             last_rx = now
             refused = node.stats.refused_starts
-            send_messages(bus, node.on_message(msg, now))  # a step's answers: one write
+            for out in node.on_message(msg, now):
+                bus.send(out)
             for out in node.poll_xcp():  # after the step's own frames: DAQ never delays them
                 bus.send(out)
             if node.stats.refused_starts != refused:

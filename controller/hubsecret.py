@@ -166,7 +166,7 @@ def connect(spec: BusSpec, secret_file: Path | None = None) -> can.BusABC:
     if spec.hub_port is not None and spec.secret is None:
         spec = with_secret(spec, find_secret(spec.hub_port, secret_file))
     try:
-        bus = can.Bus(**spec.bus_kwargs())
+        return can.Bus(**spec.bus_kwargs())
     except AssertionError as exc:  # python-can-remote's reaction to any non-101 answer
         if spec.interface != "remote":
             raise
@@ -174,8 +174,3 @@ def connect(spec: BusSpec, secret_file: Path | None = None) -> can.BusABC:
             f"the hub on {LOOPBACK_HOST}:{spec.hub_port} refused this client ({exc}): a stale "
             "or wrong secret, or another controller already holds the hub"
         ) from None
-    if spec.interface == "remote":
-        from .wsfast import adopt
-
-        adopt(getattr(getattr(bus, "remote_protocol", None), "_ws", None))
-    return bus

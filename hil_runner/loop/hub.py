@@ -45,7 +45,6 @@ from can_remote.websocket import WebSocket, get_accept_key
 
 from controller.busspec import LOOPBACK_HOST, BusSpec, loopback_spec
 from controller.hubsecret import HubSecretError, remove_secret, tool_secret_file, write_secret
-from controller.wsfast import adopt
 
 from ..errors import BusOpenError
 from .relay import SEND_TIMEOUT_S, LocalPeer, PeerProtocol, Relay
@@ -288,10 +287,9 @@ class LoopbackHub:
             f"Sec-WebSocket-Accept: {get_accept_key(key)}\r\n"
             f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n".encode("ascii")
         )
-        ws = WebSocket(None, protocol, sock=sock)
-        adopt(ws)  # a burst of frames in one recv (controller/wsfast.py)
         try:
-            peer = PeerProtocol(self._channel_info, self.relay, ws, HANDSHAKE_TIMEOUT_S)
+            peer = PeerProtocol(self._channel_info, self.relay,
+                                WebSocket(None, protocol, sock=sock), HANDSHAKE_TIMEOUT_S)
         except Exception as exc:  # can_remote raises what json/socket/python-can raise
             log.debug("hub: %s peer failed its bus request: %s", role, exc)
             return

@@ -34,11 +34,19 @@ from typing import Any, cast
 
 import can
 from can.broadcastmanager import ThreadBasedCyclicSendTask
-from can_remote.protocol import RemoteProtocolBase
+from can_remote.protocol import (
+    BINARY_MESSAGE_TYPE,
+    BINARY_MSG_STRUCT,
+    IS_BRS,
+    IS_ERROR_FRAME,
+    IS_ESI,
+    IS_EXTENDED_ID,
+    IS_FD,
+    IS_REMOTE_FRAME,
+    RemoteProtocolBase,
+)
 from can_remote.server import RemoteServerProtocol
 from can_remote.websocket import WebSocket, WebsocketClosed
-
-from controller.wsfast import binary_payload, send_frames
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +59,16 @@ def frame_payload(msg: can.Message, binary: bool, stamp: float) -> bytearray | s
     """The WebSocket payload can_remote's ``send_msg`` writes for ``msg`` (same bytes), made
     once per frame and sub-protocol instead of once per receiver."""
     if binary:
-        return binary_payload(msg, stamp)
+        flags = ((IS_EXTENDED_ID if msg.is_extended_id else 0)
+                 | (IS_REMOTE_FRAME if msg.is_remote_frame else 0)
+                 | (IS_ERROR_FRAME if msg.is_error_frame else 0)
+                 | (IS_FD if msg.is_fd else 0)
+                 | (IS_BRS if msg.bitrate_switch else 0)
+                 | (IS_ESI if msg.error_state_indicator else 0))
+        payload = bytearray([BINARY_MESSAGE_TYPE])
+        payload.extend(BINARY_MSG_STRUCT.pack(stamp, msg.arbitration_id, msg.dlc, flags))
+        payload.extend(msg.data)
+        return payload
     fields: dict[str, Any] = {
         "timestamp": stamp, "arbitration_id": msg.arbitration_id,
         "is_extended_id": msg.is_extended_id, "is_remote_frame": msg.is_remote_frame,
@@ -98,27 +115,6 @@ class Relay:
             else:
                 peer.put(msg, stamp)
 
-    def send_many(self, sender: Peer, msgs: list[can.Message]) -> None:
-        """:meth:`send` for each of ``msgs`` in order, stamped once, each peer's in one write
-        (a step's frames: one system call per peer, not one per frame). A frame that cannot
-        be framed sends them one by one instead, so the others still go and its error is its
-        own."""
-        stamp = time.time()
-        to = [peer for peer in self.peers if peer is not sender]
-        try:
-            payloads = {binary: [frame_payload(m, binary, stamp) for m in msgs]
-                        for binary in {p.binary for p in to if isinstance(p, PeerProtocol)}}
-        except (struct.error, ValueError, TypeError, OverflowError):
-            for m in msgs:
-                self.send(sender, m)
-            return
-        for peer in to:
-            if isinstance(peer, PeerProtocol):
-                peer.write_many(payloads[peer.binary])
-            else:
-                for m in msgs:
-                    peer.put(m, stamp)
-
 
 class LocalPeer(can.BusABC):
     """The bench's own node in the hub's process, on the relay without a socket: its frames go
@@ -151,12 +147,6 @@ class LocalPeer(can.BusABC):
         if self._is_shutdown or self._hub_gone:
             raise can.CanOperationError("the loopback hub's bench bus is closed")
         self._relay.send(self, msg)
-
-    def send_many(self, msgs: list[can.Message]) -> None:
-        """``send`` for each of ``msgs``, in one write per peer (:meth:`Relay.send_many`)."""
-        if self._is_shutdown or self._hub_gone:
-            raise can.CanOperationError("the loopback hub's bench bus is closed")
-        self._relay.send_many(self, msgs)
 
     def send_error(self, exc: BaseException) -> None:
         raise can.CanOperationError(f"frame cannot go on the loopback hub: {exc}") from exc
@@ -222,15 +212,6 @@ class PeerProtocol(RemoteServerProtocol):
             with self._write_lock:
                 self._ws.send(payload)
         except OSError as exc:  # TimeoutError: its socket stayed full
-            self.drop(exc)
-
-    def write_many(self, payloads: list[bytearray | str]) -> None:
-        """Several WebSocket messages to this peer in one write; if its socket fails, drop
-        the peer."""
-        try:
-            with self._write_lock:
-                send_frames(self._ws, payloads)
-        except OSError as exc:
             self.drop(exc)
 
     def send(self, event_type: str, payload: Any) -> None:

@@ -284,18 +284,6 @@ class BusTransport:
         self._bus.send(msg)
         self._log.write(_copy_on_wire(msg, time.time()))
 
-    def _send_due(self, due: list[can.Message]) -> None:
-        """The frames due now, in order: in one write where the bus takes several (the
-        hub's own node: ``LocalPeer.send_many``), else one by one."""
-        send_many = getattr(self._bus, "send_many", None)
-        if send_many is None or len(due) < 2:
-            for m in due:
-                self.send(m)
-            return
-        send_many(due)
-        for m in due:
-            self._log.write(_copy_on_wire(m, time.time()))
-
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         try:
             return self._exchange(step, frames)
@@ -320,11 +308,8 @@ class BusTransport:
         while True:
             now = self._clock()
             s_now = sim0 + (now - t_sent)
-            if self._out and self._out[0][0] <= s_now:
-                due = []
-                while self._out and self._out[0][0] <= s_now:
-                    due.append(heapq.heappop(self._out)[2])
-                self._send_due(due)
+            while self._out and self._out[0][0] <= s_now:
+                self.send(heapq.heappop(self._out)[2])
             settled = False
             while self._in and self._in[0][0] <= s_now:
                 msg = heapq.heappop(self._in)[2]

@@ -189,34 +189,6 @@ def test_the_client_sends_the_secret_path_and_frames_pass(hub: LoopbackHub) -> N
         ctl.shutdown()
 
 
-def test_a_steps_frames_go_in_one_write_and_arrive_in_order(hub: LoopbackHub) -> None:
-    """The plant's node sends a step's frames with ``send_many``; the controller's client
-    reads them with the buffered WebSocket and answers both frames in one write."""
-    from controller.wsfast import BufferedWebSocket, send_messages
-
-    plant, ctl = hub.attach(), connect(hub.controller_spec)
-    try:
-        assert type(ctl.remote_protocol._ws) is BufferedWebSocket
-        assert all(type(c._ws) is BufferedWebSocket for c in hub.clients)
-        for step in range(30):
-            plant.send_many([_frame(4 * step + k) for k in range(4)])
-            got = [ctl.recv(timeout=2.0) for _ in range(4)]
-            assert [m.data[0] if m else None for m in got] == [4 * step + k for k in range(4)]
-            assert len({m.timestamp for m in got if m}) == 1  # relayed at once, one stamp
-            send_messages(ctl, [_frame(200), _frame(201)])
-            back = [plant.recv(timeout=2.0) for _ in range(2)]
-            assert [m.data[0] if m else None for m in back] == [200, 201]
-        bad = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
-        bad.dlc = 300  # no WebSocket payload can carry it: the frame's error, as send()'s
-        with pytest.raises(can.CanOperationError):
-            plant.send_many([_frame(7), bad])
-        first = ctl.recv(timeout=2.0)
-        assert first is not None and first.data[0] == 7  # the frames before it still went
-    finally:
-        plant.shutdown()
-        ctl.shutdown()
-
-
 def test_a_second_controller_is_refused_and_a_reconnect_is_admitted(
     hub: LoopbackHub, monkeypatch: pytest.MonkeyPatch
 ) -> None:
