@@ -981,8 +981,7 @@ class Plant:
                 w_e0: float, w_e1: float, mode: int, shift_loss: float,
                 events: list[str]) -> StepRecord:  # fmt: skip
         """Book the solved step: events, engine and pack figures, the audit, the record, and
-        the state at its end. Runs once a step, so the helpers it once called are inlined
-        here (same float operations in the same order)."""
+        the state at its end (once a step: small helpers are inlined, same float order)."""
         dt = self._dt
         load = r.load
         te, w_e, running = r.te, r.w_e, r.running
@@ -1017,54 +1016,11 @@ class Plant:
             shortfall = 0.0
         else:
             self._misses += 1
-        # an MG over its speed limit at the start or the end of the step (an event, not a clamp)
+        eta1, eta2 = self._mg_figures(r, mode, w_e1, v1, events)
+        self._audit(r, fuel_g, p_eng, p_batt, r_int, i_batt, voc, i_eff, fric_w, shift_loss,
+                    p_shift)
         w1, w2, t1, t2 = r.w1, r.w2, r.t1, r.t2
-        (a1, b1), (a2, b2) = self._kin[mode]
-        w_max = self._mg_w_max
-        w_out1 = v1 * self._opv
-        w1_end = a1 * w_e1 + b1 * w_out1
-        w2_end = a2 * w_e1 + b2 * w_out1
-        if abs(w1) > w_max or abs(w1_end) > w_max:
-            events.append("mg1_overspeed")
-        if abs(w2) > w_max or abs(w2_end) > w_max:
-            events.append("mg2_overspeed")
-        # machine map efficiency at the point: NaN without mechanical power
-        pm = t1 * w1
-        if pm == 0.0:
-            eta1 = math.nan
-        else:
-            pm = abs(pm)
-            eta1 = pm / (pm + r.l1)
-        pm = t2 * w2
-        if pm == 0.0:
-            eta2 = math.nan
-        else:
-            pm = abs(pm)
-            eta2 = pm / (pm + r.l2)
-
-        # the energy audit's accumulators
-        acc = self._acc
-        acc["fuel_g"] += fuel_g
-        acc["engine_j"] += p_eng * dt
-        acc["mg1_loss_j"] += r.l1 * dt
-        acc["mg2_loss_j"] += r.l2 * dt
-        acc["inverter_loss_j"] += (r.inv1 + r.inv2) * dt
-        acc["batt_terminal_j"] += p_batt * dt
-        acc["batt_res_j"] += r_int * i_batt * i_batt * dt
-        if i_batt < 0.0:
-            acc["batt_coul_j"] += voc * (i_eff - i_batt) * dt
-        else:
-            acc["batt_dis_gross_j"] += voc * i_batt * dt
-        acc["friction_j"] += fric_w * dt
         v_mean = load.v_mean_mps
-        ds = v_mean * dt
-        acc["aero_j"] += load.aero_n * ds
-        acc["rolling_j"] += load.rolling_n * ds
-        acc["grade_j"] += load.grade_n * ds
-        acc["shift_loss_j"] += shift_loss
-        acc["shift_supply_j"] += p_shift * dt
-        acc["distance_m"] += ds
-
         rec = _new_record(  # positional: 4x faster than by keyword (see plant.frozen)
             k,  # step
             self._time[k],  # time_s
@@ -1120,6 +1076,60 @@ class Plant:
         self._shift_due_j = due if due > 1e-6 else 0.0
         self._p_shift = 0.0
         return rec
+
+    def _mg_figures(self, r: _Pass, mode: int, w_e1: float, v1: float,
+                    events: list[str]) -> tuple[float, float]:
+        """An MG over its speed limit at the start or the end of the step (an event, not a
+        clamp), and both machines' map efficiency at the point (NaN without mechanical
+        power). The efficiency is written out twice, not a helper called twice: per step."""
+        w1, w2, t1, t2 = r.w1, r.w2, r.t1, r.t2
+        (a1, b1), (a2, b2) = self._kin[mode]
+        w_max = self._mg_w_max
+        w_out1 = v1 * self._opv
+        w1_end = a1 * w_e1 + b1 * w_out1
+        w2_end = a2 * w_e1 + b2 * w_out1
+        if abs(w1) > w_max or abs(w1_end) > w_max:
+            events.append("mg1_overspeed")
+        if abs(w2) > w_max or abs(w2_end) > w_max:
+            events.append("mg2_overspeed")
+        pm = t1 * w1
+        if pm == 0.0:
+            eta1 = math.nan
+        else:
+            pm = abs(pm)
+            eta1 = pm / (pm + r.l1)
+        pm = t2 * w2
+        if pm == 0.0:
+            eta2 = math.nan
+        else:
+            pm = abs(pm)
+            eta2 = pm / (pm + r.l2)
+        return eta1, eta2
+
+    def _audit(self, r: _Pass, fuel_g: float, p_eng: float, p_batt: float, r_int: float,
+               i_batt: float, voc: float, i_eff: float, fric_w: float, shift_loss: float,
+               p_shift: float) -> None:
+        """The step into the energy audit's accumulators."""
+        dt, load, acc = self._dt, r.load, self._acc
+        acc["fuel_g"] += fuel_g
+        acc["engine_j"] += p_eng * dt
+        acc["mg1_loss_j"] += r.l1 * dt
+        acc["mg2_loss_j"] += r.l2 * dt
+        acc["inverter_loss_j"] += (r.inv1 + r.inv2) * dt
+        acc["batt_terminal_j"] += p_batt * dt
+        acc["batt_res_j"] += r_int * i_batt * i_batt * dt
+        if i_batt < 0.0:
+            acc["batt_coul_j"] += voc * (i_eff - i_batt) * dt
+        else:
+            acc["batt_dis_gross_j"] += voc * i_batt * dt
+        acc["friction_j"] += fric_w * dt
+        ds = load.v_mean_mps * dt
+        acc["aero_j"] += load.aero_n * ds
+        acc["rolling_j"] += load.rolling_n * ds
+        acc["grade_j"] += load.grade_n * ds
+        acc["shift_loss_j"] += shift_loss
+        acc["shift_supply_j"] += p_shift * dt
+        acc["distance_m"] += ds
 
     def _battery_step(self, r: _Pass, events: list[str]) -> tuple[float, ...]:
         """MG1 and MG2 electrical power with the shift's supply, and the pack over the step:
