@@ -192,11 +192,12 @@ class FirmwareNode:
             return [a for m in msgs for a in self.on_message(m, now_s)]
         batch, pack = self._batch, _FRAME.pack_into
         for k, m in enumerate(msgs):
-            pack(batch, 16 * k, m.arbitration_id, min(m.dlc, 8), _flags(m), _data8(m.data))
+            pack(batch, _FRAME.size * k, m.arbitration_id, min(m.dlc, 8), _flags(m),
+                 _data8(m.data))
         in_addr, out_addr, ev_addr = self._batch_args
         n = self._lib.ahs2_node_on_frames(self._node, in_addr, len(msgs), int(now_s * 1e9),
                                           out_addr, 2 * MAX_BATCH, ev_addr)
-        self._answered = min(n, 2 * MAX_BATCH)
+        self._answered = min(n, 2 * MAX_BATCH)  # never less: two answers a frame at most
         return self._answers(self._event.value, self._batch_out, self._answered)
 
     def _answers(self, ev: int, out: ctypes.Array[Frame], n: int) -> list[can.Message]:
@@ -214,7 +215,7 @@ class FirmwareNode:
         base, at = ctypes.addressof(out), ctypes.string_at
         # as dbc.codec's encoder builds a frame (bytearray data, dlc): the same log bytes
         return [can.Message(arbitration_id=out[k].id, is_extended_id=False, dlc=out[k].dlc,
-                            data=bytearray(at(base + 16 * k + _DATA_OFFSET, out[k].dlc)))
+                            data=bytearray(at(base + _FRAME.size * k + _DATA_OFFSET, out[k].dlc)))
                 for k in range(n)]
 
     def poll_xcp(self) -> list[can.Message]:
