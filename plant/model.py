@@ -1080,8 +1080,7 @@ class Plant:
     def _mg_figures(self, r: _Pass, mode: int, w_e1: float, v1: float,
                     events: list[str]) -> tuple[float, float]:
         """An MG over its speed limit at the start or the end of the step (an event, not a
-        clamp), and both machines' map efficiency at the point (NaN without mechanical
-        power). The efficiency is written out twice, not a helper called twice: per step."""
+        clamp), and both machines' map efficiency at the point."""
         w1, w2, t1, t2 = r.w1, r.w2, r.t1, r.t2
         (a1, b1), (a2, b2) = self._kin[mode]
         w_max = self._mg_w_max
@@ -1092,19 +1091,7 @@ class Plant:
             events.append("mg1_overspeed")
         if abs(w2) > w_max or abs(w2_end) > w_max:
             events.append("mg2_overspeed")
-        pm = t1 * w1
-        if pm == 0.0:
-            eta1 = math.nan
-        else:
-            pm = abs(pm)
-            eta1 = pm / (pm + r.l1)
-        pm = t2 * w2
-        if pm == 0.0:
-            eta2 = math.nan
-        else:
-            pm = abs(pm)
-            eta2 = pm / (pm + r.l2)
-        return eta1, eta2
+        return _map_efficiency(t1 * w1, r.l1), _map_efficiency(t2 * w2, r.l2)
 
     def _audit(self, r: _Pass, fuel_g: float, p_eng: float, p_batt: float, r_int: float,
                i_batt: float, voc: float, i_eff: float, fric_w: float, shift_loss: float,
@@ -1165,6 +1152,15 @@ class Plant:
             events.append("batt_empty" if edge == 0.0 else "batt_full")
             soc1 = edge
         return p_mg1, p_mg2, i_batt, voc, r_int, v_batt, i_eff, soc1
+
+
+def _map_efficiency(pm: float, loss: float) -> float:
+    """A machine's map efficiency at mechanical power ``pm`` with ``loss``; NaN without
+    mechanical power."""
+    if pm == 0.0:
+        return math.nan
+    pm = abs(pm)
+    return pm / (pm + loss)
 
 
 def _checked(c: Command, fixed_gears: bool) -> Command:
