@@ -345,8 +345,7 @@ class CycleRun:
         spec = self.spec
         if spec.core != "c":
             return self._python_node(step_clock_s)
-        decide_fn("c", self.calibration)  # built for this calibration, or one line
-        try:
+        try:  # not built, not loadable, or built for another calibration: one line
             return FirmwareNode(self.calibration, spec.strategy, self.the_hash,
                                 spec.deadline_ms / 1000.0, step_clock_s,
                                 ident="AHS2 C firmware offline", xcp=False)
