@@ -44,12 +44,12 @@ REASONS = ("", "soc_latch", "mode2", "mode1_low_speed", "mode1_mid_speed", "mode
 FLAG_HELD, FLAG_STEER, FLAG_GEAR, FLAG_GEAR_STEER = 0x01, 0x02, 0x04, 0x08
 
 
-
 def calibration_mismatch(path: Path, built_crc32: int, asked_crc32: int) -> str:
     """The one line for a C core built for another calibration than the one asked for."""
     return (f"C core {path} was built for calibration {built_crc32:08x}, asked to run "
             f"{asked_crc32:08x}: build one with 'make -C {FIRMWARE_DIR} lib BUILD=<folder> "
             f"CALIBRATION=<that file>' and set {LIB_ENV}=<folder>/{LIB_NAME}")
+
 
 class CCoreError(ControllerError, RuntimeError):
     """The C core is not built, does not load, or was built for another calibration."""
