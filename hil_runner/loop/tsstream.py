@@ -4,22 +4,104 @@ Rows are appended to ``timeseries.csv`` as steps complete and flushed whenever t
 candump log is (``CanLog.on_flush``); at the end of the run the complete table
 (with the columns only known then) replaces the file atomically. A folder whose
 runner died with SIGKILL therefore has every step up to the last flush. Rows wait in
-memory and are written together (one ``writerows``, not one call each): offline at that
-flush, on a bus in small batches between steps (:meth:`TimeseriesStream.between_steps`),
-so no step's exchange waits for them.
+memory and are written together: offline at that flush, on a bus in small batches
+between steps (:meth:`TimeseriesStream.between_steps`), so no step's exchange waits for
+them.
+
+A row is written as the complete table writes it (``DataFrame.to_csv(float_format=
+"%.6g")``, :mod:`..results.csvfast`): floats with 6 significant digits, NaN empty,
+integers and booleans as ``str`` gives them, text quoted only when it must be. So the
+lines a killed run leaves are the lines its finished table would have had, and one
+``%`` format per row (a row's column kinds rarely change) costs a quarter of the csv
+module's ``repr`` of every float.
 """
 
 from __future__ import annotations
 
 import csv
-import math
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
+from ..results.csvfast import FLOAT_FORMAT
+
 FILE = "timeseries.csv"
 #: rows written at once between steps on a bus (a fraction of a millisecond)
 DRAIN_ROWS = 40
+#: a whole field "nan" in formatted lines (only a float gives one: a text field that reads
+#: "nan" takes the csv path) and what the table writes instead, an empty field; each twice,
+#: since neighbouring fields share the separator that one replacement consumes
+_NAN_FIELDS = tuple((a, b) for a, b in ((",nan,", ",,"), (",nan\n", ",\n"), ("\nnan,", "\n,"))
+                    for _ in range(2))
+#: text the csv module would quote
+_QUOTE_CHARS = frozenset(',"\r\n')
+
+
+def _cell(v: Any) -> Any:
+    """One value as the table writes it, for the csv module (which quotes text itself)."""
+    if isinstance(v, float):
+        return "" if v != v else FLOAT_FORMAT % v
+    if v is None:
+        return ""  # as pandas writes a missing object
+    return v if isinstance(v, str) else str(v)
+
+
+#: a row's format, and the text columns to look at before using it (None: the csv path)
+_Format = tuple[str, "tuple[int, ...]"] | None
+
+
+class _RowFormats:
+    """One ``%`` format per combination of column types."""
+
+    def __init__(self) -> None:
+        self._by_types: dict[tuple[type, ...], _Format] = {}
+
+    def format_of(self, row: Sequence[Any]) -> _Format:
+        types = tuple(map(type, row))
+        try:
+            return self._by_types[types]
+        except KeyError:
+            pass
+        got: _Format = None
+        # (a one-field row takes the csv path: the csv module writes an empty one as "")
+        if len(types) > 1 and all(issubclass(t, (float, int, str)) for t in types):
+            specs = [FLOAT_FORMAT if issubclass(t, float) else "%s" for t in types]
+            texts = tuple(i for i, t in enumerate(types) if issubclass(t, str))
+            got = (",".join(specs) + "\n", texts)
+        self._by_types[types] = got
+        return got
+
+
+def _blank_nan(lines: str) -> str:
+    if "nan" not in lines:
+        return lines
+    text = "\n" + lines  # the first field of the first line, like any line's (a line here
+    # has two fields or more: a NaN field always touches a comma)
+    for nan, blank in _NAN_FIELDS:
+        text = text.replace(nan, blank)
+    return text[1:]
+
+
+def format_rows(rows: Sequence[Sequence[Any]], formats: _RowFormats | None = None) -> str:
+    """The CSV lines of ``rows`` as the complete table writes them."""
+    formats = formats or _RowFormats()
+    done: list[str] = []
+    fast: list[str] = []  # formatted lines whose float NaNs still read "nan"
+    for row in rows:
+        got = formats.format_of(row)
+        if got is not None and not any(
+            row[i] == "nan" or not _QUOTE_CHARS.isdisjoint(row[i]) for i in got[1]
+        ):
+            fast.append(got[0] % tuple(row))
+            continue
+        done.append(_blank_nan("".join(fast)))
+        fast = []
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow([_cell(v) for v in row])
+        done.append(buf.getvalue())
+    done.append(_blank_nan("".join(fast)))
+    return "".join(done)
 
 
 class TimeseriesStream:
@@ -35,6 +117,7 @@ class TimeseriesStream:
         self._writer: Any = None
         self._n = len(columns)
         self._pending: list[Sequence[Any]] = []
+        self._formats = _RowFormats()
         if directory is None:
             return
         directory.mkdir(parents=True, exist_ok=True)
@@ -61,11 +144,7 @@ class TimeseriesStream:
     def _write_pending(self) -> None:
         rows, self._pending = self._pending, []
         if rows and self._fh is not None and not self._fh.closed:
-            # v != v only for NaN: the isinstance test runs for those alone
-            self._writer.writerows(
-                ["" if v != v and isinstance(v, float) and math.isnan(v) else v for v in row]
-                for row in rows
-            )
+            self._fh.write(format_rows(rows, self._formats))
 
     def flush(self) -> None:
         self._write_pending()
