@@ -28,7 +28,7 @@ from typing import Protocol
 
 import can
 
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec, Decoded, DecodeError
 from plant.node import CommandReceiver, answered_step
 
 from .canlog import CanLog
@@ -265,6 +265,10 @@ class BusTransport:
         self.label = label
         self._guard = guard or SessionGuard(codec, label)
         self._received: list[can.Message] = []  #: off the wire this step, for the guard
+        #: without faults the frame fed to the receiver is the one off the wire: its decode
+        #: serves the guard too (decoded once, as offline); the frame is kept with it, so
+        #: its id cannot be another frame's while the entry lives
+        self._decoded: dict[int, tuple[can.Message, Decoded | DecodeError]] = {}
         self._bus = bus
         self._codec = codec
         self._log = log
@@ -314,7 +318,7 @@ class BusTransport:
             while self._in and self._in[0][0] <= s_now:
                 msg = heapq.heappop(self._in)[2]
                 self._log.write(_copy_on_wire(msg, time.time()))
-                dec = self.receiver.feed(msg, sim0, step, previous_diag=True)
+                dec = self._feed(msg, sim0, step)
                 if dec is None:
                     continue
                 had = ans.command
@@ -345,13 +349,25 @@ class BusTransport:
                 heapq.heappush(self._in, (t_rx + delay, next(self._seq), m))
         return ans.reply(rtt_ms, None if sent else "unsent")
 
+    def _feed(self, msg: can.Message, sim0: float, step: int) -> Decoded | None:
+        if not self._inj.plan.empty:
+            return self.receiver.feed(msg, sim0, step, previous_diag=True)
+        try:
+            checked: Decoded | DecodeError = self._codec.decode(msg)
+        except DecodeError as exc:
+            checked = exc
+        self._decoded[id(msg)] = (msg, checked)
+        return self.receiver.feed(msg, sim0, step, previous_diag=True, checked=checked)
+
     def _check_received(self, step: int) -> None:
         """The guard's look at this step's frames as they came off the wire (its rules need
         no timing); a frame that ends the run stays in the log."""
         got, self._received = self._received, []
+        decoded, self._decoded = self._decoded, {}
         for msg in got:
+            seen = decoded.get(id(msg))
             try:
-                self._guard.observe(msg, step)
+                self._guard.observe(msg, step, seen[1] if seen and seen[0] is msg else None)
             except Exception:
                 self._log.write(_copy_on_wire(msg, time.time()))
                 raise

@@ -126,3 +126,33 @@ def test_schedule_statistics_are_reported(
         assert t["lateness_max_ms"] is not None and t["lagging_steps"] is not None
     else:
         assert t["lateness_max_ms"] is None
+
+
+@pytest.mark.parametrize("faults", [(), ("dup=0.05",)])
+def test_a_bus_run_decodes_each_controller_frame_once_without_faults(
+    faults: tuple[str, ...], plant_config: PlantConfig, cal_file: tuple[Calibration, Path],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Without faults the guard takes the receiver's decode of the frame off the wire; with
+    faults the receiver's frame may not be the wire's, and the guard decodes its own."""
+    from dbc.codec import Codec
+
+    decodes = {"CTRL_COMMAND": 0}
+    decode = Codec.decode
+
+    def counted(self: Codec, msg: object) -> object:
+        d = decode(self, msg)  # type: ignore[arg-type]
+        if d.name in decodes:
+            decodes[d.name] += 1
+        return d
+
+    monkeypatch.setattr(Codec, "decode", counted)
+    spec = RunSpec(cycle="ftp75", strategy="rb", duration_s=5.0, faults=faults, seed=2)
+    res = _run(spec, "loopback", plant_config, cal_file)
+    assert res.complete, res.error
+    faults_s = res.summary["faults"]
+    fed = faults_s["rx_counters"]["plant"]["CTRL_COMMAND"]["received"]  # after the fault layer
+    sent = faults_s["controller"]["steps"]  # one command per step on the wire
+    assert sent == 50 and (fed == sent) == (not faults)
+    # (the controller decodes in its own process: these are the plant side's decodes alone)
+    assert decodes["CTRL_COMMAND"] == (fed if not faults else fed + sent)
