@@ -284,9 +284,17 @@ class BusTransport:
         self._demand_id = codec.frame_id("PLANT_DEMAND")
         self._command_id = codec.frame_id("CTRL_COMMAND")
 
-    def send(self, msg: can.Message) -> None:
-        self._bus.send(msg)
-        self._log.write(_copy_on_wire(msg, time.time()))
+    def _send_due(self, s_now: float) -> None:
+        """Every frame due by step time ``s_now``, sent back to back and logged after the
+        last (the demand, last of a step, goes out without waiting for the others' log
+        writes; each is stamped when it went)."""
+        out, sent = self._out, []
+        while out and out[0][0] <= s_now:
+            msg = heapq.heappop(out)[2]
+            self._bus.send(msg)
+            sent.append((msg, time.time()))
+        for msg, t in sent:
+            self._log.write(_copy_on_wire(msg, t))
 
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         try:
@@ -312,8 +320,7 @@ class BusTransport:
         while True:
             now = self._clock()
             s_now = sim0 + (now - t_sent)
-            while self._out and self._out[0][0] <= s_now:
-                self.send(heapq.heappop(self._out)[2])
+            self._send_due(s_now)
             settled = False
             while self._in and self._in[0][0] <= s_now:
                 msg = heapq.heappop(self._in)[2]
