@@ -20,6 +20,7 @@ ECMS fallback picks the least-violating one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +32,7 @@ from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques, speeds_by_mode, to
 
 FloatArray = npt.NDArray[np.float64]
 _EV_MODES = np.array([1, 2])
+_sqrt = math.sqrt
 
 
 @dataclass(frozen=True)
@@ -108,34 +110,84 @@ def evaluate(cal: Calibration, batt: BatteryState, mode: Any, w_e_radps: Any, t_
     return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
 
 
-def evaluate_ev(cal: Calibration, batt: BatteryState, w_out_radps: float,
-                t_out_nm: float) -> PowerFlow:
-    """:func:`evaluate` of the engine at rest in modes 1 and 2 (``evaluate(cal, batt,
-    np.array([1, 2]), 0.0, 0.0, w_out, t_out)``), bit for bit: every strategy asks it each
-    step, and its four machine points cost less as floats than as numpy arrays of two."""
+def ev_points(cal: Calibration, batt: BatteryState, w_out_radps: float,
+              t_out_nm: float) -> tuple[float, ...]:
+    """:func:`evaluate_ev`'s numbers as floats, for a caller that needs no arrays:
+    ``(w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p1_m1, p1_m2, p2_m1, p2_m2,
+    p_batt_m1, p_batt_m2, viol_m1, viol_m2)``.
+
+    Each float operation is the one numpy makes element-wise in :func:`evaluate` (IEEE
+    doubles, the same order); ``max`` stands for ``np.maximum`` (the same value, NaN
+    included)."""
     pt, lim, tab = cal.powertrain, cal.limits, cal.tables
     w1_m1, w2_m1, w1_m2, w2_m2 = speeds_by_mode(0.0, w_out_radps, pt.i1, pt.i2)
     t1_m1, t1_m2, t2 = torques_by_mode(0.0, t_out_nm, pt.i1, pt.i2)
     t2 = t2 + 0.0  # as mg_torques
-    inv_n, inv_t, inv_p = 1.0 / lim.mg_speed_max_rpm, 1.0 / _t_ref(cal), 1.0 / lim.mg_power_max_w
-    points = ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2))  # MG1 x2, MG2 x2
-    p, v = [], []
-    for w, t in points:  # evaluate's per-machine terms, in its order of operations
+    n_max, p_max = lim.mg_speed_max_rpm, lim.mg_power_max_w
+    inv_n, inv_t, inv_p = 1.0 / n_max, 1.0 / _t_ref(cal), 1.0 / p_max
+    elec, t_lim = tab.mg_elec_power.lookup, tab.mg_max_torque.lookup
+    p: list[float] = []
+    v: list[float] = []
+    for w, t in ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2)):  # MG1 x2, MG2 x2
         n = w * RPM_PER_RADPS
         an = abs(n)
-        p.append(tab.mg_elec_power.lookup(n, t))
-        viol = max(an - lim.mg_speed_max_rpm, 0.0) * inv_n
-        viol += max(abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t
-        viol += max(abs(t * w) - lim.mg_power_max_w, 0.0) * inv_p
+        p.append(elec(n, t))
+        viol = max(an - n_max, 0.0) * inv_n
+        viol += max(abs(t) - t_lim(an), 0.0) * inv_t
+        viol += max(abs(t * w) - p_max, 0.0) * inv_p
         v.append(viol)
-    p1, p2 = np.array(p[:2]), np.array(p[2:])
-    p_batt = p1 + p2
-    viol_arr = np.array(v[:2]) + np.array(v[2:])
-    viol_arr += 0.0  # evaluate's engine_violation
-    _add_battery_violation(cal, batt, p_batt, viol_arr)
+    pb1, pb2 = p[0] + p[2], p[1] + p[3]
+    v1 = v[0] + v[2] + 0.0  # + evaluate's engine_violation
+    v2 = v[1] + v[3] + 0.0
+    v1, v2 = _battery_violation_pair(cal, batt, pb1, pb2, v1, v2)
+    return (w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p[0], p[1], p[2], p[3],
+            pb1, pb2, v1, v2)
+
+
+def _battery_violation_pair(cal: Calibration, batt: BatteryState, pb1: float, pb2: float,
+                            v1: float, v2: float) -> tuple[float, float]:
+    """:func:`_add_battery_violation` on two floats, term by term."""
+    lim = cal.limits
+    p_max, p_min = batt.p_max_w, batt.p_min_w
+    d_max, d_min = max(p_max, 1.0), max(-p_min, 1.0)
+    v1 += max(pb1 - p_max, 0.0) / d_max
+    v2 += max(pb2 - p_max, 0.0) / d_max
+    v1 += max(p_min - pb1, 0.0) / d_min
+    v2 += max(p_min - pb2, 0.0) / d_min
+    if batt.soc <= lim.soc_min:   # no further discharge
+        v1 += 1e-6 + pb1 / d_max if pb1 > 0.0 else 0.0
+        v2 += 1e-6 + pb2 / d_max if pb2 > 0.0 else 0.0
+    if batt.soc >= lim.soc_max:   # no further charge
+        v1 += 1e-6 - pb1 / d_min if pb1 < 0.0 else 0.0
+        v2 += 1e-6 - pb2 / d_min if pb2 < 0.0 else 0.0
+    return v1, v2
+
+
+def chemical_power_scalar(batt: BatteryState, p: float) -> float:
+    """:func:`chemical_power` of one float, operation for operation."""
+    voc = batt.voc_v
+    r = batt.r_dis_ohm if p > 0.0 else batt.r_chg_ohm
+    return voc * (2.0 * p / (voc + _sqrt(max(voc * voc - 4.0 * r * p, 0.0))))
+
+
+def evaluate_ev(cal: Calibration, batt: BatteryState, w_out_radps: float,
+                t_out_nm: float) -> PowerFlow:
+    """:func:`evaluate` of the engine at rest in modes 1 and 2 (``evaluate(cal, batt,
+    np.array([1, 2]), 0.0, 0.0, w_out, t_out)``), bit for bit: every strategy asks it each
+    step, and its four machine points cost less as floats than as numpy arrays of two
+    (:func:`ev_points`)."""
+    return ev_flow(batt, ev_points(cal, batt, w_out_radps, t_out_nm))
+
+
+def ev_flow(batt: BatteryState, points: tuple[float, ...]) -> PowerFlow:
+    """The :class:`PowerFlow` of :func:`ev_points`' floats."""
+    w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p1_m1, p1_m2, p2_m1, p2_m2, pb1, pb2, v1, v2 \
+        = points
     return PowerFlow(_EV_MODES, np.array([w1_m1, w1_m2]), np.array([w2_m1, w2_m2]),
-                     np.array([t1_m1, t1_m2]), np.array([t2, t2]), p1, p2, p_batt,
-                     chemical_power(batt, p_batt), viol_arr)
+                     np.array([t1_m1, t1_m2]), np.array([t2, t2]), np.array([p1_m1, p1_m2]),
+                     np.array([p2_m1, p2_m2]), np.array([pb1, pb2]),
+                     np.array([chemical_power_scalar(batt, pb1), chemical_power_scalar(batt, pb2)]),
+                     np.array([v1, v2]))
 
 
 def _add_battery_violation(cal: Calibration, batt: BatteryState, p_batt: FloatArray,

@@ -30,7 +30,7 @@ from .errors import StrategyError
 from .gears import base_mode, gear_decision, is_gear, rb_gear_decision
 from .interface import STEPS_SATURATED, STRATEGIES, Decision, Inputs, Memory
 from .mode import dwell_ok, ev_mode, is_synchronous, natural_mode, sync_speed_next_rpm
-from .powerflow import battery_state, evaluate_ev
+from .powerflow import battery_state, ev_flow, ev_points
 from .rules import rb_setpoint
 from .switch import engine_switch
 
@@ -97,20 +97,21 @@ def decide(inputs: Inputs, memory: Memory, cal: Calibration,
     t_out = inputs.out_torque_req_nm
     may_shift = dwell_ok(cal, memory.mode_steps)
 
-    ev = evaluate_ev(cal, batt, w_out, t_out)
+    ev = ev_points(cal, batt, w_out, t_out)
+    p_ev, v_ev = (ev[11], ev[12]), (ev[13], ev[14])  # battery power, violation; modes 1, 2
     traction = t_out > cal.switch.zero_demand_torque_nm
-    ev_ok = ev.feasible & (ev.p_batt_w <= cal.switch.ev_power_margin * batt.p_max_w)
-    ev_feasible = (not traction) or bool(ev_ok.any())
+    p_ok = cal.switch.ev_power_margin * batt.p_max_w
+    ev_feasible = (not traction) or ((v_ev[0] <= 0.0 and p_ev[0] <= p_ok)
+                                     or (v_ev[1] <= 0.0 and p_ev[1] <= p_ok))
     if strategy == "ecms-free":
-        fc = free_decision(cal, batt, inputs, memory, ev, ev_feasible, may_shift, integral)
+        fc = free_decision(cal, batt, inputs, memory, ev_flow(batt, ev),
+                           ev_feasible, may_shift, integral)
         return fc.decision, _next_memory(full_memory, fc.decision, False, integral)
     sw = engine_switch(cal, inputs, memory, ev_feasible)
 
     if not sw.engine_on:
         sync = may_shift and is_synchronous(cal, inputs, memory.mode)
-        mode = ev_mode((float(ev.p_batt_w[0]), float(ev.p_batt_w[1])),
-                       (float(ev.violation[0]), float(ev.violation[1])), memory.mode, sync,
-                       may_shift, cal.mode.ev_shift_gain_w)
+        mode = ev_mode(p_ev, v_ev, memory.mode, sync, may_shift, cal.mode.ev_shift_gain_w)
         d = Decision(False, mode, 0.0, 0.0, reason=sw.reason)
     elif strategy == "rb":
         d = _rb_decision(cal, inputs, memory, may_shift, sw.reason)

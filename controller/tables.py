@@ -30,7 +30,10 @@ Interpolation (all integer)
 The scalar ``lookup_int`` is the reference; ``lookup_int_array`` is the same arithmetic on
 numpy ``int64`` arrays (bit-identical, tested) for the ECMS hot path. ``lookup`` /
 ``lookup_array`` are float wrappers: ``x_raw = floor(x / axis.scale + 0.5)``, then the
-integer lookup, then ``raw * scale + offset``.
+integer lookup, then ``raw * scale + offset``. The scalar ``lookup`` is that chain written
+out in one function over constants bound at construction (every strategy step makes a
+dozen of them; the layers of calls cost more than the arithmetic), the same integers and
+the same two float operations; tests compare it with the chain.
 """
 
 from __future__ import annotations
@@ -201,6 +204,17 @@ class Axis:
                 "x0": self.x0, "shift": self.shift, "n": self.n}
 
 
+_floor = math.floor
+_isfinite = math.isfinite
+
+
+def _axis_constants(ax: Axis) -> tuple[float, int, int, int, int, int, int]:
+    """What a scalar lookup needs of an axis: scale, x0, shift, clamp top, last segment,
+    ``2**shift`` and the rounding half."""
+    one = 1 << ax.shift
+    return ax.scale, ax.x0, ax.shift, (ax.n - 1) << ax.shift, ax.n - 2, one, one >> 1
+
+
 def _check_dtype(name: str, dtype: str) -> None:
     if dtype not in DTYPE_RANGE:
         raise TableError(f"table {name!r}: dtype must be int16 or uint16, got {dtype!r}")
@@ -242,6 +256,7 @@ class Table1D:
     x: Axis
     raw: tuple[int, ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
+    _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -256,6 +271,8 @@ class Table1D:
         arr.setflags(write=False)
         object.__setattr__(self, "raw", tuple(int(v) for v in arr))
         object.__setattr__(self, "_arr", arr)
+        object.__setattr__(self, "_k", _axis_constants(self.x) + (
+            self.raw, DTYPE_BIAS[self.dtype], self.scale, self.offset))
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, values: npt.ArrayLike, dtype: str,
@@ -288,7 +305,20 @@ class Table1D:
         return lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
 
     def lookup(self, x: float) -> float:
-        return self.lookup_int(self.x.to_raw(x)) * self.scale + self.offset
+        """``lookup_int(x.to_raw(x)) * scale + offset``, written out (see the module doc)."""
+        ax_scale, x0, shift, top, i_max, one, half, raw, bias, scale, offset = self._k
+        if not _isfinite(x):
+            raise TableError(f"axis {self.x.quantity!r}: non-finite input {x!r}")
+        # to_raw's int32 saturation is left out: the axis lies inside int32, so a
+        # saturated count and the unsaturated one clamp to the same end of the axis
+        d = _floor(x / ax_scale + 0.5) - x0
+        d = 0 if d < 0 else (top if d > top else d)
+        i = d >> shift
+        if i > i_max:
+            i = i_max
+        f = d - (i << shift)
+        w = (raw[i] + bias) * (one - f) + (raw[i + 1] + bias) * f + half
+        return ((w >> shift) - bias) * scale + offset
 
     def lookup_array(self, x: npt.ArrayLike) -> FloatArray:
         raw = self.lookup_int_array(self.x.to_raw_array(x))
@@ -319,6 +349,7 @@ class Table2D:
     raw: tuple[tuple[int, ...], ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
     _flat: IntArray = field(init=False, repr=False, compare=False)
+    _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -337,6 +368,9 @@ class Table2D:
         object.__setattr__(self, "raw", tuple(tuple(int(v) for v in row) for row in arr))
         object.__setattr__(self, "_arr", arr)
         object.__setattr__(self, "_flat", arr.ravel())
+        flat = tuple(int(v) for v in arr.ravel())
+        object.__setattr__(self, "_k", _axis_constants(self.x) + _axis_constants(self.y) + (
+            flat, self.y.n, DTYPE_BIAS[self.dtype], self.scale, self.offset))
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, y: Axis, values: npt.ArrayLike, dtype: str,
@@ -382,7 +416,33 @@ class Table2D:
         return lerp_int_array(z0, z1, fy, self.y.shift)
 
     def lookup(self, x: float, y: float) -> float:
-        return self.lookup_int(self.x.to_raw(x), self.y.to_raw(y)) * self.scale + self.offset
+        """``lookup_int(x.to_raw(x), y.to_raw(y)) * scale + offset``, written out as
+        :meth:`Table1D.lookup`."""
+        (sx_scale, x0, sx, xtop, i_max, xone, xhalf,
+         sy_scale, y0, sy, ytop, j_max, yone, yhalf, flat, ny, bias, scale, offset) = self._k
+        if not _isfinite(x):
+            raise TableError(f"axis {self.x.quantity!r}: non-finite input {x!r}")
+        if not _isfinite(y):
+            raise TableError(f"axis {self.y.quantity!r}: non-finite input {y!r}")
+        d = _floor(x / sx_scale + 0.5) - x0
+        d = 0 if d < 0 else (xtop if d > xtop else d)
+        i = d >> sx
+        if i > i_max:
+            i = i_max
+        fx = d - (i << sx)
+        d = _floor(y / sy_scale + 0.5) - y0
+        d = 0 if d < 0 else (ytop if d > ytop else d)
+        j = d >> sy
+        if j > j_max:
+            j = j_max
+        fy = d - (j << sy)
+        k = i * ny + j
+        gx = xone - fx
+        z0 = (((flat[k] + bias) * gx + (flat[k + ny] + bias) * fx + xhalf) >> sx) - bias
+        k += 1
+        z1 = (((flat[k] + bias) * gx + (flat[k + ny] + bias) * fx + xhalf) >> sx) - bias
+        z = (((z0 + bias) * (yone - fy) + (z1 + bias) * fy + yhalf) >> sy) - bias
+        return z * scale + offset
 
     def lookup_outer(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
         """``lookup_array`` on every pair of 1-D ``x`` (rows) and ``y`` (columns), shape

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from controller.errors import TableError
 from controller.tables import (
+    DTYPE_RANGE,
     Axis,
     Table1D,
     Table2D,
@@ -170,3 +171,54 @@ def test_table_rejects_out_of_range_and_bad_shape() -> None:
         Table1D("t", "u", "int32", 1.0, 0.0, AX, (0, 1, 2, 3, 4))
     with pytest.raises(TableError, match="raw shape"):
         Table2D("t", "u", "int16", 1.0, 0.0, AX, AY, ((0, 1),))
+
+
+def _chain_1d(t: Table1D, x: float) -> float:
+    return t.lookup_int(t.x.to_raw(x)) * t.scale + t.offset
+
+
+def _chain_2d(t: Table2D, x: float, y: float) -> float:
+    return t.lookup_int(t.x.to_raw(x), t.y.to_raw(y)) * t.scale + t.offset
+
+
+def _probe_values(rng: np.random.Generator, ax: Axis) -> list[float]:
+    """Random points over and past the axis, breakpoints, exact half-count ties, extremes."""
+    lo, hi = ax.x_min, ax.x_max
+    span = hi - lo
+    ties = [(ax.x0 + k + 0.5) * ax.scale for k in range(-3, 4)]
+    return (list(rng.uniform(lo - 0.2 * span, hi + 0.2 * span, 400)) + list(ax.breakpoints())
+            + ties + [-0.0, 0.0, 1e12, -1e12, 3e9 * ax.scale, -3e9 * ax.scale])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 9), st.integers(0, 15), st.integers(-(2**20), 2**20),
+       st.sampled_from([1.0, 0.25, 1.0 / 16.0, 3.0]), st.sampled_from(["int16", "uint16"]),
+       st.integers(0, 2**32 - 1))
+def test_scalar_lookup_equals_the_reference_chain(n: int, shift: int, x0: int, scale: float,
+                                                  dtype: str, seed: int) -> None:
+    """Table1D/Table2D.lookup (written out) == lookup_int(to_raw(x)) * scale + offset."""
+    rng = np.random.default_rng(seed)
+    lo, hi = DTYPE_RANGE[dtype]
+    ax = Axis("x", "u", scale, x0, shift, n)
+    ay = Axis("y", "u", 0.5, int(rng.integers(-500, 500)), int(rng.integers(0, 16)), 5)
+    t1 = Table1D("a", "u", dtype, 0.125, -3.0, ax, tuple(int(v) for v in rng.integers(lo, hi, n)))
+    raw = rng.integers(lo, hi + 1, size=(n, 5))
+    t2 = Table2D("b", "u", dtype, 2.0, 1.5, ax, ay, tuple(tuple(int(v) for v in r) for r in raw))
+    xs, ys = _probe_values(rng, ax), _probe_values(rng, ay)
+    got = [t1.lookup(x) for x in xs]
+    assert np.array(got).tobytes() == np.array([_chain_1d(t1, x) for x in xs]).tobytes()
+    pairs = [(x, ys[k % len(ys)]) for k, x in enumerate(xs)]
+    got = [t2.lookup(x, y) for x, y in pairs]
+    assert np.array(got).tobytes() == np.array([_chain_2d(t2, x, y) for x, y in pairs]).tobytes()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_scalar_lookup_rejects_non_finite_input_naming_the_axis(bad: float) -> None:
+    t1 = Table1D("t", "Nm", "int16", 0.5, 0.0, AX, (0, 100, 200, 50, -40))
+    t2 = Table2D("z", "W", "int16", 8.0, 0.0, AX, AY, tuple((0,) * 9 for _ in range(5)))
+    with pytest.raises(TableError, match="'speed': non-finite"):
+        t1.lookup(bad)
+    with pytest.raises(TableError, match="'speed': non-finite"):
+        t2.lookup(bad, 0.0)
+    with pytest.raises(TableError, match="'torque': non-finite"):
+        t2.lookup(1000.0, bad)
