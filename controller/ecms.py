@@ -54,6 +54,7 @@ from .mode import sync_speed_next_rpm
 from .powerflow import BatteryState, evaluate_grid
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
 
@@ -117,9 +118,58 @@ def _extra_terms(cal: Calibration, speeds: FloatArray, torques: FloatArray) -> E
     hit = _LAST_EXTRA[0] if _LAST_EXTRA else None  # one read: another thread may replace it
     if hit is not None and hit[0] is cal and hit[1] == key:
         return hit[2]
-    terms = engine_terms(cal, speeds, torques)
+    terms = few_speed_terms(cal, speeds, torques)
     _LAST_EXTRA[:] = [(cal, key, terms)]
     return terms
+
+
+_TORQUE_AXIS: dict[int, tuple[Calibration, FloatArray, FloatArray, tuple[IntArray, IntArray]]] = {}
+
+
+def _located_torques(cal: Calibration, torques: FloatArray) -> tuple[IntArray, IntArray]:
+    """The fuel table's torque axis located at ``torques`` (``(1, T)`` each), memoised for
+    the one torque grid a calibration has (any other array is located afresh)."""
+    hit = _TORQUE_AXIS.get(id(cal))
+    if hit is not None and hit[0] is cal and (hit[1] is torques or
+                                              np.array_equal(hit[2], torques)):
+        return hit[3]
+    located = cal.tables.engine_fuel_rate.y.locate_values(torques[None, :])
+    if len(_TORQUE_AXIS) >= 8:
+        _TORQUE_AXIS.clear()
+    # the array itself (the grid's, asked every step: an identity test) and a copy (the
+    # values it was located at, should anyone change the array)
+    _TORQUE_AXIS[id(cal)] = (cal, torques, torques.copy(), located)
+    return located
+
+
+def few_speed_terms(cal: Calibration, speed_rpm: FloatArray, torque_nm: FloatArray) -> EngineTerms:
+    """:func:`engine_terms` for a handful of (finite) speeds, the same bits: the per-speed
+    terms as floats (a scalar lookup is :meth:`~controller.tables.Table1D.lookup_finite`'s
+    value), the torque axis located once per calibration."""
+    lim, tab = cal.limits, cal.tables
+    n = np.asarray(speed_rpm, dtype=np.float64).ravel()
+    t = np.asarray(torque_nm, dtype=np.float64).ravel()
+    n_min, n_max, p_max = lim.eng_speed_min_rpm, lim.eng_speed_max_rpm, lim.eng_power_max_w
+    t_lim = tab.engine_max_torque.lookup
+    fuel = tab.engine_fuel_rate
+    locate = fuel.x.locate
+    to_raw = fuel.x.to_raw
+    t_max, t_div, v_speed, seg, wgt = [], [], [], [], []
+    for v in n.tolist():
+        tm = t_lim(v)
+        t_max.append(tm)
+        t_div.append(max(tm, 1.0))
+        v_speed.append(max(n_min - v, 0.0) / n_min + max(v - n_max, 0.0) / n_max)
+        i, f = locate(to_raw(v))
+        seg.append(i)
+        wgt.append(f)
+    col = np.array(t_max)[:, None]
+    viol = (np.array(v_speed)[:, None]
+            + np.maximum(t[None, :] - col, 0.0) / np.array(t_div)[:, None]
+            + np.maximum(n[:, None] * t[None, :] * RADPS_PER_RPM - p_max, 0.0) / p_max)
+    j, fy = _located_torques(cal, t)
+    z = fuel.lookup_located(np.array(seg)[None, :], np.array(wgt)[None, :], j, fy)
+    return EngineTerms(n, t, z[0], viol)
 
 
 def soc_factor(cal: Calibration, soc: float) -> float:
@@ -215,41 +265,50 @@ def ecms_point(cal: Calibration, batt: BatteryState, inputs: Inputs, mode: int, 
     n0 = inputs.eng_speed_rpm
     step = lim.eng_speed_rate_max_rpm_per_s * cal.control_period_s
     n_sync = sync_speed_next_rpm(cal, inputs)
-    extra_n = np.clip(np.array([n0 - step, n0, n0 + step, n_sync]),
-                      lim.eng_speed_min_rpm, lim.eng_speed_max_rpm)
+    lo, hi = lim.eng_speed_min_rpm, lim.eng_speed_max_rpm
+    # np.clip's values (max, then min) on four floats
+    extra_n = np.array([min(max(v, lo), hi) for v in (n0 - step, n0, n0 + step, n_sync)])
     x = _extra_terms(cal, extra_n, g.torque_nm)
     running = inputs.engine_on and n0 >= lim.eng_speed_min_rpm
-    # a running engine can only be commanded to speeds it reaches this step, and with the
-    # mode fixed first nothing else takes part in the choice: skip the other grid speeds
-    rows = np.abs(g.speed_rpm - n0) <= step + 1e-6 if running else slice(None)
-    speeds = np.concatenate([g.speed_rpm[rows], extra_n])
     torques = g.torque_nm
-    fuel = np.concatenate([g.fuel_gps[rows], x.fuel_gps]).ravel()
-    eviol = np.concatenate([g.violation[rows], x.violation])
+    n_t = torques.size
+    if running:
+        # a running engine can only be commanded to speeds it reaches this step, and with
+        # the mode fixed first nothing else takes part in the choice: skip the other grid
+        # speeds (those kept are reachable by this very test)
+        rows = np.abs(g.speed_rpm - n0) <= step + 1e-6
+        speeds = np.concatenate([g.speed_rpm[rows], extra_n])
+        fuel = np.concatenate([g.fuel_gps[rows], x.fuel_gps]).ravel()
+        eviol = np.concatenate([g.violation[rows], x.violation])
+        reach = np.abs(speeds - n0) <= step + 1e-6
+    else:
+        speeds = np.concatenate([g.speed_rpm, extra_n])
+        fuel = np.concatenate([g.fuel_gps, x.fuel_gps]).ravel()
+        eviol = np.concatenate([g.violation, x.violation])
+        reach = None  # every candidate is commandable
 
     pf = evaluate_grid(cal, batt, mode, speeds * RADPS_PER_RPM, torques, inputs.out_speed_radps,
                        inputs.out_torque_req_nm, eviol)
     cost = fuel + equivalent_fuel_gps(cal, pf.p_chem_w, *factors)
+    # candidate k is (speeds[k // T], torques[k % T])
     feasible = pf.violation <= 0.0
-    # candidate k is (speeds[k // T], torques[k % T]): per-speed terms are repeated T times
-    n_t = torques.size
-    n = np.repeat(speeds, n_t)
-
-    reach = np.abs(speeds - n0) <= step + 1e-6 if running else np.ones(speeds.size, dtype=bool)
-    commandable = np.repeat(reach, n_t)
-    ok = commandable & feasible
+    ok = (feasible if reach is None
+          else (feasible.reshape(speeds.size, n_t) & reach[:, None]).ravel())
     best = _argmin(cost, ok)
     steering = False
     if best is not None and running and steer:
+        n = np.repeat(speeds, n_t)
         dist = np.where(ok, np.abs(n - n_sync), np.inf)
         pick = _argmin(cost, ok & (dist <= dist.min() + 1e-6))
         if pick is not None:
             best, steering = pick, True
     fallback = best is None
     if best is None:
-        pool = commandable if commandable.any() else np.ones(n.size, dtype=bool)
+        commandable = (np.ones(cost.size, dtype=bool) if reach is None
+                       else np.repeat(reach, n_t))
+        pool = commandable if commandable.any() else np.ones(cost.size, dtype=bool)
         least = pf.violation[pool].min()
         best = int(np.argmin(np.where(pool & (pf.violation <= least), cost, np.inf)))
-    return EcmsResult(float(n[best]), float(torques[best % n_t]), float(cost[best]),
-                      float(fuel[best]), float(pf.p_batt_w[best]), int(n.size),
+    return EcmsResult(float(speeds[best // n_t]), float(torques[best % n_t]), float(cost[best]),
+                      float(fuel[best]), float(pf.p_batt_w[best]), int(cost.size),
                       int(np.count_nonzero(ok)), fallback, steering)

@@ -50,6 +50,22 @@ def mg_torques(mode: Any, t_e: Any, t_out: Any, i1: float, i2: float) -> tuple[A
     return np.where(m2, t1_m2, t1_m1), t2 + 0.0 * m2
 
 
+def mode_speeds(mode: int, w_e: Any, w_out: Any, i1: float, i2: float) -> tuple[Any, Any]:
+    """:func:`mg_speeds` for one int ``mode``: only that mode's equations, written as in
+    :func:`speeds_by_mode` (the same bits; w_MG2 of mode 1 stays a scalar, unbroadcast)."""
+    if mode == 2:
+        k = 1.0 - i1 - i1 * i2
+        return (-i2 / k * w_e + (1.0 - i1) * (1.0 + i2) / k * w_out,
+                w_e / k - i1 * (1.0 + i2) / k * w_out)
+    return w_e / i1 - (1.0 - i1) * (1.0 + i2) / (i1 * i2) * w_out, (1.0 + i2) / i2 * w_out
+
+
+def mode_torques(mode: int, t_e: Any, t_out: Any, i1: float, i2: float) -> tuple[Any, Any]:
+    """:func:`mg_torques` for one int ``mode``, as :func:`mode_speeds`."""
+    t1 = -i1 * t_e + (t_out / (1.0 + i2) if mode == 2 else 0.0 * t_out)
+    return t1, -(1.0 - i1) * t_e + i2 / (1.0 + i2) * t_out + 0.0
+
+
 def sync_ratio(i1: float, i2: float) -> float:
     """w_e / w_out at the synchronous point (w_MG1 = 0 in both modes)."""
     return (1.0 - i1) * (1.0 + i2) / i2

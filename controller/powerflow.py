@@ -28,7 +28,16 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import Calibration
-from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques, speeds_by_mode, torques_by_mode
+from .kinematics import (
+    RPM_PER_RADPS,
+    mg_speeds,
+    mg_torques,
+    mode_speeds,
+    mode_torques,
+    speeds_by_mode,
+    torques_by_mode,
+)
+from .tables import AxisBatch
 
 FloatArray = npt.NDArray[np.float64]
 _EV_MODES = np.array([1, 2])
@@ -218,38 +227,54 @@ def evaluate_grid(cal: Calibration, batt: BatteryState, mode: int, w_e_radps: Fl
 
     The MG speeds depend on the engine speed only and the MG torques on the engine torque
     only, so speed terms are computed per speed, torque terms per torque and the MG table
-    is read as an outer product (:meth:`Table2D.lookup_outer`): the same numbers as
-    :func:`evaluate` on the flattened pairs, with a fraction of the work.
-    ``engine_violation`` has shape ``(len(w_e), len(t_e))``.
+    is read as an outer product per machine (:meth:`Table2D.lookup_outer`, stacked: axis 0
+    is the machine): the same numbers as :func:`evaluate` on the flattened pairs, with a
+    fraction of the work. ``engine_violation`` has shape ``(len(w_e), len(t_e))``.
     """
     pt, lim, tab = cal.powertrain, cal.limits, cal.tables
     n_s, n_t = np.size(w_e_radps), np.size(t_e_nm)
-    w1, w2 = mg_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
-    t1, t2 = mg_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
-    # both machines in one pass: rows MG1 speeds then MG2 speeds, columns likewise torques;
-    # the two diagonal blocks are the machines' (the off-diagonal ones are not used)
-    w12 = np.concatenate([np.broadcast_to(w1, (n_s,)), np.broadcast_to(w2, (n_s,))])
-    t12 = np.concatenate([np.broadcast_to(t1, (n_t,)), np.broadcast_to(t2, (n_t,))])
-    n12 = w12 * RPM_PER_RADPS
-    an = np.abs(n12)
-    p = tab.mg_elec_power.lookup_outer(n12, t12)
-    p_grid = p[:n_s, :n_t] + p[n_s:, n_t:]
+    w = np.empty((2, n_s))
+    t = np.empty((2, n_t))
+    w[0], w[1] = mode_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
+    t[0], t[1] = mode_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
+    n = w * RPM_PER_RADPS
+    an = np.abs(n)
+    (i, fx), (j, fy), (k, fk) = _mg_axes(cal).locate(n, t, an)
+    p = tab.mg_elec_power.lookup_located(i, fx, j, fy)
+    p_grid = p[0] + p[1]
     v_speed = np.maximum(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
-    excess = np.abs(t12)[None, :] - tab.mg_max_torque.lookup_finite(an)[:, None]
+    excess = np.abs(t)[:, None, :] - tab.mg_max_torque.lookup_located(k, fk)[:, :, None]
     np.maximum(excess, 0.0, out=excess)
     excess *= 1.0 / _t_ref(cal)
-    excess += v_speed[:, None]
-    over = np.abs(np.outer(w12, t12))
+    excess += v_speed[:, :, None]
+    over = w[:, :, None] * t[:, None, :]
+    np.abs(over, out=over)
     over -= lim.mg_power_max_w
     np.maximum(over, 0.0, out=over)
     over *= 1.0 / lim.mg_power_max_w
     excess += over
-    v_grid = excess[:n_s, :n_t] + excess[n_s:, n_t:]
+    v_grid = excess[0] + excess[1]
     v_grid += engine_violation
     p_batt = p_grid.ravel()
     viol = v_grid.ravel()
     _add_battery_violation(cal, batt, p_batt, viol)
     return GridFlow(p_batt, chemical_power(batt, p_batt), viol)
+
+
+_MG_AXES: dict[int, tuple[Calibration, AxisBatch]] = {}
+
+
+def _mg_axes(cal: Calibration) -> AxisBatch:
+    """The MG tables' axes :func:`evaluate_grid` locates: electrical power's speed and
+    torque, the torque limit's speed."""
+    hit = _MG_AXES.get(id(cal))
+    if hit is None or hit[0] is not cal:
+        if len(_MG_AXES) >= 8:
+            _MG_AXES.clear()
+        tab = cal.tables
+        hit = (cal, AxisBatch((tab.mg_elec_power.x, tab.mg_elec_power.y, tab.mg_max_torque.x)))
+        _MG_AXES[id(cal)] = hit
+    return hit[1]
 
 
 _T_REF: dict[int, tuple[Calibration, float]] = {}

@@ -193,7 +193,8 @@ class Axis:
         top = (self.n - 1) << self.shift
         d = np.floor(x / self.scale + 0.5)
         d -= self.x0
-        np.clip(d, 0.0, float(top), out=d)
+        np.maximum(d, 0.0, out=d)  # np.clip's value, without its wrapper layers
+        np.minimum(d, float(top), out=d)
         di = d.astype(np.int64)
         i = np.minimum(np.right_shift(di, self.shift), self.n - 2)
         di -= np.left_shift(i, self.shift)
@@ -202,6 +203,69 @@ class Axis:
     def to_dict(self) -> dict[str, Any]:
         return {"quantity": self.quantity, "unit": self.unit, "scale": self.scale,
                 "x0": self.x0, "shift": self.shift, "n": self.n}
+
+
+class AxisBatch:
+    """:meth:`Axis.locate_values` of several axes' values in one pass of numpy operations.
+
+    Every operation is element-wise, so running it on the concatenated values with each
+    element's own axis constants (scale, x0, top, shift, last segment) gives each element
+    the numbers its own axis gives it; a step of the ECMS locates three axes, and each
+    numpy call costs far more than its few hundred elements.
+    """
+
+    def __init__(self, axes: tuple[Axis, ...]) -> None:
+        self.axes = axes
+        self._consts: dict[tuple[int, ...], tuple[Any, ...]] = {}
+
+    def _constants(self, sizes: tuple[int, ...]) -> tuple[Any, ...]:
+        hit = self._consts.get(sizes)
+        if hit is None:
+            def per_element(values: list[Any], dtype: type) -> Any:
+                return np.repeat(np.array(values, dtype=dtype), sizes)
+            ax = self.axes
+            hit = (per_element([a.scale for a in ax], np.float64),
+                   per_element([float(a.x0) for a in ax], np.float64),
+                   per_element([float((a.n - 1) << a.shift) for a in ax], np.float64),
+                   per_element([a.shift for a in ax], np.int64),
+                   per_element([a.n - 2 for a in ax], np.int64),
+                   tuple(zip([0, *np.cumsum(sizes)[:-1].tolist()], np.cumsum(sizes).tolist(),
+                             strict=True)))
+            if len(self._consts) >= 64:
+                self._consts.clear()
+            self._consts[sizes] = hit
+        return hit
+
+    def locate(self, *values: FloatArray) -> list[tuple[IntArray, IntArray]]:
+        """``[axes[k].locate_values(values[k]) for k]`` (finite values, any shapes)."""
+        scale, x0, top, shift, last, cuts = self._constants(tuple(v.size for v in values))
+        d = np.concatenate([v.ravel() for v in values])
+        d /= scale
+        d += 0.5
+        np.floor(d, out=d)
+        d -= x0
+        np.maximum(d, 0.0, out=d)
+        np.minimum(d, top, out=d)
+        di = d.astype(np.int64)
+        i = np.right_shift(di, shift)
+        np.minimum(i, last, out=i)
+        di -= np.left_shift(i, shift)
+        return [(i[a:b].reshape(v.shape), di[a:b].reshape(v.shape))
+                for (a, b), v in zip(cuts, values, strict=True)]
+
+
+def _cell_quads(arr: IntArray) -> IntArray:
+    """Row ``i * ny + j``: ``(z[i,j], z[i,j+1], z[i+1,j] - z[i,j], z[i+1,j+1] - z[i,j+1])``,
+    zero where the cell would leave the grid (no located point reads those rows)."""
+    nx, ny = arr.shape
+    a = np.zeros((nx + 1, ny + 1), dtype=np.int64)
+    a[:nx, :ny] = arr
+    lo, hi = a[:-1], a[1:]
+    q = np.stack([lo[:, :-1], lo[:, 1:], hi[:, :-1] - lo[:, :-1], hi[:, 1:] - lo[:, 1:]], axis=-1)
+    q[nx - 1] = 0
+    q[:, ny - 1] = 0
+    q.setflags(write=False)
+    return q.reshape(nx * ny, 4)
 
 
 _floor = math.floor
@@ -326,7 +390,10 @@ class Table1D:
 
     def lookup_finite(self, x: FloatArray) -> FloatArray:
         """:meth:`lookup_array` for a finite float array (:meth:`Axis.locate_values`)."""
-        i, f = self.x.locate_values(x)
+        return self.lookup_located(*self.x.locate_values(x))
+
+    def lookup_located(self, i: IntArray, f: IntArray) -> FloatArray:
+        """:meth:`lookup_finite` of values already located (:meth:`Axis.locate_values`)."""
         raw = lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
         return raw.astype(np.float64) * self.scale + self.offset
 
@@ -350,6 +417,7 @@ class Table2D:
     _arr: IntArray = field(init=False, repr=False, compare=False)
     _flat: IntArray = field(init=False, repr=False, compare=False)
     _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
+    _quad: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -368,6 +436,7 @@ class Table2D:
         object.__setattr__(self, "raw", tuple(tuple(int(v) for v in row) for row in arr))
         object.__setattr__(self, "_arr", arr)
         object.__setattr__(self, "_flat", arr.ravel())
+        object.__setattr__(self, "_quad", _cell_quads(arr))
         flat = tuple(int(v) for v in arr.ravel())
         object.__setattr__(self, "_k", _axis_constants(self.x) + _axis_constants(self.y) + (
             flat, self.y.n, DTYPE_BIAS[self.dtype], self.scale, self.offset))
@@ -448,16 +517,24 @@ class Table2D:
         """``lookup_array`` on every pair of 1-D ``x`` (rows) and ``y`` (columns), shape
         ``(len(x), len(y))``, bit for bit the same for finite inputs: rounding and locating
         run once per axis value instead of once per pair (the ECMS candidate set is such a
-        product)."""
-        i, fx = self.x.locate_values(np.ravel(x))
-        j, fy = self.y.locate_values(np.ravel(y))
-        flat, ny, sx = self._flat, self.y.n, self.x.shift
-        k = (i * ny)[:, None] + j[None, :]
-        fxc = fx[:, None]
-        z0 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
-        k += 1
-        z1 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
-        z = lerp_int_array(z0, z1, fy[None, :], self.y.shift)
+        product). Stacked: ``x`` of shape ``(B, S)`` and ``y`` of ``(B, T)`` give ``(B, S, T)``,
+        block ``b`` the outer product of ``x[b]`` and ``y[b]``."""
+        xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if xa.ndim != 2 or ya.ndim != 2:
+            xa, ya = np.ravel(xa)[None, :], np.ravel(ya)[None, :]
+            return self.lookup_located(*self.x.locate_values(xa), *self.y.locate_values(ya))[0]
+        return self.lookup_located(*self.x.locate_values(xa), *self.y.locate_values(ya))
+
+    def lookup_located(self, i: IntArray, fx: IntArray, j: IntArray, fy: IntArray) -> FloatArray:
+        """:meth:`lookup_outer` of axis values already located (:meth:`Axis.locate_values`),
+        ``(B, S)`` rows and ``(B, T)`` columns: a caller with a fixed axis locates it once."""
+        sx, sy = self.x.shift, self.y.shift
+        # one gather of the cell's (z00, z01, z10 - z00, z11 - z01), then lerp_int_array's
+        # integer steps: along x at both y breakpoints in one operation, then along y
+        q = self._quad.take((i * self.y.n)[:, :, None] + j[:, None, :], axis=0)
+        z = q[..., :2] + np.right_shift(q[..., 2:] * fx[:, :, None, None] + ((1 << sx) >> 1), sx)
+        z0 = z[..., 0]
+        z = z0 + np.right_shift((z[..., 1] - z0) * fy[:, None, :] + ((1 << sy) >> 1), sy)
         return z.astype(np.float64) * self.scale + self.offset
 
     def lookup_array(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:

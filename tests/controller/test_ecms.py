@@ -219,3 +219,69 @@ def test_grid_evaluation_equals_pointwise_evaluation(cal: Calibration) -> None:
         np.testing.assert_allclose(g.violation, pf.violation, rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(e.fuel_gps.ravel(),
                                       cal.tables.engine_fuel_rate.lookup_array(n, t))
+
+
+def _grid_reference(cal: Calibration, batt, mode: int, w_e, t_e, w_out: float, t_out: float,
+                    engine_violation):  # type: ignore[no-untyped-def]
+    """evaluate_grid as first written (both machines as one (2S, 2T) outer product, the
+    diagonal blocks taken): the reference its restacked form must equal bit for bit."""
+    from controller.kinematics import RPM_PER_RADPS, mg_speeds, mg_torques
+    from controller.powerflow import _add_battery_violation, _t_ref, chemical_power
+
+    pt, lim, tab = cal.powertrain, cal.limits, cal.tables
+    n_s, n_t = np.size(w_e), np.size(t_e)
+    w1, w2 = mg_speeds(mode, w_e, w_out, pt.i1, pt.i2)
+    t1, t2 = mg_torques(mode, t_e, t_out, pt.i1, pt.i2)
+    w12 = np.concatenate([np.broadcast_to(w1, (n_s,)), np.broadcast_to(w2, (n_s,))])
+    t12 = np.concatenate([np.broadcast_to(t1, (n_t,)), np.broadcast_to(t2, (n_t,))])
+    n12 = w12 * RPM_PER_RADPS
+    an = np.abs(n12)
+    p = tab.mg_elec_power.lookup_outer(n12, t12)
+    p_grid = p[:n_s, :n_t] + p[n_s:, n_t:]
+    v_speed = np.maximum(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
+    excess = np.abs(t12)[None, :] - tab.mg_max_torque.lookup_array(an)[:, None]
+    np.maximum(excess, 0.0, out=excess)
+    excess *= 1.0 / _t_ref(cal)
+    excess += v_speed[:, None]
+    over = np.abs(np.outer(w12, t12))
+    over -= lim.mg_power_max_w
+    np.maximum(over, 0.0, out=over)
+    over *= 1.0 / lim.mg_power_max_w
+    excess += over
+    v_grid = excess[:n_s, :n_t] + excess[n_s:, n_t:]
+    v_grid += engine_violation
+    p_batt = p_grid.ravel()
+    viol = v_grid.ravel()
+    _add_battery_violation(cal, batt, p_batt, viol)
+    return p_batt, chemical_power(batt, p_batt), viol
+
+
+def test_grid_evaluation_equals_its_reference_bit_for_bit(cal: Calibration) -> None:
+    """evaluate_grid (machines stacked, axes located together) == the outer-product form,
+    every float; and few_speed_terms == engine_terms."""
+    from controller.ecms import few_speed_terms
+    from controller.powerflow import evaluate_grid
+
+    rng = np.random.default_rng(9)
+    lim = cal.limits
+    feasible = 0
+    for k in range(60):
+        mode = 1 + k % 2
+        soc = [lim.soc_min, lim.soc_max][k % 2] if k % 5 == 0 else float(rng.uniform(0.3, 0.7))
+        batt = battery_state(cal, soc)
+        w_out = float(rng.uniform(0.0, 900.0)) if k % 7 else 0.0
+        t_out = float(rng.uniform(-400.0, 900.0)) if k % 11 else -0.0
+        speeds = np.sort(rng.uniform(0.0, 7000.0, 3 + k % 25))
+        torques = grid_torques_nm(cal) if k % 3 else np.sort(rng.uniform(-20.0, 300.0, 9))
+        e = engine_terms(cal, speeds, torques)
+        few = few_speed_terms(cal, speeds, torques)
+        for a, b in zip(dataclasses.astuple(few), dataclasses.astuple(e), strict=True):
+            assert a.tobytes() == b.tobytes()
+        g = evaluate_grid(cal, batt, mode, speeds * RADPS_PER_RPM, torques, w_out, t_out,
+                          e.violation)
+        ref = _grid_reference(cal, batt, mode, speeds * RADPS_PER_RPM, torques, w_out, t_out,
+                              e.violation)
+        assert [a.tobytes() for a in (g.p_batt_w, g.p_chem_w, g.violation)] == [
+            a.tobytes() for a in ref]
+        feasible += int(np.count_nonzero(g.violation <= 0.0))
+    assert feasible > 0

@@ -49,3 +49,27 @@ def test_same_equations_as_the_plant() -> None:
                                    transmission.mg_speeds(mode, w_e, w_out, I1, I2))
         np.testing.assert_allclose(mg_torques(mode, t_e, t_out, I1, I2),
                                    transmission.mg_torques(mode, t_e, t_out, I1, I2))
+
+
+def _bits(a: object) -> bytes:
+    return np.asarray(a, dtype=np.float64).tobytes()
+
+
+@pytest.mark.parametrize("mode", [1, 2])
+def test_one_mode_equations_are_mg_speeds_and_torques_bit_for_bit(mode: int) -> None:
+    """mode_speeds / mode_torques (one mode's equations) == mg_speeds / mg_torques."""
+    from controller.kinematics import mode_speeds, mode_torques
+
+    rng = np.random.default_rng(10 + mode)
+    w_e = np.concatenate([rng.uniform(-100.0, 700.0, 200), [0.0, -0.0]])
+    t_e = np.concatenate([rng.uniform(-50.0, 300.0, 200), [0.0, -0.0]])
+    for w_out, t_out in [(0.0, 0.0), (-0.0, -0.0), *rng.uniform(-300.0, 900.0, (20, 2))]:
+        ref = [np.broadcast_to(a, w_e.shape) for a in mg_speeds(mode, w_e, w_out, I1, I2)]
+        got = [np.broadcast_to(a, w_e.shape) for a in mode_speeds(mode, w_e, w_out, I1, I2)]
+        assert [_bits(a) for a in got] == [_bits(a) for a in ref]
+        ref = [np.broadcast_to(a, t_e.shape) for a in mg_torques(mode, t_e, t_out, I1, I2)]
+        got = [np.broadcast_to(a, t_e.shape) for a in mode_torques(mode, t_e, t_out, I1, I2)]
+        assert [_bits(a) for a in got] == [_bits(a) for a in ref]
+        # scalars too (the engine at rest)
+        assert _bits(mode_torques(mode, 0.0, t_out, I1, I2)) == _bits(
+            [float(a) for a in mg_torques(mode, 0.0, t_out, I1, I2)])

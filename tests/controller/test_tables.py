@@ -222,3 +222,34 @@ def test_scalar_lookup_rejects_non_finite_input_naming_the_axis(bad: float) -> N
         t2.lookup(bad, 0.0)
     with pytest.raises(TableError, match="'torque': non-finite"):
         t2.lookup(1000.0, bad)
+
+
+def test_axis_batch_locates_each_axis_as_it_would_alone() -> None:
+    from controller.tables import AxisBatch
+
+    rng = np.random.default_rng(5)
+    axes = (AX, AY, Axis("w", "rad/s", 0.5, -40, 3, 12))
+    batch = AxisBatch(axes)
+    for shapes in [((2, 7), (2, 27), (2, 7)), ((3,), (1, 5), (4, 2)), ((2, 7), (2, 27), (2, 7))]:
+        values = []
+        for ax, shape in zip(axes, shapes, strict=True):
+            span = ax.x_max - ax.x_min
+            values.append(rng.uniform(ax.x_min - span, ax.x_max + span, shape))
+        values[0].flat[0] = (AX.x0 + 0.5) * AX.scale  # a tie
+        got = batch.locate(*values)
+        for (i, f), ax, v in zip(got, axes, values, strict=True):
+            ri, rf = ax.locate_values(v)
+            assert i.shape == v.shape and np.array_equal(i, ri) and np.array_equal(f, rf)
+
+
+def test_stacked_outer_lookup_is_each_block_alone() -> None:
+    rng = np.random.default_rng(6)
+    raw = rng.integers(-30000, 30000, size=(5, 9))
+    t = Table2D("t", "W", "int16", 3.0, 7.0, AX, AY, tuple(tuple(int(v) for v in r) for r in raw))
+    xs = rng.uniform(800, 2200, (2, 6))
+    ys = rng.uniform(-40, 40, (2, 11))
+    stacked = t.lookup_outer(xs, ys)
+    assert stacked.shape == (2, 6, 11)
+    for b in range(2):
+        gx, gy = np.meshgrid(xs[b], ys[b], indexing="ij")
+        assert stacked[b].tobytes() == t.lookup_array(gx, gy).tobytes()
