@@ -29,7 +29,7 @@ import math
 
 from .calibration import Calibration
 from .interface import Inputs
-from .kinematics import RPM_PER_RADPS, mg_speeds
+from .kinematics import RPM_PER_RADPS, mode_speeds
 
 
 def dwell_ok(cal: Calibration, mode_steps: int) -> bool:
@@ -49,8 +49,8 @@ def out_speed_end_radps(cal: Calibration, inputs: Inputs) -> float:
 
 def mg1_speed_now_rpm(cal: Calibration, inputs: Inputs, mode: int) -> float:
     pt = cal.powertrain
-    w1, _ = mg_speeds(mode, inputs.eng_speed_rpm * math.pi / 30.0,
-                      out_speed_start_radps(cal, inputs), pt.i1, pt.i2)
+    w1, _ = mode_speeds(mode, inputs.eng_speed_rpm * math.pi / 30.0,
+                        out_speed_start_radps(cal, inputs), pt.i1, pt.i2)
     return float(w1) * RPM_PER_RADPS
 
 

@@ -70,9 +70,10 @@ def chemical_power(batt: BatteryState, p_batt_w: Any) -> Any:
     the maximum-power point (such points are infeasible anyway).
     """
     p = np.asarray(p_batt_w, dtype=np.float64)
-    r = np.where(p > 0.0, batt.r_dis_ohm, batt.r_chg_ohm)
-    disc = np.maximum(batt.voc_v * batt.voc_v - 4.0 * r * p, 0.0)
-    current = 2.0 * p / (batt.voc_v + np.sqrt(disc))
+    # 4 R chosen per point (4.0 * R is exact, so this is (4.0 * R) * P as written)
+    disc = batt.voc_v * batt.voc_v - np.where(p > 0.0, 4.0 * batt.r_dis_ohm,
+                                              4.0 * batt.r_chg_ohm) * p
+    current = 2.0 * p / (batt.voc_v + np.sqrt(np.maximum(disc, 0.0)))
     return batt.voc_v * current
 
 

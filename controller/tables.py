@@ -255,17 +255,19 @@ class AxisBatch:
 
 
 def _cell_quads(arr: IntArray) -> IntArray:
-    """Row ``i * ny + j``: ``(z[i,j], z[i,j+1], z[i+1,j] - z[i,j], z[i+1,j+1] - z[i,j+1])``,
-    zero where the cell would leave the grid (no located point reads those rows)."""
+    """Column ``i * ny + j``: ``(z[i,j], z[i,j+1], z[i+1,j] - z[i,j], z[i+1,j+1] - z[i,j+1])``,
+    zero where the cell would leave the grid (no located point reads those); shape
+    ``(4, nx * ny)``, so a gather along axis 1 gives four contiguous planes."""
     nx, ny = arr.shape
     a = np.zeros((nx + 1, ny + 1), dtype=np.int64)
     a[:nx, :ny] = arr
     lo, hi = a[:-1], a[1:]
-    q = np.stack([lo[:, :-1], lo[:, 1:], hi[:, :-1] - lo[:, :-1], hi[:, 1:] - lo[:, 1:]], axis=-1)
-    q[nx - 1] = 0
-    q[:, ny - 1] = 0
+    q = np.stack([lo[:, :-1], lo[:, 1:], hi[:, :-1] - lo[:, :-1], hi[:, 1:] - lo[:, 1:]])
+    q[:, nx - 1] = 0
+    q[:, :, ny - 1] = 0
+    q = np.ascontiguousarray(q.reshape(4, nx * ny))
     q.setflags(write=False)
-    return q.reshape(nx * ny, 4)
+    return q
 
 
 _floor = math.floor
@@ -321,6 +323,7 @@ class Table1D:
     raw: tuple[int, ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
     _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
+    _pair: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -337,6 +340,10 @@ class Table1D:
         object.__setattr__(self, "_arr", arr)
         object.__setattr__(self, "_k", _axis_constants(self.x) + (
             self.raw, DTYPE_BIAS[self.dtype], self.scale, self.offset))
+        # segment i: (z[i], z[i+1] - z[i]), one gather for both (the last column unused)
+        pair = np.stack([arr, np.append(np.diff(arr), 0)])
+        pair.setflags(write=False)
+        object.__setattr__(self, "_pair", pair)
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, values: npt.ArrayLike, dtype: str,
@@ -393,8 +400,11 @@ class Table1D:
         return self.lookup_located(*self.x.locate_values(x))
 
     def lookup_located(self, i: IntArray, f: IntArray) -> FloatArray:
-        """:meth:`lookup_finite` of values already located (:meth:`Axis.locate_values`)."""
-        raw = lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
+        """:meth:`lookup_finite` of values already located (:meth:`Axis.locate_values`):
+        :func:`lerp_int_array`'s integers from one gather of the segment's pair."""
+        s = self.x.shift
+        q = self._pair.take(i, axis=1)
+        raw = q[0] + np.right_shift(q[1] * f + ((1 << s) >> 1), s)
         return raw.astype(np.float64) * self.scale + self.offset
 
     def to_dict(self) -> dict[str, Any]:
@@ -531,10 +541,10 @@ class Table2D:
         sx, sy = self.x.shift, self.y.shift
         # one gather of the cell's (z00, z01, z10 - z00, z11 - z01), then lerp_int_array's
         # integer steps: along x at both y breakpoints in one operation, then along y
-        q = self._quad.take((i * self.y.n)[:, :, None] + j[:, None, :], axis=0)
-        z = q[..., :2] + np.right_shift(q[..., 2:] * fx[:, :, None, None] + ((1 << sx) >> 1), sx)
-        z0 = z[..., 0]
-        z = z0 + np.right_shift((z[..., 1] - z0) * fy[:, None, :] + ((1 << sy) >> 1), sy)
+        q = self._quad.take((i * self.y.n)[:, :, None] + j[:, None, :], axis=1)
+        z = q[:2] + np.right_shift(q[2:] * fx[:, :, None] + ((1 << sx) >> 1), sx)
+        z0 = z[0]
+        z = z0 + np.right_shift((z[1] - z0) * fy[:, None, :] + ((1 << sy) >> 1), sy)
         return z.astype(np.float64) * self.scale + self.offset
 
     def lookup_array(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:

@@ -41,3 +41,25 @@ def test_evaluate_ev_equals_evaluate_bit_for_bit(cal: Calibration) -> None:
         feasible += int(want.feasible.sum())
     # both outcomes were met, or the comparison would say little
     assert 0 < feasible < 2 * w_out.size
+
+
+def test_chemical_power_array_and_scalar_forms_equal_the_formula(cal: Calibration) -> None:
+    """chemical_power (4 R chosen per point) and chemical_power_scalar give the written
+    formula's floats, across both signs, zeros and beyond the maximum-power point."""
+    import math
+
+    from controller.powerflow import chemical_power, chemical_power_scalar
+
+    rng = np.random.default_rng(3)
+    for soc in (0.2, 0.45, 0.6, 0.9):
+        batt = battery_state(cal, soc)
+        p_top = batt.voc_v ** 2 / (4.0 * batt.r_dis_ohm)
+        p = np.concatenate([rng.uniform(-2.0 * p_top, 2.0 * p_top, 500),
+                            [0.0, -0.0, p_top, -p_top, 1e-300, -1e-300]])
+        r = np.where(p > 0.0, batt.r_dis_ohm, batt.r_chg_ohm)
+        disc = np.maximum(batt.voc_v * batt.voc_v - 4.0 * r * p, 0.0)
+        want = batt.voc_v * (2.0 * p / (batt.voc_v + np.sqrt(disc)))
+        assert chemical_power(batt, p).tobytes() == want.tobytes()
+        scalar = [chemical_power_scalar(batt, float(v)) for v in p]
+        assert np.array(scalar).tobytes() == want.tobytes()
+        assert all(math.isfinite(v) for v in scalar)
