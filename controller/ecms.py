@@ -123,23 +123,24 @@ def _extra_terms(cal: Calibration, speeds: FloatArray, torques: FloatArray) -> E
     return terms
 
 
-_TORQUE_AXIS: dict[int, tuple[Calibration, FloatArray, FloatArray, tuple[IntArray, IntArray]]] = {}
+_TORQUE_AXIS: dict[int, tuple[Calibration, FloatArray, FloatArray,
+                              tuple[IntArray, IntArray]]] = {}
 
 
-def _located_torques(cal: Calibration, torques: FloatArray) -> tuple[IntArray, IntArray]:
-    """The fuel table's torque axis located at ``torques`` (``(1, T)`` each), memoised for
-    the one torque grid a calibration has (any other array is located afresh)."""
+def _fuel_planes(cal: Calibration, torques: FloatArray) -> tuple[IntArray, IntArray]:
+    """The fuel table's :meth:`~controller.tables.Table2D.column_planes` at ``torques``,
+    memoised for the one torque grid a calibration has (another array is done afresh)."""
     hit = _TORQUE_AXIS.get(id(cal))
     if hit is not None and hit[0] is cal and (hit[1] is torques or
                                               np.array_equal(hit[2], torques)):
         return hit[3]
-    located = cal.tables.engine_fuel_rate.y.locate_values(torques[None, :])
+    planes = cal.tables.engine_fuel_rate.column_planes(torques)
     if len(_TORQUE_AXIS) >= 8:
         _TORQUE_AXIS.clear()
     # the array itself (the grid's, asked every step: an identity test) and a copy (the
     # values it was located at, should anyone change the array)
-    _TORQUE_AXIS[id(cal)] = (cal, torques, torques.copy(), located)
-    return located
+    _TORQUE_AXIS[id(cal)] = (cal, torques, np.array(torques, dtype=np.float64), planes)
+    return planes
 
 
 def few_speed_terms(cal: Calibration, speed_rpm: FloatArray, torque_nm: FloatArray) -> EngineTerms:
@@ -167,9 +168,8 @@ def few_speed_terms(cal: Calibration, speed_rpm: FloatArray, torque_nm: FloatArr
     viol = (np.array(v_speed)[:, None]
             + np.maximum(t[None, :] - col, 0.0) / np.array(t_div)[:, None]
             + np.maximum(n[:, None] * t[None, :] * RADPS_PER_RPM - p_max, 0.0) / p_max)
-    j, fy = _located_torques(cal, t)
-    z = fuel.lookup_located(np.array(seg)[None, :], np.array(wgt)[None, :], j, fy)
-    return EngineTerms(n, t, z[0], viol)
+    z = fuel.lookup_rows(_fuel_planes(cal, torque_nm), np.array(seg), np.array(wgt))
+    return EngineTerms(n, t, z, viol)
 
 
 def soc_factor(cal: Calibration, soc: float) -> float:

@@ -547,6 +547,28 @@ class Table2D:
         z = z0 + np.right_shift((z[1] - z0) * fy[:, None, :] + ((1 << sy) >> 1), sy)
         return z.astype(np.float64) * self.scale + self.offset
 
+    def column_planes(self, y: FloatArray) -> tuple[IntArray, IntArray]:
+        """The cell planes of every x segment at fixed (finite) ``y`` values, ``(4, n-1, T)``,
+        and their y weights ``(T,)``: for :meth:`lookup_rows`, when a caller's y axis never
+        changes (the ECMS torque grid)."""
+        j, fy = self.y.locate_values(np.ravel(y))
+        k = (np.arange(self.x.n - 1) * self.y.n)[:, None] + j[None, :]
+        planes = np.ascontiguousarray(self._quad.take(k, axis=1))
+        planes.setflags(write=False)
+        return planes, fy
+
+    def lookup_rows(self, planes: tuple[IntArray, IntArray], i: IntArray,
+                    fx: IntArray) -> FloatArray:
+        """:meth:`lookup_located` of ``S`` located x values against :meth:`column_planes`,
+        shape ``(S, T)``: the same integer steps."""
+        q_all, fy = planes
+        sx, sy = self.x.shift, self.y.shift
+        q = q_all.take(i, axis=1)
+        z = q[:2] + np.right_shift(q[2:] * fx[:, None] + ((1 << sx) >> 1), sx)
+        z0 = z[0]
+        z = z0 + np.right_shift((z[1] - z0) * fy + ((1 << sy) >> 1), sy)
+        return z.astype(np.float64) * self.scale + self.offset
+
     def lookup_array(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
         xr = self.x.to_raw_array(x)
         yr = self.y.to_raw_array(y)
