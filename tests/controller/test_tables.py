@@ -253,3 +253,15 @@ def test_stacked_outer_lookup_is_each_block_alone() -> None:
     for b in range(2):
         gx, gy = np.meshgrid(xs[b], ys[b], indexing="ij")
         assert stacked[b].tobytes() == t.lookup_array(gx, gy).tobytes()
+
+
+def test_rows_against_fixed_column_planes_are_the_outer_lookup() -> None:
+    rng = np.random.default_rng(8)
+    raw = rng.integers(0, 65535, size=(5, 9))
+    t = Table2D("t", "g/s", "uint16", 0.5, -1.0, AX, AY,
+                tuple(tuple(int(v) for v in r) for r in raw))
+    ys = np.concatenate([rng.uniform(-40, 40, 10), [AY.x_min, AY.x_max]])
+    planes = t.column_planes(ys)
+    xs = np.concatenate([rng.uniform(800, 2200, 30), [AX.x_min, AX.x_max]])
+    i, f = t.x.locate_values(xs)
+    assert t.lookup_rows(planes, i, f).tobytes() == t.lookup_outer(xs, ys).tobytes()
