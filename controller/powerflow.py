@@ -20,6 +20,7 @@ ECMS fallback picks the least-violating one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,10 +28,20 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import Calibration
-from .kinematics import RPM_PER_RADPS, mg_speeds, mg_torques, speeds_by_mode, torques_by_mode
+from .kinematics import (
+    RPM_PER_RADPS,
+    mg_speeds,
+    mg_torques,
+    mode_speeds,
+    mode_torques,
+    speeds_by_mode,
+    torques_by_mode,
+)
+from .tables import AxisBatch
 
 FloatArray = npt.NDArray[np.float64]
 _EV_MODES = np.array([1, 2])
+_sqrt = math.sqrt
 
 
 @dataclass(frozen=True)
@@ -59,9 +70,10 @@ def chemical_power(batt: BatteryState, p_batt_w: Any) -> Any:
     the maximum-power point (such points are infeasible anyway).
     """
     p = np.asarray(p_batt_w, dtype=np.float64)
-    r = np.where(p > 0.0, batt.r_dis_ohm, batt.r_chg_ohm)
-    disc = np.maximum(batt.voc_v * batt.voc_v - 4.0 * r * p, 0.0)
-    current = 2.0 * p / (batt.voc_v + np.sqrt(disc))
+    # 4 R chosen per point (4.0 * R is exact, so this is (4.0 * R) * P as written)
+    disc = batt.voc_v * batt.voc_v - np.where(p > 0.0, 4.0 * batt.r_dis_ohm,
+                                              4.0 * batt.r_chg_ohm) * p
+    current = 2.0 * p / (batt.voc_v + np.sqrt(np.maximum(disc, 0.0)))
     return batt.voc_v * current
 
 
@@ -108,34 +120,84 @@ def evaluate(cal: Calibration, batt: BatteryState, mode: Any, w_e_radps: Any, t_
     return PowerFlow(mode, w1, w2, t1, t2, p1, p2, p_batt, chemical_power(batt, p_batt), viol)
 
 
-def evaluate_ev(cal: Calibration, batt: BatteryState, w_out_radps: float,
-                t_out_nm: float) -> PowerFlow:
-    """:func:`evaluate` of the engine at rest in modes 1 and 2 (``evaluate(cal, batt,
-    np.array([1, 2]), 0.0, 0.0, w_out, t_out)``), bit for bit: every strategy asks it each
-    step, and its four machine points cost less as floats than as numpy arrays of two."""
+def ev_points(cal: Calibration, batt: BatteryState, w_out_radps: float,
+              t_out_nm: float) -> tuple[float, ...]:
+    """:func:`evaluate_ev`'s numbers as floats, for a caller that needs no arrays:
+    ``(w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p1_m1, p1_m2, p2_m1, p2_m2,
+    p_batt_m1, p_batt_m2, viol_m1, viol_m2)``.
+
+    Each float operation is the one numpy makes element-wise in :func:`evaluate` (IEEE
+    doubles, the same order); ``max`` stands for ``np.maximum`` (the same value, NaN
+    included)."""
     pt, lim, tab = cal.powertrain, cal.limits, cal.tables
     w1_m1, w2_m1, w1_m2, w2_m2 = speeds_by_mode(0.0, w_out_radps, pt.i1, pt.i2)
     t1_m1, t1_m2, t2 = torques_by_mode(0.0, t_out_nm, pt.i1, pt.i2)
     t2 = t2 + 0.0  # as mg_torques
-    inv_n, inv_t, inv_p = 1.0 / lim.mg_speed_max_rpm, 1.0 / _t_ref(cal), 1.0 / lim.mg_power_max_w
-    points = ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2))  # MG1 x2, MG2 x2
-    p, v = [], []
-    for w, t in points:  # evaluate's per-machine terms, in its order of operations
+    n_max, p_max = lim.mg_speed_max_rpm, lim.mg_power_max_w
+    inv_n, inv_t, inv_p = 1.0 / n_max, 1.0 / _t_ref(cal), 1.0 / p_max
+    elec, t_lim = tab.mg_elec_power.lookup, tab.mg_max_torque.lookup
+    p: list[float] = []
+    v: list[float] = []
+    for w, t in ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2)):  # MG1 x2, MG2 x2
         n = w * RPM_PER_RADPS
         an = abs(n)
-        p.append(tab.mg_elec_power.lookup(n, t))
-        viol = max(an - lim.mg_speed_max_rpm, 0.0) * inv_n
-        viol += max(abs(t) - tab.mg_max_torque.lookup(an), 0.0) * inv_t
-        viol += max(abs(t * w) - lim.mg_power_max_w, 0.0) * inv_p
+        p.append(elec(n, t))
+        viol = max(an - n_max, 0.0) * inv_n
+        viol += max(abs(t) - t_lim(an), 0.0) * inv_t
+        viol += max(abs(t * w) - p_max, 0.0) * inv_p
         v.append(viol)
-    p1, p2 = np.array(p[:2]), np.array(p[2:])
-    p_batt = p1 + p2
-    viol_arr = np.array(v[:2]) + np.array(v[2:])
-    viol_arr += 0.0  # evaluate's engine_violation
-    _add_battery_violation(cal, batt, p_batt, viol_arr)
+    pb1, pb2 = p[0] + p[2], p[1] + p[3]
+    v1 = v[0] + v[2] + 0.0  # + evaluate's engine_violation
+    v2 = v[1] + v[3] + 0.0
+    v1, v2 = _battery_violation_pair(cal, batt, pb1, pb2, v1, v2)
+    return (w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p[0], p[1], p[2], p[3],
+            pb1, pb2, v1, v2)
+
+
+def _battery_violation_pair(cal: Calibration, batt: BatteryState, pb1: float, pb2: float,
+                            v1: float, v2: float) -> tuple[float, float]:
+    """:func:`_add_battery_violation` on two floats, term by term."""
+    lim = cal.limits
+    p_max, p_min = batt.p_max_w, batt.p_min_w
+    d_max, d_min = max(p_max, 1.0), max(-p_min, 1.0)
+    v1 += max(pb1 - p_max, 0.0) / d_max
+    v2 += max(pb2 - p_max, 0.0) / d_max
+    v1 += max(p_min - pb1, 0.0) / d_min
+    v2 += max(p_min - pb2, 0.0) / d_min
+    if batt.soc <= lim.soc_min:   # no further discharge
+        v1 += 1e-6 + pb1 / d_max if pb1 > 0.0 else 0.0
+        v2 += 1e-6 + pb2 / d_max if pb2 > 0.0 else 0.0
+    if batt.soc >= lim.soc_max:   # no further charge
+        v1 += 1e-6 - pb1 / d_min if pb1 < 0.0 else 0.0
+        v2 += 1e-6 - pb2 / d_min if pb2 < 0.0 else 0.0
+    return v1, v2
+
+
+def chemical_power_scalar(batt: BatteryState, p: float) -> float:
+    """:func:`chemical_power` of one float, operation for operation."""
+    voc = batt.voc_v
+    r = batt.r_dis_ohm if p > 0.0 else batt.r_chg_ohm
+    return voc * (2.0 * p / (voc + _sqrt(max(voc * voc - 4.0 * r * p, 0.0))))
+
+
+def evaluate_ev(cal: Calibration, batt: BatteryState, w_out_radps: float,
+                t_out_nm: float) -> PowerFlow:
+    """:func:`evaluate` of the engine at rest in modes 1 and 2 (``evaluate(cal, batt,
+    np.array([1, 2]), 0.0, 0.0, w_out, t_out)``), bit for bit: every strategy asks it each
+    step, and its four machine points cost less as floats than as numpy arrays of two
+    (:func:`ev_points`)."""
+    return ev_flow(batt, ev_points(cal, batt, w_out_radps, t_out_nm))
+
+
+def ev_flow(batt: BatteryState, points: tuple[float, ...]) -> PowerFlow:
+    """The :class:`PowerFlow` of :func:`ev_points`' floats."""
+    w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p1_m1, p1_m2, p2_m1, p2_m2, pb1, pb2, v1, v2 \
+        = points
     return PowerFlow(_EV_MODES, np.array([w1_m1, w1_m2]), np.array([w2_m1, w2_m2]),
-                     np.array([t1_m1, t1_m2]), np.array([t2, t2]), p1, p2, p_batt,
-                     chemical_power(batt, p_batt), viol_arr)
+                     np.array([t1_m1, t1_m2]), np.array([t2, t2]), np.array([p1_m1, p1_m2]),
+                     np.array([p2_m1, p2_m2]), np.array([pb1, pb2]),
+                     np.array([chemical_power_scalar(batt, pb1), chemical_power_scalar(batt, pb2)]),
+                     np.array([v1, v2]))
 
 
 def _add_battery_violation(cal: Calibration, batt: BatteryState, p_batt: FloatArray,
@@ -166,38 +228,54 @@ def evaluate_grid(cal: Calibration, batt: BatteryState, mode: int, w_e_radps: Fl
 
     The MG speeds depend on the engine speed only and the MG torques on the engine torque
     only, so speed terms are computed per speed, torque terms per torque and the MG table
-    is read as an outer product (:meth:`Table2D.lookup_outer`): the same numbers as
-    :func:`evaluate` on the flattened pairs, with a fraction of the work.
-    ``engine_violation`` has shape ``(len(w_e), len(t_e))``.
+    is read as an outer product per machine (:meth:`Table2D.lookup_outer`, stacked: axis 0
+    is the machine): the same numbers as :func:`evaluate` on the flattened pairs, with a
+    fraction of the work. ``engine_violation`` has shape ``(len(w_e), len(t_e))``.
     """
     pt, lim, tab = cal.powertrain, cal.limits, cal.tables
     n_s, n_t = np.size(w_e_radps), np.size(t_e_nm)
-    w1, w2 = mg_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
-    t1, t2 = mg_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
-    # both machines in one pass: rows MG1 speeds then MG2 speeds, columns likewise torques;
-    # the two diagonal blocks are the machines' (the off-diagonal ones are not used)
-    w12 = np.concatenate([np.broadcast_to(w1, (n_s,)), np.broadcast_to(w2, (n_s,))])
-    t12 = np.concatenate([np.broadcast_to(t1, (n_t,)), np.broadcast_to(t2, (n_t,))])
-    n12 = w12 * RPM_PER_RADPS
-    an = np.abs(n12)
-    p = tab.mg_elec_power.lookup_outer(n12, t12)
-    p_grid = p[:n_s, :n_t] + p[n_s:, n_t:]
+    w = np.empty((2, n_s))
+    t = np.empty((2, n_t))
+    w[0], w[1] = mode_speeds(mode, w_e_radps, w_out_radps, pt.i1, pt.i2)
+    t[0], t[1] = mode_torques(mode, t_e_nm, t_out_nm, pt.i1, pt.i2)
+    n = w * RPM_PER_RADPS
+    an = np.abs(n)
+    (i, fx), (j, fy), (k, fk) = _mg_axes(cal).locate(n, t, an)
+    p = tab.mg_elec_power.lookup_located(i, fx, j, fy)
+    p_grid = p[0] + p[1]
     v_speed = np.maximum(an - lim.mg_speed_max_rpm, 0.0) * (1.0 / lim.mg_speed_max_rpm)
-    excess = np.abs(t12)[None, :] - tab.mg_max_torque.lookup_finite(an)[:, None]
+    excess = np.abs(t)[:, None, :] - tab.mg_max_torque.lookup_located(k, fk)[:, :, None]
     np.maximum(excess, 0.0, out=excess)
     excess *= 1.0 / _t_ref(cal)
-    excess += v_speed[:, None]
-    over = np.abs(np.outer(w12, t12))
+    excess += v_speed[:, :, None]
+    over = w[:, :, None] * t[:, None, :]
+    np.abs(over, out=over)
     over -= lim.mg_power_max_w
     np.maximum(over, 0.0, out=over)
     over *= 1.0 / lim.mg_power_max_w
     excess += over
-    v_grid = excess[:n_s, :n_t] + excess[n_s:, n_t:]
+    v_grid = excess[0] + excess[1]
     v_grid += engine_violation
     p_batt = p_grid.ravel()
     viol = v_grid.ravel()
     _add_battery_violation(cal, batt, p_batt, viol)
     return GridFlow(p_batt, chemical_power(batt, p_batt), viol)
+
+
+_MG_AXES: dict[int, tuple[Calibration, AxisBatch]] = {}
+
+
+def _mg_axes(cal: Calibration) -> AxisBatch:
+    """The MG tables' axes :func:`evaluate_grid` locates: electrical power's speed and
+    torque, the torque limit's speed."""
+    hit = _MG_AXES.get(id(cal))
+    if hit is None or hit[0] is not cal:
+        if len(_MG_AXES) >= 8:
+            _MG_AXES.clear()
+        tab = cal.tables
+        hit = (cal, AxisBatch((tab.mg_elec_power.x, tab.mg_elec_power.y, tab.mg_max_torque.x)))
+        _MG_AXES[id(cal)] = hit
+    return hit[1]
 
 
 _T_REF: dict[int, tuple[Calibration, float]] = {}

@@ -30,7 +30,10 @@ Interpolation (all integer)
 The scalar ``lookup_int`` is the reference; ``lookup_int_array`` is the same arithmetic on
 numpy ``int64`` arrays (bit-identical, tested) for the ECMS hot path. ``lookup`` /
 ``lookup_array`` are float wrappers: ``x_raw = floor(x / axis.scale + 0.5)``, then the
-integer lookup, then ``raw * scale + offset``.
+integer lookup, then ``raw * scale + offset``. The scalar ``lookup`` is that chain written
+out in one function over constants bound at construction (every strategy step makes a
+dozen of them; the layers of calls cost more than the arithmetic), the same integers and
+the same two float operations; tests compare it with the chain.
 """
 
 from __future__ import annotations
@@ -190,7 +193,8 @@ class Axis:
         top = (self.n - 1) << self.shift
         d = np.floor(x / self.scale + 0.5)
         d -= self.x0
-        np.clip(d, 0.0, float(top), out=d)
+        np.maximum(d, 0.0, out=d)  # np.clip's value, without its wrapper layers
+        np.minimum(d, float(top), out=d)
         di = d.astype(np.int64)
         i = np.minimum(np.right_shift(di, self.shift), self.n - 2)
         di -= np.left_shift(i, self.shift)
@@ -199,6 +203,82 @@ class Axis:
     def to_dict(self) -> dict[str, Any]:
         return {"quantity": self.quantity, "unit": self.unit, "scale": self.scale,
                 "x0": self.x0, "shift": self.shift, "n": self.n}
+
+
+class AxisBatch:
+    """:meth:`Axis.locate_values` of several axes' values in one pass of numpy operations.
+
+    Every operation is element-wise, so running it on the concatenated values with each
+    element's own axis constants (scale, x0, top, shift, last segment) gives each element
+    the numbers its own axis gives it; a step of the ECMS locates three axes, and each
+    numpy call costs far more than its few hundred elements.
+    """
+
+    def __init__(self, axes: tuple[Axis, ...]) -> None:
+        self.axes = axes
+        self._consts: dict[tuple[int, ...], tuple[Any, ...]] = {}
+
+    def _constants(self, sizes: tuple[int, ...]) -> tuple[Any, ...]:
+        hit = self._consts.get(sizes)
+        if hit is None:
+            def per_element(values: list[Any], dtype: type) -> Any:
+                return np.repeat(np.array(values, dtype=dtype), sizes)
+            ax = self.axes
+            hit = (per_element([a.scale for a in ax], np.float64),
+                   per_element([float(a.x0) for a in ax], np.float64),
+                   per_element([float((a.n - 1) << a.shift) for a in ax], np.float64),
+                   per_element([a.shift for a in ax], np.int64),
+                   per_element([a.n - 2 for a in ax], np.int64),
+                   tuple(zip([0, *np.cumsum(sizes)[:-1].tolist()], np.cumsum(sizes).tolist(),
+                             strict=True)))
+            if len(self._consts) >= 64:
+                self._consts.clear()
+            self._consts[sizes] = hit
+        return hit
+
+    def locate(self, *values: FloatArray) -> list[tuple[IntArray, IntArray]]:
+        """``[axes[k].locate_values(values[k]) for k]`` (finite values, any shapes)."""
+        scale, x0, top, shift, last, cuts = self._constants(tuple(v.size for v in values))
+        d = np.concatenate([v.ravel() for v in values])
+        d /= scale
+        d += 0.5
+        np.floor(d, out=d)
+        d -= x0
+        np.maximum(d, 0.0, out=d)
+        np.minimum(d, top, out=d)
+        di = d.astype(np.int64)
+        i = np.right_shift(di, shift)
+        np.minimum(i, last, out=i)
+        di -= np.left_shift(i, shift)
+        return [(i[a:b].reshape(v.shape), di[a:b].reshape(v.shape))
+                for (a, b), v in zip(cuts, values, strict=True)]
+
+
+def _cell_quads(arr: IntArray) -> IntArray:
+    """Column ``i * ny + j``: ``(z[i,j], z[i,j+1], z[i+1,j] - z[i,j], z[i+1,j+1] - z[i,j+1])``,
+    zero where the cell would leave the grid (no located point reads those); shape
+    ``(4, nx * ny)``, so a gather along axis 1 gives four contiguous planes."""
+    nx, ny = arr.shape
+    a = np.zeros((nx + 1, ny + 1), dtype=np.int64)
+    a[:nx, :ny] = arr
+    lo, hi = a[:-1], a[1:]
+    q = np.stack([lo[:, :-1], lo[:, 1:], hi[:, :-1] - lo[:, :-1], hi[:, 1:] - lo[:, 1:]])
+    q[:, nx - 1] = 0
+    q[:, :, ny - 1] = 0
+    q = np.ascontiguousarray(q.reshape(4, nx * ny))
+    q.setflags(write=False)
+    return q
+
+
+_floor = math.floor
+_isfinite = math.isfinite
+
+
+def _axis_constants(ax: Axis) -> tuple[float, int, int, int, int, int, int]:
+    """What a scalar lookup needs of an axis: scale, x0, shift, clamp top, last segment,
+    ``2**shift`` and the rounding half."""
+    one = 1 << ax.shift
+    return ax.scale, ax.x0, ax.shift, (ax.n - 1) << ax.shift, ax.n - 2, one, one >> 1
 
 
 def _check_dtype(name: str, dtype: str) -> None:
@@ -242,6 +322,8 @@ class Table1D:
     x: Axis
     raw: tuple[int, ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
+    _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
+    _pair: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -256,6 +338,12 @@ class Table1D:
         arr.setflags(write=False)
         object.__setattr__(self, "raw", tuple(int(v) for v in arr))
         object.__setattr__(self, "_arr", arr)
+        object.__setattr__(self, "_k", _axis_constants(self.x) + (
+            self.raw, DTYPE_BIAS[self.dtype], self.scale, self.offset))
+        # segment i: (z[i], z[i+1] - z[i]), one gather for both (the last column unused)
+        pair = np.stack([arr, np.append(np.diff(arr), 0)])
+        pair.setflags(write=False)
+        object.__setattr__(self, "_pair", pair)
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, values: npt.ArrayLike, dtype: str,
@@ -288,7 +376,20 @@ class Table1D:
         return lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
 
     def lookup(self, x: float) -> float:
-        return self.lookup_int(self.x.to_raw(x)) * self.scale + self.offset
+        """``lookup_int(x.to_raw(x)) * scale + offset``, written out (see the module doc)."""
+        ax_scale, x0, shift, top, i_max, one, half, raw, bias, scale, offset = self._k
+        if not _isfinite(x):
+            raise TableError(f"axis {self.x.quantity!r}: non-finite input {x!r}")
+        # to_raw's int32 saturation is left out: the axis lies inside int32, so a
+        # saturated count and the unsaturated one clamp to the same end of the axis
+        d = _floor(x / ax_scale + 0.5) - x0
+        d = 0 if d < 0 else (top if d > top else d)
+        i = d >> shift
+        if i > i_max:
+            i = i_max
+        f = d - (i << shift)
+        w = (raw[i] + bias) * (one - f) + (raw[i + 1] + bias) * f + half
+        return ((w >> shift) - bias) * scale + offset
 
     def lookup_array(self, x: npt.ArrayLike) -> FloatArray:
         raw = self.lookup_int_array(self.x.to_raw_array(x))
@@ -296,8 +397,14 @@ class Table1D:
 
     def lookup_finite(self, x: FloatArray) -> FloatArray:
         """:meth:`lookup_array` for a finite float array (:meth:`Axis.locate_values`)."""
-        i, f = self.x.locate_values(x)
-        raw = lerp_int_array(self._arr[i], self._arr[i + 1], f, self.x.shift)
+        return self.lookup_located(*self.x.locate_values(x))
+
+    def lookup_located(self, i: IntArray, f: IntArray) -> FloatArray:
+        """:meth:`lookup_finite` of values already located (:meth:`Axis.locate_values`):
+        :func:`lerp_int_array`'s integers from one gather of the segment's pair."""
+        s = self.x.shift
+        q = self._pair.take(i, axis=1)
+        raw = q[0] + np.right_shift(q[1] * f + ((1 << s) >> 1), s)
         return raw.astype(np.float64) * self.scale + self.offset
 
     def to_dict(self) -> dict[str, Any]:
@@ -319,6 +426,8 @@ class Table2D:
     raw: tuple[tuple[int, ...], ...]
     _arr: IntArray = field(init=False, repr=False, compare=False)
     _flat: IntArray = field(init=False, repr=False, compare=False)
+    _k: tuple[Any, ...] = field(init=False, repr=False, compare=False)
+    _quad: IntArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_dtype(self.name, self.dtype)
@@ -337,6 +446,10 @@ class Table2D:
         object.__setattr__(self, "raw", tuple(tuple(int(v) for v in row) for row in arr))
         object.__setattr__(self, "_arr", arr)
         object.__setattr__(self, "_flat", arr.ravel())
+        object.__setattr__(self, "_quad", _cell_quads(arr))
+        flat = tuple(int(v) for v in arr.ravel())
+        object.__setattr__(self, "_k", _axis_constants(self.x) + _axis_constants(self.y) + (
+            flat, self.y.n, DTYPE_BIAS[self.dtype], self.scale, self.offset))
 
     @classmethod
     def from_float(cls, name: str, unit: str, x: Axis, y: Axis, values: npt.ArrayLike, dtype: str,
@@ -382,22 +495,78 @@ class Table2D:
         return lerp_int_array(z0, z1, fy, self.y.shift)
 
     def lookup(self, x: float, y: float) -> float:
-        return self.lookup_int(self.x.to_raw(x), self.y.to_raw(y)) * self.scale + self.offset
+        """``lookup_int(x.to_raw(x), y.to_raw(y)) * scale + offset``, written out as
+        :meth:`Table1D.lookup`."""
+        (sx_scale, x0, sx, xtop, i_max, xone, xhalf,
+         sy_scale, y0, sy, ytop, j_max, yone, yhalf, flat, ny, bias, scale, offset) = self._k
+        if not _isfinite(x):
+            raise TableError(f"axis {self.x.quantity!r}: non-finite input {x!r}")
+        if not _isfinite(y):
+            raise TableError(f"axis {self.y.quantity!r}: non-finite input {y!r}")
+        d = _floor(x / sx_scale + 0.5) - x0
+        d = 0 if d < 0 else (xtop if d > xtop else d)
+        i = d >> sx
+        if i > i_max:
+            i = i_max
+        fx = d - (i << sx)
+        d = _floor(y / sy_scale + 0.5) - y0
+        d = 0 if d < 0 else (ytop if d > ytop else d)
+        j = d >> sy
+        if j > j_max:
+            j = j_max
+        fy = d - (j << sy)
+        k = i * ny + j
+        gx = xone - fx
+        z0 = (((flat[k] + bias) * gx + (flat[k + ny] + bias) * fx + xhalf) >> sx) - bias
+        k += 1
+        z1 = (((flat[k] + bias) * gx + (flat[k + ny] + bias) * fx + xhalf) >> sx) - bias
+        z = (((z0 + bias) * (yone - fy) + (z1 + bias) * fy + yhalf) >> sy) - bias
+        return z * scale + offset
 
     def lookup_outer(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
         """``lookup_array`` on every pair of 1-D ``x`` (rows) and ``y`` (columns), shape
         ``(len(x), len(y))``, bit for bit the same for finite inputs: rounding and locating
         run once per axis value instead of once per pair (the ECMS candidate set is such a
-        product)."""
-        i, fx = self.x.locate_values(np.ravel(x))
+        product). Stacked: ``x`` of shape ``(B, S)`` and ``y`` of ``(B, T)`` give ``(B, S, T)``,
+        block ``b`` the outer product of ``x[b]`` and ``y[b]``."""
+        xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if xa.ndim != 2 or ya.ndim != 2:
+            xa, ya = np.ravel(xa)[None, :], np.ravel(ya)[None, :]
+            return self.lookup_located(*self.x.locate_values(xa), *self.y.locate_values(ya))[0]
+        return self.lookup_located(*self.x.locate_values(xa), *self.y.locate_values(ya))
+
+    def lookup_located(self, i: IntArray, fx: IntArray, j: IntArray, fy: IntArray) -> FloatArray:
+        """:meth:`lookup_outer` of axis values already located (:meth:`Axis.locate_values`),
+        ``(B, S)`` rows and ``(B, T)`` columns: a caller with a fixed axis locates it once."""
+        sx, sy = self.x.shift, self.y.shift
+        # one gather of the cell's (z00, z01, z10 - z00, z11 - z01), then lerp_int_array's
+        # integer steps: along x at both y breakpoints in one operation, then along y
+        q = self._quad.take((i * self.y.n)[:, :, None] + j[:, None, :], axis=1)
+        z = q[:2] + np.right_shift(q[2:] * fx[:, :, None] + ((1 << sx) >> 1), sx)
+        z0 = z[0]
+        z = z0 + np.right_shift((z[1] - z0) * fy[:, None, :] + ((1 << sy) >> 1), sy)
+        return z.astype(np.float64) * self.scale + self.offset
+
+    def column_planes(self, y: FloatArray) -> tuple[IntArray, IntArray]:
+        """The cell planes of every x segment at fixed (finite) ``y`` values, ``(4, n-1, T)``,
+        and their y weights ``(T,)``: for :meth:`lookup_rows`, when a caller's y axis never
+        changes (the ECMS torque grid)."""
         j, fy = self.y.locate_values(np.ravel(y))
-        flat, ny, sx = self._flat, self.y.n, self.x.shift
-        k = (i * ny)[:, None] + j[None, :]
-        fxc = fx[:, None]
-        z0 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
-        k += 1
-        z1 = lerp_int_array(flat[k], flat[k + ny], fxc, sx)
-        z = lerp_int_array(z0, z1, fy[None, :], self.y.shift)
+        k = (np.arange(self.x.n - 1) * self.y.n)[:, None] + j[None, :]
+        planes = np.ascontiguousarray(self._quad.take(k, axis=1))
+        planes.setflags(write=False)
+        return planes, fy
+
+    def lookup_rows(self, planes: tuple[IntArray, IntArray], i: IntArray,
+                    fx: IntArray) -> FloatArray:
+        """:meth:`lookup_located` of ``S`` located x values against :meth:`column_planes`,
+        shape ``(S, T)``: the same integer steps."""
+        q_all, fy = planes
+        sx, sy = self.x.shift, self.y.shift
+        q = q_all.take(i, axis=1)
+        z = q[:2] + np.right_shift(q[2:] * fx[:, None] + ((1 << sx) >> 1), sx)
+        z0 = z[0]
+        z = z0 + np.right_shift((z[1] - z0) * fy + ((1 << sy) >> 1), sy)
         return z.astype(np.float64) * self.scale + self.offset
 
     def lookup_array(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
