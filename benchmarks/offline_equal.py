@@ -7,7 +7,9 @@ from ``PYTHONPATH``, this tree likewise, the same ``hil-run cycle ... --bus offl
 for both: ECMS on the Python core, RB on the C core, RB with five kinds of faults. Compared:
 ``can.log`` without its CTRL_DIAG frames and ``timeseries.csv`` without ``exec_us`` /
 ``deadline_miss`` (the controller's execution time is the one timing value in them), and
-run.json's MPG, SOC, fuel, steps and fault counters. Exit 1 if any differs.
+run.json's MPG, SOC, fuel, steps and fault counters (without the controller's ``overruns``,
+steps over its execution budget: timing too, which a loaded host moves). Exit 1 if any
+differs.
 
 The tests compare the fast path with the reference path inside one tree
 (``tests/hil_runner/loop/test_offline_fast.py``); this compares whole trees, e.g. a branch
@@ -54,6 +56,8 @@ def _files(run: Path) -> tuple[list[str], list[list[str]], dict[str, object]]:
     drop = {rows[0].index("exec_us"), rows[0].index("deadline_miss")}
     ts = [[v for i, v in enumerate(r) if i not in drop] for r in rows]
     info = json.loads((run / "run.json").read_text())
+    controller = (info.get("faults") or {}).get("controller") or {}
+    controller.pop("overruns", None)
     return log, ts, {k: info.get(k) for k in RESULTS}
 
 
