@@ -10,6 +10,7 @@ builds the messages.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -29,7 +30,7 @@ from .carcontroller import (
     FAULT_PLANT_STALE,
     CarController,
 )
-from .carstate import STATE_MESSAGES, STEP_MODULO, CarState
+from .carstate import STATE_MESSAGES, STEP_MODULO, CarState, StepState
 from .interface import DRIVABILITY_REASONS, STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Inputs, Memory, decide
 
@@ -98,6 +99,9 @@ class ControllerNode:
         # clock in the controller process and in the offline runner.
         self._step_clock_s = step_clock_s
         self._cc = CarController(codec)
+        # the codec's names never change: looked up once, not per frame
+        self._names = {codec.frame_id(n): n for n in codec.message_names}
+        self._plant_names = frozenset(n for n in codec.message_names if n.startswith("PLANT_"))
         #: the XCP slave (calibration and measurement), None when the node offers none
         self.xcp = xcp
         self._new_session()
@@ -114,6 +118,10 @@ class ControllerNode:
             n: (HOLD_STEPS + 0.5) * (self._codec.cycle_time_s(n) or 0.1) for n in STATE_MESSAGES
         }
         self.rx = RxMonitor(self._codec, STATE_MESSAGES, timeout_s=timeouts)
+        #: the trackers whose freshness bounds the hold (the demand's is this step's)
+        self._held_trackers = tuple(self.rx.trackers[n] for n in STATE_MESSAGES[:-1])
+        self._flags_judged = -1  #: rx.long_judged when _error_flags was counted
+        self._error_flags = 0
         self.in_fallback = False
         self._memory = Memory.initial()
         self._clock_step = -1  #: latest step seen on a PLANT_DEMAND (before E2E checks)
@@ -128,7 +136,7 @@ class ControllerNode:
         if self.xcp is not None and self.xcp.handles(msg):
             return self.xcp.on_frame(msg)  # between steps: the loop is single-threaded
         t0 = self._clock_ns()
-        name = self._codec.name_of(msg.arbitration_id) if not msg.is_extended_id else None
+        name = self._names.get(msg.arbitration_id) if not msg.is_extended_id else None
         if name == "BENCH_CONTROL":
             try:
                 bench = self._codec.decode(msg)
@@ -136,7 +144,7 @@ class ControllerNode:
                 self.stats.rx_errors[type(exc).__name__] += 1
                 return []
             return self._on_bench_control(bench.signals)
-        if name is None or not name.startswith("PLANT_"):
+        if name not in self._plant_names:
             return []  # our own frames echoed back, or traffic that is not ours
         if self.refusal is not None:
             return []  # no session with a bench on another DBC: its frames mean something else
@@ -157,18 +165,26 @@ class ControllerNode:
         step_state = self._state.update(decoded)
         if step_state is None:
             return []
+        return self._step(step_state, now_s, t0)
+
+    def _step(self, step_state: StepState, now_s: float, t0: int) -> list[can.Message]:
+        """Decide a step whose demand arrived; its command and diag frames."""
         if self.xcp is not None:  # the step boundary: a DOWNLOAD takes effect here
             self.calibration = self.xcp.commit(step_state.inputs.step)
+        stats = self.stats
         if step_state.stale:
-            self.stats.stale_steps += 1
-        too_old = step_state.max_age_steps > HOLD_STEPS or any(
-            not self.rx.trackers[n].is_fresh(now_s) for n in STATE_MESSAGES[:-1]
-        )
+            stats.stale_steps += 1
+        too_old = step_state.max_age_steps > HOLD_STEPS
+        if not too_old:
+            for tr in self._held_trackers:
+                if not tr.is_fresh(now_s):
+                    too_old = True
+                    break
         if too_old:
             if not self.in_fallback:
-                self.stats.fallback_entries += 1
+                stats.fallback_entries += 1
             self.in_fallback = True
-            self.stats.fallback_steps += 1
+            stats.fallback_steps += 1
             decision = SAFE_DECISION
             self._memory = _safe_memory(self._memory)
         else:
@@ -176,25 +192,21 @@ class ControllerNode:
             decision, self._memory = self._decide(
                 step_state.inputs, self._memory, self.calibration, self.strategy
             )
-            base = decision.reason.split("+", 1)[0]
+            base = _reason_base(decision.reason)
             if base in DRIVABILITY_REASONS:
-                self.stats.drivability_overrides[base] += 1
-        command = self._cc.command(step_state.inputs.step, decision)
+                stats.drivability_overrides[base] += 1
+        step = step_state.inputs.step
+        command = self._cc.command(step, decision)
         exec_ns = self._clock_ns() - t0
-        self.stats.steps += 1
+        stats.steps += 1
         if exec_ns > self._deadline_ns:
-            self.stats.overruns += 1
+            stats.overruns += 1
         flags = self._fault_flags(step_state.stale)
-        diag = self._cc.diag(
-            step_state.inputs.step,
-            "safe" if too_old else self.strategy,
-            exec_ns // 1000,
-            self.stats.overruns,
-            flags,
-        )
+        strategy = "safe" if too_old else self.strategy
+        diag = self._cc.diag(step, strategy, exec_ns // 1000, stats.overruns, flags)
         if self.xcp is not None:
             self.xcp.record(step_state.inputs, decision, self._memory, self.calibration,
-                            "safe" if too_old else self.strategy, exec_ns // 1000)
+                            strategy, exec_ns // 1000)
         return [command, diag]
 
     def poll_xcp(self) -> list[can.Message]:
@@ -239,13 +251,19 @@ class ControllerNode:
         } | ({"xcp": self.xcp.report()} if self.xcp is not None else {})
 
     def _fault_flags(self, stale: tuple[str, ...]) -> int:
-        trackers = self.rx.trackers.values()
-        crc = sum(t.crc_errors for t in trackers)
-        seq = sum(t.repeated + t.wrong_sequence + t.lost for t in trackers)
+        rx = self.rx
+        # the error counts change only on the frames RxMonitor judges the long way, so the
+        # flags they give are recounted only after one of those
+        if rx.long_judged != self._flags_judged:
+            self._flags_judged = rx.long_judged
+            trackers = rx.trackers.values()
+            crc = sum(t.crc_errors for t in trackers)
+            seq = sum(t.repeated + t.wrong_sequence + t.lost for t in trackers)
+            self._error_flags = (FAULT_CRC_ERRORS if crc else 0) | (
+                FAULT_COUNTER_ERRORS if seq else 0)
         return (
             (FAULT_PLANT_STALE if stale else 0)
-            | (FAULT_CRC_ERRORS if crc else 0)
-            | (FAULT_COUNTER_ERRORS if seq else 0)
+            | self._error_flags
             | (FAULT_FALLBACK if self.in_fallback else 0)
         )
 
@@ -276,6 +294,12 @@ class ControllerNode:
         self.stats.refused_starts += 1
         self.refusal = why
         return [self.hello(nonce, refused=True)]
+
+
+@functools.lru_cache(maxsize=256)
+def _reason_base(reason: str) -> str:
+    """A decision reason's rule, without the modifiers ``+`` appends (a few distinct tags)."""
+    return reason.split("+", 1)[0]
 
 
 def _safe_memory(memory: Memory) -> Memory:

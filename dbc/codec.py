@@ -240,11 +240,11 @@ class Codec:
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
         self._encoders: dict[str, Any] = {}
-        self._checkers: dict[int, Any] = {}
+        self._decoders: dict[int, Any] = {}
         if compiled:
             from .compiled import compile_codec
 
-            self._encoders, self._checkers = compile_codec(self, self._by_name)
+            self._encoders, self._decoders = compile_codec(self, self._by_name)
 
     # ---------------------------------------------------------------- lookups
 
@@ -378,13 +378,16 @@ class Codec:
     def decode(self, msg: can.Message) -> Decoded:
         """Decode one received frame or raise a :class:`DecodeError` subclass."""
         try:
-            fn = self._checkers.get(msg.arbitration_id)
-            try:
-                spec, signals, counter = (self._check if fn is None else fn)(msg)
-            except DecodeError:
-                raise
-            except Exception:  # noqa: BLE001 - garbage: the generic checks word the error
-                spec, signals, counter = self._check(msg)
+            # the generated decoder hands every frame it would refuse to _decode_generic
+            return self._decoders[msg.arbitration_id](msg)  # type: ignore[no-any-return]
+        except DecodeError:
+            raise
+        except Exception:  # noqa: BLE001 - no decoder, or garbage: the generic code words it
+            return self._decode_generic(msg)
+
+    def _decode_generic(self, msg: can.Message) -> Decoded:
+        try:
+            spec, signals, counter = self._check(msg)
         except DecodeError:
             raise
         except Exception as exc:  # garbage the checks above did not foresee: still a DecodeError

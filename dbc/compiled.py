@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Any
 import can
 
 if TYPE_CHECKING:
-    from .codec import Codec, _MessageSpec
+    from .codec import Codec, Decoded, _MessageSpec
 
 EncodeFn = Callable[[Mapping[str, Any], "int | None"], can.Message]
-CheckFn = Callable[[can.Message], "tuple[_MessageSpec, dict[str, float | int], int]"]
+DecodeFn = Callable[[can.Message], "Decoded"]
 
 
 def _encoder_source(spec: _MessageSpec) -> str:
@@ -51,14 +51,19 @@ def _encoder_source(spec: _MessageSpec) -> str:
         "    spec.next_counter = (c + 1) % 16",
         f"    data = bytearray(({' | '.join(word)} | (c << 8)).to_bytes(8, 'little'))",
         "    protect(data, IDS, length=8, increment_counter=False)",
-        "    return Message(arbitration_id=FID, data=data, is_extended_id=False, dlc=8)",
+        # positional (timestamp, id, extended, remote, error, channel, dlc, data): the keyword
+        # call costs a third more
+        "    return Message(0.0, FID, False, False, False, None, 8, data)",
     ]
     return "\n".join(lines) + "\n"
 
 
-def _checker_source(spec: _MessageSpec) -> str:
+def _decoder_source(spec: _MessageSpec) -> str:
+    """``decode(msg)`` -> the :class:`~dbc.codec.Decoded`, filled in slot by slot (the frozen
+    dataclass's ``__init__`` sets the same slots through ``object.__setattr__``, at twice the
+    cost)."""
     lines = [
-        "def check(msg):",
+        "def decode(msg):",
         "    data = msg.data",
         "    if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd",
         "            or msg.dlc != 8 or data is None or len(data) != 8",
@@ -84,7 +89,18 @@ def _checker_source(spec: _MessageSpec) -> str:
                 f"    x{i} = lo{i} if x{i} < lo{i} else (hi{i} if x{i} > hi{i} else x{i})",
             ]
         out.append(f"{s.name!r}: x{i}")
-    lines.append(f"    return spec, {{{', '.join(out)}}}, data[1] & 0x0F")
+    lines += [
+        "    ts = msg.timestamp",
+        "    ts = float(ts) if ts else 0.0",
+        "    d = new(Decoded)",
+        "    set_name(d, NAME)",
+        "    set_frame_id(d, FID)",
+        f"    set_signals(d, {{{', '.join(out)}}})",
+        "    set_counter(d, data[1] & 0x0F)",
+        "    set_e2e_status(d, OK)",
+        "    set_timestamp(d, ts)",
+        "    return d",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -109,20 +125,28 @@ def compile_encoder(spec: _MessageSpec, generic: Callable[..., can.Message],
     return fn
 
 
-def compile_checker(spec: _MessageSpec, generic: Callable[[can.Message], Any],
-                    crc_ok: Callable[..., bool]) -> CheckFn:
-    ns = _namespace(spec, generic=generic, crc_ok=crc_ok)
-    exec(compile(_checker_source(spec), f"<dbc decode {spec.name}>", "exec"), ns)  # noqa: S102
-    fn: CheckFn = ns["check"]
+def compile_decoder(spec: _MessageSpec, generic: Callable[[can.Message], Decoded],
+                    crc_ok: Callable[..., bool]) -> DecodeFn:
+    """``decode(msg)`` for one message; ``generic`` gets every frame it would refuse."""
+    from .codec import Decoded
+    from .e2e import E2EStatus
+
+    setters = {f"set_{k}": getattr(Decoded, k).__set__ for k in Decoded.__slots__}
+    ns = _namespace(spec, generic=generic, crc_ok=crc_ok, new=object.__new__, Decoded=Decoded,
+                    OK=E2EStatus.OK, **setters)
+    exec(compile(_decoder_source(spec), f"<dbc decode {spec.name}>", "exec"),  # noqa: S102
+         ns)
+    fn: DecodeFn = ns["decode"]
     return fn
 
 
 def compile_codec(codec: Codec, specs: Mapping[str, _MessageSpec]) -> tuple[
-        dict[str, EncodeFn], dict[int, CheckFn]]:
-    """Encoders by message name and checkers by frame id, falling back on ``codec``'s
+        dict[str, EncodeFn], dict[int, DecodeFn]]:
+    """Encoders by message name and decoders by frame id, falling back on ``codec``'s
     generic methods."""
     from .codec import e2e_p02_check, e2e_p02_protect
 
     enc = {n: compile_encoder(s, codec._encode_generic, e2e_p02_protect) for n, s in specs.items()}
-    chk = {s.frame_id: compile_checker(s, codec._check, e2e_p02_check) for s in specs.values()}
-    return enc, chk
+    dec = {s.frame_id: compile_decoder(s, codec._decode_generic, e2e_p02_check)
+           for s in specs.values()}
+    return enc, dec

@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterable, Mapping
 import can
 
 from .codec import Codec, Decoded
-from .e2e import DEFAULT_MAX_DELTA_COUNTER, E2EReceiver, E2EStatus
+from .e2e import COUNTER_MODULO, DEFAULT_MAX_DELTA_COUNTER, E2EReceiver, E2EStatus
 from .errors import (
     ConfigError,
     DecodeError,
@@ -207,6 +207,9 @@ class RxMonitor:
         self.ignored_frames = 0  #: DBC messages this monitor does not consume
         self.transport_frames = 0  #: XCP frames (the DBC declares them; not this monitor's)
         self._valid: dict[str, bool] = {n: False for n in self.trackers}
+        #: frames judged the long way (not in sequence, or not decoded): only those change
+        #: the error counts (crc_errors, repeated, wrong_sequence, lost, ...)
+        self.long_judged = 0
 
     # ------------------------------------------------------------ receive
 
@@ -215,15 +218,14 @@ class RxMonitor:
 
         Never raises on bad input: every failure is counted instead.
         """
-        tr = self._tracker(msg)
-        if tr is None:
-            return None
-        self._transition(tr, now_s)  # notice a silence before this frame ends it
+        if msg.is_extended_id or msg.arbitration_id not in self._by_id:
+            return self._untracked(msg)
+        # decoding first is what feed_checked sees: the decode is pure, it reads no tracker
         try:
-            d = self.codec.decode(msg)
+            d: Decoded | DecodeError = self.codec.decode(msg)
         except DecodeError as exc:
-            return self._judge(tr, exc, now_s)
-        return self._judge(tr, d, now_s)
+            d = exc
+        return self.feed_checked(msg, now_s, d)
 
     def feed_checked(
         self, msg: can.Message, now_s: float, checked: Decoded | DecodeError
@@ -231,27 +233,52 @@ class RxMonitor:
         """:meth:`feed` for a frame the caller has already run through ``codec.decode``:
         ``checked`` is what that gave (the frame decoded, or the ``DecodeError`` it raised).
         The decode is pure, so this accounts the frame exactly as :meth:`feed` would."""
-        tr = self._tracker(msg)
-        if tr is None:
-            return None
-        self._transition(tr, now_s)
-        return self._judge(tr, checked, now_s)
-
-    def _tracker(self, msg: can.Message) -> MessageTracker | None:
-        """The frame's tracker; a frame without one is counted (ignored or unknown)."""
         tr = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if tr is None:
-            if not msg.is_extended_id and msg.arbitration_id in self.codec.transport_ids:
-                self.transport_frames += 1
-            elif not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) is not None:
-                self.ignored_frames += 1
-            else:
-                self.unknown_frames += 1
-        return tr
+            return self._untracked(msg)
+        if checked.__class__ is Decoded and self._in_sequence(tr, checked.counter, now_s):
+            return self._accept_in_sequence(tr, checked, now_s)
+        self._transition(tr, now_s)  # notice a silence before this frame ends it
+        return self._judge(tr, checked, now_s)
+
+    def _in_sequence(self, tr: MessageTracker, counter: int, now_s: float) -> bool:
+        """The common case, judged without side effects: the message is fresh and valid at
+        ``now_s`` (``_transition`` has nothing to do) and ``counter`` is the next one (the
+        E2E check says OK)."""
+        rec = tr.receiver
+        last, timeout, lc = tr.last_rx_s, tr.timeout_s, rec.last_counter
+        return (lc is not None and not rec.resyncing and counter.__class__ is int
+                and (counter - lc) % COUNTER_MODULO == 1
+                and (timeout is None or (last is not None and now_s - last <= timeout))
+                and self._valid[tr.name])
+
+    @staticmethod
+    def _accept_in_sequence(tr: MessageTracker, d: Decoded, now_s: float) -> Decoded:
+        """What ``_transition`` + ``_judge`` do with a frame ``_in_sequence`` passed."""
+        tr.received += 1
+        rec = tr.receiver
+        rec.last_counter = d.counter & 0x0F
+        rec.lost_data = 0
+        tr.last_status = E2EStatus.OK
+        tr.ok += 1
+        tr.last_rx_s = now_s
+        tr.stale_latched = False
+        tr.latest = d
+        return d
+
+    def _untracked(self, msg: can.Message) -> None:
+        """Count a frame without a tracker (ignored, XCP or unknown)."""
+        if not msg.is_extended_id and msg.arbitration_id in self.codec.transport_ids:
+            self.transport_frames += 1
+        elif not msg.is_extended_id and self.codec.name_of(msg.arbitration_id) is not None:
+            self.ignored_frames += 1
+        else:
+            self.unknown_frames += 1
 
     def _judge(
         self, tr: MessageTracker, d: Decoded | DecodeError, now_s: float
     ) -> Decoded | None:
+        self.long_judged += 1
         if isinstance(d, DecodeError):
             tr.on_error(d, now_s)
             self._transition(tr, now_s)
