@@ -24,31 +24,31 @@ FAULT_FALLBACK = 0x08
 class CarController:
     def __init__(self, codec: Codec) -> None:
         self._codec = codec
+        # every step's two frames: encoders that take the values, not a mapping of them
+        self._command = codec.values_encoder(
+            "CTRL_COMMAND", ("EngineOnReq", "ModeReq", "CmdStep", "EngSpeedReq", "EngTorqueReq"))
+        self._diag = codec.values_encoder(
+            "CTRL_DIAG", ("StrategyId", "DiagStep", "ExecTime", "OverrunCount", "FaultFlags"))
 
     def command(self, step: int, decision: Decision) -> can.Message:
-        return self._codec.encode(
-            "CTRL_COMMAND",
-            {
-                "EngineOnReq": int(decision.engine_on),
-                "ModeReq": int(decision.mode),
-                "CmdStep": step % STEP_MODULO,
-                "EngSpeedReq": decision.engine_speed_rpm if decision.engine_on else 0.0,
-                "EngTorqueReq": decision.engine_torque_nm if decision.engine_on else 0.0,
-            },
+        on = decision.engine_on
+        return self._command(
+            int(on),
+            int(decision.mode),
+            step % STEP_MODULO,
+            decision.engine_speed_rpm if on else 0.0,
+            decision.engine_torque_nm if on else 0.0,
         )
 
     def diag(
         self, step: int, strategy: str, exec_us: int, overruns: int, fault_flags: int
     ) -> can.Message:
-        return self._codec.encode(
-            "CTRL_DIAG",
-            {
-                "StrategyId": STRATEGY_IDS.get(strategy, 0),
-                "DiagStep": step % STEP_MODULO,
-                "ExecTime": min(max(int(exec_us), 0), 65535),
-                "OverrunCount": min(overruns, 255),
-                "FaultFlags": fault_flags & 0xFF,
-            },
+        return self._diag(
+            STRATEGY_IDS.get(strategy, 0),
+            step % STEP_MODULO,
+            min(max(int(exec_us), 0), 65535),
+            min(overruns, 255),
+            fault_flags & 0xFF,
         )
 
     def hello(

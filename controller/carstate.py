@@ -17,6 +17,8 @@ from .strategy import Inputs
 
 STATE_MESSAGES = ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG", "PLANT_DEMAND")
 STEP_MODULO = 1 << 16
+#: the messages whose last valid data may be held for a step (the demand's never is)
+HELD_MESSAGES = STATE_MESSAGES[:-1]
 
 
 @dataclass(frozen=True)
@@ -65,19 +67,20 @@ class CarState:
         self._last_step = step
         # only this step's frames (same E2E counter) refresh the data; an old frame that
         # passed the E2E window (e.g. a replay) is never used
-        for n in STATE_MESSAGES[:-1]:
-            fresh = self._new.get(n)
+        new, latest, data_step = self._new, self._latest, self._data_step
+        for n in HELD_MESSAGES:
+            fresh = new.get(n)
             if fresh is not None and fresh.counter == decoded.counter:
-                self._latest[n] = fresh
-                self._data_step[n] = step
-        self._new.clear()
-        missing = [n for n in STATE_MESSAGES[:-1] if n not in self._latest]
-        if missing:
+                latest[n] = fresh
+                data_step[n] = step
+        new.clear()
+        if len(latest) < len(HELD_MESSAGES):  # one has never arrived
             return None
-        age = {n: step - self._data_step.get(n, step - STEP_MODULO) for n in STATE_MESSAGES[:-1]}
-        stale = tuple(n for n in STATE_MESSAGES[:-1] if age[n] > 0)
-        bat = self._latest["PLANT_BATTERY"].signals
-        ptr = self._latest["PLANT_POWERTRAIN"].signals
+        age = {n: step - data_step.get(n, step - STEP_MODULO) for n in HELD_MESSAGES}
+        # ages are never negative: all 0 (the common case) is no stale message
+        stale = tuple(n for n in HELD_MESSAGES if age[n] > 0) if any(age.values()) else ()
+        bat = latest["PLANT_BATTERY"].signals
+        ptr = latest["PLANT_POWERTRAIN"].signals
         inputs = Inputs(
             step=raw_step,
             out_torque_req_nm=float(dem["OutTorqueReq"]),
@@ -87,7 +90,7 @@ class CarState:
             batt_voltage_v=float(bat["BattVoltage"]),
             batt_current_a=float(bat["BattCurrent"]),
             engine_on=bool(int(ptr["EngineOn"])),
-            mode=_mode(int(ptr["ModeActual"]), self._latest["PLANT_MG"].signals),
+            mode=_mode(int(ptr["ModeActual"]), latest["PLANT_MG"].signals),
             eng_speed_rpm=float(ptr["EngSpeed"]),
         )
         return StepState(inputs=inputs, counter=decoded.counter, stale=stale, age_steps=age)

@@ -30,7 +30,7 @@ from .carcontroller import (
     FAULT_PLANT_STALE,
     CarController,
 )
-from .carstate import STATE_MESSAGES, STEP_MODULO, CarState, StepState
+from .carstate import HELD_MESSAGES, STATE_MESSAGES, STEP_MODULO, CarState, StepState
 from .interface import DRIVABILITY_REASONS, STEPS_SATURATED, STRATEGIES
 from .strategy import Decision, Inputs, Memory, decide
 
@@ -119,7 +119,7 @@ class ControllerNode:
         }
         self.rx = RxMonitor(self._codec, STATE_MESSAGES, timeout_s=timeouts)
         #: the trackers whose freshness bounds the hold (the demand's is this step's)
-        self._held_trackers = tuple(self.rx.trackers[n] for n in STATE_MESSAGES[:-1])
+        self._held_trackers = tuple(self.rx.trackers[n] for n in HELD_MESSAGES)
         self._flags_judged = -1  #: rx.long_judged when _error_flags was counted
         self._error_flags = 0
         self.in_fallback = False
@@ -166,6 +166,15 @@ class ControllerNode:
         if step_state is None:
             return []
         return self._step(step_state, now_s, t0)
+
+    def on_messages(self, msgs: list[can.Message], now_s: float) -> list[can.Message]:
+        """:meth:`on_message` for each of ``msgs`` in order, all at ``now_s``; the answers in
+        order (the offline runner hands a step's state frames over in one call)."""
+        on_message = self.on_message
+        answers: list[can.Message] = []
+        for m in msgs:
+            answers += on_message(m, now_s)
+        return answers
 
     def _step(self, step_state: StepState, now_s: float, t0: int) -> list[can.Message]:
         """Decide a step whose demand arrived; its command and diag frames."""

@@ -16,7 +16,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -303,6 +303,20 @@ class Codec:
             return fn(signals, counter)
         return self._encode_generic(name, signals, counter)
 
+    def values_encoder(self, name: str, order: tuple[str, ...]) -> Callable[..., can.Message]:
+        """``fn(*values, counter=None)``: ``encode(name, dict(zip(order, values)), counter)``
+        without the mapping (``order``: each payload signal of ``name`` once). For a sender
+        that builds the same frame every step."""
+        spec = self._spec(name)
+        if not self._encoders:  # the generic codec: the reference, through encode itself
+            def encode_values(*values: Value, counter: int | None = None) -> can.Message:
+                return self.encode(name, dict(zip(order, values, strict=True)), counter)
+
+            return encode_values
+        from .compiled import compile_values_encoder
+
+        return compile_values_encoder(spec, order, self._encode_generic, e2e_p02_protect)
+
     def _encode_generic(
         self, name: str, signals: Mapping[str, Value], counter: int | None = None
     ) -> can.Message:
@@ -379,7 +393,7 @@ class Codec:
         """Decode one received frame or raise a :class:`DecodeError` subclass."""
         try:
             # the generated decoder hands every frame it would refuse to _decode_generic
-            return self._decoders[msg.arbitration_id](msg)  # type: ignore[no-any-return]
+            return self._decoders[msg.arbitration_id](msg)
         except DecodeError:
             raise
         except Exception:  # noqa: BLE001 - no decoder, or garbage: the generic code words it

@@ -16,28 +16,38 @@ from typing import TYPE_CHECKING, Any
 import can
 
 if TYPE_CHECKING:
-    from .codec import Codec, Decoded, _MessageSpec
+    from .codec import Codec, Decoded, SignalSpec, _MessageSpec
 
 EncodeFn = Callable[[Mapping[str, Any], "int | None"], can.Message]
 DecodeFn = Callable[[can.Message], "Decoded"]
 
 
-def _encoder_source(spec: _MessageSpec) -> str:
-    lines = [
-        "def encode(signals, counter):",
-        "    if signals.keys() != NAMES:",
-        "        return generic(NAME, signals, counter)",
-        "    try:",
-    ]
+def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) -> str:
+    """``encode(signals, counter)``; with ``order`` (every payload signal once),
+    ``encode_values(a0, a1, ..., counter=None)`` taking the values in that order instead of
+    a mapping (the generic code gets them as one when it has to word an error)."""
+    if order is None:
+        lines = [
+            "def encode(signals, counter):",
+            "    if signals.keys() != NAMES:",
+            "        return generic(NAME, signals, counter)",
+            "    try:",
+        ]
+        lines += [f"        v{i} = signals[{s.name!r}]" for i, s in enumerate(spec.signals)]
+        fallback = "generic(NAME, signals, counter)"
+    else:
+        args = [f"a{j}" for j in range(len(order))]
+        lines = [f"def encode_values({', '.join([*args, 'counter=None'])}):", "    try:"]
+        lines += [f"        v{i} = a{order.index(s.name)}" for i, s in enumerate(spec.signals)]
+        mapping = ", ".join(f"{n!r}: a{j}" for j, n in enumerate(order))
+        fallback = f"generic(NAME, {{{mapping}}}, counter)"
     cond = " and ".join(f"lo{i} <= v{i} <= hi{i}" for i in range(len(spec.signals)))
-    for i, s in enumerate(spec.signals):
-        lines.append(f"        v{i} = signals[{s.name!r}]")
     lines += [
         f"        inside = {cond or 'True'}",
         "    except TypeError:",
         "        inside = False",
         "    if not inside:",
-        "        return generic(NAME, signals, counter)",
+        f"        return {fallback}",
     ]
     word = ["0"]
     for i, _s in enumerate(spec.signals):
@@ -77,17 +87,12 @@ def _decoder_source(spec: _MessageSpec) -> str:
         if s.signed:
             lines.append(f"    if r{i} >> {s.length - 1}:")
             lines.append(f"        r{i} -= {1 << s.length}")
-        lines += [
-            f"    if r{i} < rmin{i} or r{i} > rmax{i}:",
-            "        return generic(msg)",
-        ]
-        if s.integral:
-            lines.append(f"    x{i} = int(r{i} * sc{i} + off{i})")
-        else:
+        if not _whole_field(s):
             lines += [
-                f"    x{i} = r{i} * sc{i} + off{i}",
-                f"    x{i} = lo{i} if x{i} < lo{i} else (hi{i} if x{i} > hi{i} else x{i})",
+                f"    if r{i} < rmin{i} or r{i} > rmax{i}:",
+                "        return generic(msg)",
             ]
+        lines += _value_lines(s, i)
         out.append(f"{s.name!r}: x{i}")
     lines += [
         "    ts = msg.timestamp",
@@ -102,6 +107,36 @@ def _decoder_source(spec: _MessageSpec) -> str:
         "    return d",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _whole_field(s: SignalSpec) -> bool:
+    """Every raw value the field holds is inside the DBC range: no range check to make."""
+    lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (
+        0, (1 << s.length) - 1)
+    return s.raw_min <= lo and s.raw_max >= hi
+
+
+def _value_lines(s: SignalSpec, i: int) -> list[str]:
+    """``x{i}``, the physical value of raw ``r{i}``, as the generic decode computes it,
+    with the steps left out that change nothing for any raw value in the range."""
+    unit = s.scale == 1 and s.offset == 0 and type(s.scale) is int and type(s.offset) is int
+    if s.integral:
+        # int(r * 1 + 0) is r for an int r
+        return [f"    x{i} = r{i}"] if unit else [f"    x{i} = int(r{i} * sc{i} + off{i})"]
+    # r * sc + 0 is r * sc (no -0.0 with sc > 0: 0 * sc is +0.0)
+    plain = type(s.offset) is int and s.offset == 0 and s.scale > 0
+    value = f"r{i} * sc{i}" if plain else f"r{i} * sc{i} + off{i}"
+    lines = [f"    x{i} = {value}"]
+    if not _inside_at_ends(s):
+        lines.append(f"    x{i} = lo{i} if x{i} < lo{i} else (hi{i} if x{i} > hi{i} else x{i})")
+    return lines
+
+
+def _inside_at_ends(s: SignalSpec) -> bool:
+    """r * sc + off at both raw ends inside [min, max]: then at every raw value between, as
+    float multiplication and addition round monotonically, and the clamp never acts."""
+    ends = [r * s.scale + s.offset for r in (s.raw_min, s.raw_max)]
+    return all(s.minimum <= x <= s.maximum for x in ends)
 
 
 def _namespace(spec: _MessageSpec, **extra: Any) -> dict[str, Any]:
@@ -122,6 +157,20 @@ def compile_encoder(spec: _MessageSpec, generic: Callable[..., can.Message],
     ns = _namespace(spec, generic=generic, protect=protect, Message=can.Message)
     exec(compile(_encoder_source(spec), f"<dbc encode {spec.name}>", "exec"), ns)  # noqa: S102
     fn: EncodeFn = ns["encode"]
+    return fn
+
+
+def compile_values_encoder(spec: _MessageSpec, order: tuple[str, ...],
+                           generic: Callable[..., can.Message],
+                           protect: Callable[..., Any]) -> Callable[..., can.Message]:
+    """``encode_values(*values, counter=None)``: the values of ``order``'s signals, in that
+    order (every payload signal of the message once)."""
+    if sorted(order) != sorted(spec.signal_names):
+        raise ValueError(f"{spec.name}: order {order} does not name each payload signal once")
+    ns = _namespace(spec, generic=generic, protect=protect, Message=can.Message)
+    exec(compile(_encoder_source(spec, order), f"<dbc encode {spec.name}>", "exec"),  # noqa: S102
+         ns)
+    fn: Callable[..., can.Message] = ns["encode_values"]
     return fn
 
 

@@ -219,7 +219,8 @@ class RxMonitor:
         Never raises on bad input: every failure is counted instead.
         """
         if msg.is_extended_id or msg.arbitration_id not in self._by_id:
-            return self._untracked(msg)
+            self._untracked(msg)
+            return None
         # decoding first is what feed_checked sees: the decode is pure, it reads no tracker
         try:
             d: Decoded | DecodeError = self.codec.decode(msg)
@@ -235,7 +236,8 @@ class RxMonitor:
         The decode is pure, so this accounts the frame exactly as :meth:`feed` would."""
         tr = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if tr is None:
-            return self._untracked(msg)
+            self._untracked(msg)
+            return None
         if checked.__class__ is Decoded and self._in_sequence(tr, checked.counter, now_s):
             return self._accept_in_sequence(tr, checked, now_s)
         self._transition(tr, now_s)  # notice a silence before this frame ends it
