@@ -238,35 +238,27 @@ class RxMonitor:
         if tr is None:
             self._untracked(msg)
             return None
-        if checked.__class__ is Decoded and self._in_sequence(tr, checked.counter, now_s):
-            return self._accept_in_sequence(tr, checked, now_s)
+        if type(checked) is Decoded:
+            # in sequence (written out here: the hot path), judged without side effects:
+            # fresh and valid at now_s (_transition has nothing to do), the next counter
+            # (the E2E check says OK); then what _transition + _judge do with it
+            rec, counter = tr.receiver, checked.counter
+            lc, last, timeout = rec.last_counter, tr.last_rx_s, tr.timeout_s
+            if (lc is not None and not rec.resyncing and counter.__class__ is int
+                    and (counter - lc) % COUNTER_MODULO == 1
+                    and (timeout is None or (last is not None and now_s - last <= timeout))
+                    and self._valid[tr.name]):
+                tr.received += 1
+                rec.last_counter = counter & 0x0F
+                rec.lost_data = 0
+                tr.last_status = E2EStatus.OK
+                tr.ok += 1
+                tr.last_rx_s = now_s
+                tr.stale_latched = False
+                tr.latest = checked
+                return checked
         self._transition(tr, now_s)  # notice a silence before this frame ends it
         return self._judge(tr, checked, now_s)
-
-    def _in_sequence(self, tr: MessageTracker, counter: int, now_s: float) -> bool:
-        """The common case, judged without side effects: the message is fresh and valid at
-        ``now_s`` (``_transition`` has nothing to do) and ``counter`` is the next one (the
-        E2E check says OK)."""
-        rec = tr.receiver
-        last, timeout, lc = tr.last_rx_s, tr.timeout_s, rec.last_counter
-        return (lc is not None and not rec.resyncing and counter.__class__ is int
-                and (counter - lc) % COUNTER_MODULO == 1
-                and (timeout is None or (last is not None and now_s - last <= timeout))
-                and self._valid[tr.name])
-
-    @staticmethod
-    def _accept_in_sequence(tr: MessageTracker, d: Decoded, now_s: float) -> Decoded:
-        """What ``_transition`` + ``_judge`` do with a frame ``_in_sequence`` passed."""
-        tr.received += 1
-        rec = tr.receiver
-        rec.last_counter = d.counter & 0x0F
-        rec.lost_data = 0
-        tr.last_status = E2EStatus.OK
-        tr.ok += 1
-        tr.last_rx_s = now_s
-        tr.stale_latched = False
-        tr.latest = d
-        return d
 
     def _untracked(self, msg: can.Message) -> None:
         """Count a frame without a tracker (ignored, XCP or unknown)."""

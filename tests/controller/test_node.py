@@ -226,3 +226,61 @@ def test_step_clock_advances_over_a_silence_like_the_plant(cal: Calibration) -> 
         assert len(out) == 2, "the demand after the silence is answered"
         assert int(codec.decode(out[1]).signals["StrategyId"]) == 1  # fresh data, rb
         assert node.report()["rx"]["PLANT_BATTERY"]["timeouts"] == 1
+
+
+def _faulty_steps(codec: Codec, seed: int) -> list[list[can.Message]]:
+    """Each step's frames, some dropped, corrupted, repeated from the step before or late."""
+    import random
+
+    rng, out, last = random.Random(seed), [], []
+    for k in range(120):
+        msgs = list(frames(codec, k, torque=rng.uniform(-200, 400)).values())
+        u = rng.random()
+        if u < 0.08:
+            msgs.pop(rng.randrange(len(msgs)))
+        elif u < 0.14:
+            bad = msgs[rng.randrange(len(msgs))]
+            bad.data[4] ^= 0x01
+        elif u < 0.18 and last:
+            msgs.insert(0, last[rng.randrange(len(last))])  # a repeat / replay
+        elif u < 0.21:
+            msgs = []  # a silence of one step
+        out.append(msgs)
+        last = msgs
+    return out
+
+
+def _recounted_flags(node: ControllerNode, stale: bool) -> int:
+    """FaultFlags as counted from the receive counts every step (what the node caches)."""
+    from controller.carcontroller import FAULT_COUNTER_ERRORS
+
+    tr = node.rx.trackers.values()
+    crc = sum(t.crc_errors for t in tr)
+    seq = sum(t.repeated + t.wrong_sequence + t.lost for t in tr)
+    return ((FAULT_PLANT_STALE if stale else 0) | (FAULT_CRC_ERRORS if crc else 0)
+            | (FAULT_COUNTER_ERRORS if seq else 0) | (FAULT_FALLBACK if node.in_fallback else 0))
+
+
+def test_batch_entry_and_cached_flags_equal_frame_by_frame(cal: Calibration) -> None:
+    import itertools
+
+    codec = Codec()
+
+    def node() -> ControllerNode:  # a codec each: their transmit counters are their own
+        ticks = itertools.count(0, 37_000)
+        return ControllerNode(cal, "rb", Codec(), dbc_hash=dbc_hash(), step_clock_s=0.1,
+                              clock_ns=lambda: next(ticks))
+
+    one, batch = node(), node()
+    flags_seen = set()
+    for k, msgs in enumerate(_faulty_steps(codec, 3)):
+        got = [a for m in msgs for a in one.on_message(m, k * 0.1)]
+        assert [bytes(a.data) for a in batch.on_messages(msgs, k * 0.1)] == [
+            bytes(a.data) for a in got]
+        if got:
+            diag = codec.decode(got[1]).signals
+            stale = bool(diag["FaultFlags"] & FAULT_PLANT_STALE)
+            assert diag["FaultFlags"] == _recounted_flags(one, stale)
+            flags_seen.add(diag["FaultFlags"])
+    assert one.report() == batch.report()
+    assert len(flags_seen) >= 3  # errors, stale data and clean steps all came up

@@ -98,3 +98,67 @@ def test_garbage_gets_the_generic_error_text() -> None:
     with pytest.raises(DecodeError) as ref_exc:
         REF.decode(Odd())  # type: ignore[arg-type]
     assert str(fast_exc.value) == str(ref_exc.value)
+
+
+def _frame(name: str, raws: dict[str, int]) -> can.Message:
+    """A frame with these raw values (the others at their raw minimum) and a good CRC."""
+    from e2e.p02 import e2e_p02_protect
+
+    word = 0
+    for s in REF.signals(name):
+        word |= (raws.get(s.name, s.raw_min) & ((1 << s.length) - 1)) << s.start
+    data = bytearray((word | (5 << 8)).to_bytes(8, "little"))
+    e2e_p02_protect(data, REF.data_id_list(name), length=8, increment_counter=False)
+    return can.Message(arbitration_id=REF.frame_id(name), data=data, is_extended_id=False)
+
+
+def test_decode_matches_generic_across_every_field() -> None:
+    """The range checks and clamps the generated decoders leave out: each signal swept over
+    its whole field (both range edges, the field's ends, a stride between) decodes as the
+    generic code decodes it, or fails with its error."""
+    refused = 0
+    for name in NAMES:
+        for s in REF.signals(name):
+            lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (
+                0, (1 << s.length) - 1)
+            edges = {lo, hi, s.raw_min - 1, s.raw_min, s.raw_min + 1, s.raw_max - 1,
+                     s.raw_max, s.raw_max + 1}
+            for r in sorted({*range(lo, hi + 1, max(1, (hi - lo) // 509)), *edges}):
+                if lo <= r <= hi:
+                    msg = _frame(name, {s.name: r})
+                    got, want = _decode(FAST, msg), _decode(REF, msg)
+                    assert got == want, (name, s.name, r)
+                    refused += isinstance(want[0], str)  # type: ignore[index]
+    assert refused > 0
+
+
+def test_values_encoder_matches_encode() -> None:
+    rng = random.Random(5)
+    # codecs of its own: the transmit counters start at 0 in both
+    fast_codec, ref_codec = Codec(load_database()), Codec(load_database(), compiled=False)
+    for name in NAMES:
+        order = tuple(reversed([s.name for s in FAST.signals(name)]))
+        fast = fast_codec.values_encoder(name, order)
+        ref = ref_codec.values_encoder(name, order)
+        for _ in range(300):
+            sig = _signals(rng, name)
+            if sig.keys() != set(order):
+                continue
+            counter = rng.choice([None, rng.randrange(40)])
+            values = [sig[n] for n in order]
+            got = _call(lambda: fast(*values, counter=counter))  # noqa: B023
+            assert got == _call(lambda: ref(*values, counter=counter))  # noqa: B023
+            if counter is not None:
+                assert got == _encode(REF, name, sig, counter)
+    counters = [c._by_name["CTRL_COMMAND"].next_counter for c in (fast_codec, ref_codec)]
+    assert counters[0] == counters[1] != 0
+    with pytest.raises(ValueError, match="each payload signal once"):
+        FAST.values_encoder("CTRL_DIAG", ("StrategyId", "StrategyId"))
+
+
+def _call(fn: object) -> object:
+    try:
+        m = fn()  # type: ignore[operator]
+    except EncodeError as exc:
+        return type(exc).__name__, str(exc)
+    return m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import random
+
 import can
 import pytest
 
 from dbc import load_database
-from dbc.codec import Codec
+from dbc.codec import Codec, Decoded
 from dbc.e2e import E2EStatus
-from dbc.errors import ConfigError, UnknownMessageError
+from dbc.errors import ConfigError, DecodeError, UnknownMessageError
 from dbc.tracker import MessageTracker, RxMonitor
 
 PLANT = ("PLANT_BATTERY", "PLANT_POWERTRAIN", "PLANT_MG", "PLANT_DEMAND")
@@ -240,3 +242,92 @@ def test_xcp_frames_are_counted_apart_from_foreign_ones() -> None:
         assert mon.feed(can.Message(arbitration_id=xcp_id, data=bytes([0xFF] + [0] * 7),
                                     is_extended_id=False), 0.0) is None
     assert mon.counters()["_bus"] == {"unknown": 0, "ignored": 0, "xcp": 3}
+
+
+class _LongWay(Decoded):
+    """A Decoded the in-sequence shortcut does not take (it wants the exact class)."""
+
+    __slots__ = ()
+
+
+def _long_way(d: Decoded | DecodeError) -> Decoded | DecodeError:
+    if isinstance(d, DecodeError):
+        return d
+    return _LongWay(d.name, d.frame_id, d.signals, d.counter, d.e2e_status, d.timestamp)
+
+
+def _state(rx: RxMonitor) -> list[object]:
+    out: list[object] = [rx.counters(), dict(rx._valid), rx.long_judged > 0]
+    for tr in rx.trackers.values():
+        r = tr.receiver
+        latest = None if tr.latest is None else (tr.latest.name, tr.latest.counter,
+                                                 tr.latest.signals, tr.latest.e2e_status)
+        out += [tr.last_rx_s, tr.last_status, tr.stale_latched, latest,
+                r.last_counter, r.lost_data, r.resyncing]
+    return out
+
+
+def _random_frames(c: Codec, rng: random.Random) -> list[tuple[float, can.Message]]:
+    """A step's frames mostly in sequence; sometimes repeated, skipped, jumped, corrupted,
+    cut short, late (a timeout) or early (time going back)."""
+    out, k, t = [], 0, 0.0
+    for _ in range(400):
+        u = rng.random()
+        k += 0 if u < 0.05 else (rng.randrange(2, 9) if u < 0.12 else 1)
+        t += 0.1 if rng.random() < 0.9 else rng.choice([0.0, -0.05, 0.5, 2.0])
+        for msg in step_frames(c, k):
+            v = rng.random()
+            if v < 0.03:
+                msg.data[3] ^= 0x10  # bad CRC
+            elif v < 0.04:
+                msg = can.Message(arbitration_id=msg.arbitration_id, data=msg.data[:6],
+                                  is_extended_id=False)
+            if rng.random() < 0.98:
+                out.append((t, msg))
+    return out
+
+
+def test_in_sequence_shortcut_accounts_as_the_long_way() -> None:
+    c, rng = tx(), random.Random(22)
+    hooks: dict[str, list[tuple[str, str, float]]] = {"fast": [], "long": [], "feed": []}
+
+    def monitor(key: str) -> RxMonitor:
+        log = hooks[key]
+        return RxMonitor(c, PLANT, timeout_s=0.35,
+                         on_timeout=lambda n, t: log.append(("timeout", n, t)),
+                         on_recover=lambda n, t: log.append(("recover", n, t)))
+
+    fast, long, feed = monitor("fast"), monitor("long"), monitor("feed")
+    frames = _random_frames(c, rng)
+    for t, msg in frames:
+        try:
+            d: Decoded | DecodeError = c.decode(msg)
+        except DecodeError as exc:
+            d = exc
+        got = [rx_out(fast.feed_checked(msg, t, d)), rx_out(feed.feed(msg, t)),
+               rx_out(long.feed_checked(msg, t, _long_way(d)))]
+        assert got[0] == got[1] == got[2], (t, msg)
+        assert _state(fast) == _state(long) == _state(feed)
+    assert hooks["fast"] == hooks["long"] == hooks["feed"] != []
+    assert long.long_judged == len(frames) > fast.long_judged  # the shortcut did run
+    bad = long.counters()["PLANT_MG"]
+    assert bad["crc_errors"] and bad["repeated"] and bad["wrong_sequence"] and bad["lost"]
+    assert bad["timeouts"] and bad["format_errors"]
+
+
+def rx_out(d: Decoded | None) -> object:
+    return None if d is None else (d.name, d.counter, d.signals, d.e2e_status, d.timestamp)
+
+
+def test_shortcut_leaves_a_resync_to_the_long_way() -> None:
+    """After a timeout the next new counter is INITIAL, even when the clock went back so
+    far that the message looks fresh and valid again (the shortcut would call it OK)."""
+    c = tx()
+    rx = RxMonitor(c, ["PLANT_BATTERY"], timeout_s=0.35)
+    assert rx.feed(battery(c, 1), 0.0) is not None
+    assert rx.can_valid(1.0) is False  # the timeout resyncs the receiver
+    assert rx.feed(battery(c, 1), 1.0) is None  # a repeat keeps it resyncing
+    assert rx.can_valid(0.1) is True  # time went back: fresh and valid again
+    d = rx.feed(battery(c, 2), 0.2)
+    assert d is not None and d.e2e_status is E2EStatus.INITIAL
+    assert rx.counters()["PLANT_BATTERY"]["initial"] == 2
