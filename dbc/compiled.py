@@ -50,7 +50,13 @@ def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) ->
         f"        return {fallback}",
     ]
     word = ["0"]
-    for i, _s in enumerate(spec.signals):
+    for i, s in enumerate(spec.signals):
+        if _raw_is_physical(s):
+            # (v - 0) / 1 is v as a float, and round() of a value in [min, max] with integer
+            # ends stays inside them: no clamp to do, and no mask for a non-negative raw
+            lines.append(f"    r{i} = int(round(v{i}))")
+            word.append(f"(r{i} << start{i})")
+            continue
         lines += [
             f"    r{i} = int(round((v{i} - off{i}) / sc{i}))",
             f"    r{i} = rmin{i} if r{i} < rmin{i} else (rmax{i} if r{i} > rmax{i} else r{i})",
@@ -107,6 +113,13 @@ def _decoder_source(spec: _MessageSpec) -> str:
         "    return d",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _raw_is_physical(s: SignalSpec) -> bool:
+    """Factor int 1, offset int 0, an unsigned field and [min, max] the raw range itself."""
+    return (type(s.scale) is int and s.scale == 1 and type(s.offset) is int and s.offset == 0
+            and not s.signed and s.minimum == s.raw_min and s.maximum == s.raw_max
+            and type(s.minimum) is int and type(s.maximum) is int)
 
 
 def _whole_field(s: SignalSpec) -> bool:

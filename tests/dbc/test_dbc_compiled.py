@@ -162,3 +162,20 @@ def _call(fn: object) -> object:
     except EncodeError as exc:
         return type(exc).__name__, str(exc)
     return m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id
+
+
+def test_encode_of_other_number_types_matches_generic() -> None:
+    """The unit-factor fields skip the generic arithmetic: numpy, bool, Fraction, -0.0 and
+    half-way values still give the generic bytes."""
+    from fractions import Fraction
+
+    import numpy as np
+
+    values = [np.int64(5), np.float64(4.5), np.float32(2.5), True, Fraction(7, 2), -0.0, 3.5,
+              254.5, 0.49999999999999994]
+    fast_codec, ref_codec = Codec(load_database()), Codec(load_database(), compiled=False)
+    for v in values:
+        sig = {"StrategyId": 1, "DiagStep": v, "ExecTime": v, "OverrunCount": v,
+               "FaultFlags": v}
+        want = _encode(ref_codec, "CTRL_DIAG", sig, 3)  # type: ignore[arg-type]
+        assert _encode(fast_codec, "CTRL_DIAG", sig, 3) == want, v  # type: ignore[arg-type]
