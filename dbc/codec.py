@@ -16,7 +16,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -240,11 +240,11 @@ class Codec:
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
         self._encoders: dict[str, Any] = {}
-        self._checkers: dict[int, Any] = {}
+        self._decoders: dict[int, Any] = {}
         if compiled:
             from .compiled import compile_codec
 
-            self._encoders, self._checkers = compile_codec(self, self._by_name)
+            self._encoders, self._decoders = compile_codec(self, self._by_name)
 
     # ---------------------------------------------------------------- lookups
 
@@ -302,6 +302,20 @@ class Codec:
         if fn is not None:
             return fn(signals, counter)
         return self._encode_generic(name, signals, counter)
+
+    def values_encoder(self, name: str, order: tuple[str, ...]) -> Callable[..., can.Message]:
+        """``fn(*values, counter=None)``: ``encode(name, dict(zip(order, values)), counter)``
+        without the mapping (``order``: each payload signal of ``name`` once). For a sender
+        that builds the same frame every step."""
+        spec = self._spec(name)
+        if not self._encoders:  # the generic codec: the reference, through encode itself
+            def encode_values(*values: Value, counter: int | None = None) -> can.Message:
+                return self.encode(name, dict(zip(order, values, strict=True)), counter)
+
+            return encode_values
+        from .compiled import compile_values_encoder
+
+        return compile_values_encoder(spec, order, self._encode_generic, e2e_p02_protect)
 
     def _encode_generic(
         self, name: str, signals: Mapping[str, Value], counter: int | None = None
@@ -378,13 +392,16 @@ class Codec:
     def decode(self, msg: can.Message) -> Decoded:
         """Decode one received frame or raise a :class:`DecodeError` subclass."""
         try:
-            fn = self._checkers.get(msg.arbitration_id)
-            try:
-                spec, signals, counter = (self._check if fn is None else fn)(msg)
-            except DecodeError:
-                raise
-            except Exception:  # noqa: BLE001 - garbage: the generic checks word the error
-                spec, signals, counter = self._check(msg)
+            # the generated decoder hands every frame it would refuse to _decode_generic
+            return self._decoders[msg.arbitration_id](msg)
+        except DecodeError:
+            raise
+        except Exception:  # noqa: BLE001 - no decoder, or garbage: the generic code words it
+            return self._decode_generic(msg)
+
+    def _decode_generic(self, msg: can.Message) -> Decoded:
+        try:
+            spec, signals, counter = self._check(msg)
         except DecodeError:
             raise
         except Exception as exc:  # garbage the checks above did not foresee: still a DecodeError

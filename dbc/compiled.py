@@ -16,31 +16,47 @@ from typing import TYPE_CHECKING, Any
 import can
 
 if TYPE_CHECKING:
-    from .codec import Codec, _MessageSpec
+    from .codec import Codec, Decoded, SignalSpec, _MessageSpec
 
 EncodeFn = Callable[[Mapping[str, Any], "int | None"], can.Message]
-CheckFn = Callable[[can.Message], "tuple[_MessageSpec, dict[str, float | int], int]"]
+DecodeFn = Callable[[can.Message], "Decoded"]
 
 
-def _encoder_source(spec: _MessageSpec) -> str:
-    lines = [
-        "def encode(signals, counter):",
-        "    if signals.keys() != NAMES:",
-        "        return generic(NAME, signals, counter)",
-        "    try:",
-    ]
+def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) -> str:
+    """``encode(signals, counter)``; with ``order`` (every payload signal once),
+    ``encode_values(a0, a1, ..., counter=None)`` taking the values in that order instead of
+    a mapping (the generic code gets them as one when it has to word an error)."""
+    if order is None:
+        lines = [
+            "def encode(signals, counter):",
+            "    if signals.keys() != NAMES:",
+            "        return generic(NAME, signals, counter)",
+            "    try:",
+        ]
+        lines += [f"        v{i} = signals[{s.name!r}]" for i, s in enumerate(spec.signals)]
+        fallback = "generic(NAME, signals, counter)"
+    else:
+        args = [f"a{j}" for j in range(len(order))]
+        lines = [f"def encode_values({', '.join([*args, 'counter=None'])}):", "    try:"]
+        lines += [f"        v{i} = a{order.index(s.name)}" for i, s in enumerate(spec.signals)]
+        mapping = ", ".join(f"{n!r}: a{j}" for j, n in enumerate(order))
+        fallback = f"generic(NAME, {{{mapping}}}, counter)"
     cond = " and ".join(f"lo{i} <= v{i} <= hi{i}" for i in range(len(spec.signals)))
-    for i, s in enumerate(spec.signals):
-        lines.append(f"        v{i} = signals[{s.name!r}]")
     lines += [
         f"        inside = {cond or 'True'}",
         "    except TypeError:",
         "        inside = False",
         "    if not inside:",
-        "        return generic(NAME, signals, counter)",
+        f"        return {fallback}",
     ]
     word = ["0"]
-    for i, _s in enumerate(spec.signals):
+    for i, s in enumerate(spec.signals):
+        if _raw_is_physical(s):
+            # (v - 0) / 1 is v as a float, and round() of a value in [min, max] with integer
+            # ends stays inside them: no clamp to do, and no mask for a non-negative raw
+            lines.append(f"    r{i} = int(round(v{i}))")
+            word.append(f"(r{i} << start{i})")
+            continue
         lines += [
             f"    r{i} = int(round((v{i} - off{i}) / sc{i}))",
             f"    r{i} = rmin{i} if r{i} < rmin{i} else (rmax{i} if r{i} > rmax{i} else r{i})",
@@ -51,14 +67,19 @@ def _encoder_source(spec: _MessageSpec) -> str:
         "    spec.next_counter = (c + 1) % 16",
         f"    data = bytearray(({' | '.join(word)} | (c << 8)).to_bytes(8, 'little'))",
         "    protect(data, IDS, length=8, increment_counter=False)",
-        "    return Message(arbitration_id=FID, data=data, is_extended_id=False, dlc=8)",
+        # positional (timestamp, id, extended, remote, error, channel, dlc, data): the keyword
+        # call costs a third more
+        "    return Message(0.0, FID, False, False, False, None, 8, data)",
     ]
     return "\n".join(lines) + "\n"
 
 
-def _checker_source(spec: _MessageSpec) -> str:
+def _decoder_source(spec: _MessageSpec) -> str:
+    """``decode(msg)`` -> the :class:`~dbc.codec.Decoded`, filled in slot by slot (the frozen
+    dataclass's ``__init__`` sets the same slots through ``object.__setattr__``, at twice the
+    cost)."""
     lines = [
-        "def check(msg):",
+        "def decode(msg):",
         "    data = msg.data",
         "    if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd",
         "            or msg.dlc != 8 or data is None or len(data) != 8",
@@ -72,20 +93,63 @@ def _checker_source(spec: _MessageSpec) -> str:
         if s.signed:
             lines.append(f"    if r{i} >> {s.length - 1}:")
             lines.append(f"        r{i} -= {1 << s.length}")
-        lines += [
-            f"    if r{i} < rmin{i} or r{i} > rmax{i}:",
-            "        return generic(msg)",
-        ]
-        if s.integral:
-            lines.append(f"    x{i} = int(r{i} * sc{i} + off{i})")
-        else:
+        if not _whole_field(s):
             lines += [
-                f"    x{i} = r{i} * sc{i} + off{i}",
-                f"    x{i} = lo{i} if x{i} < lo{i} else (hi{i} if x{i} > hi{i} else x{i})",
+                f"    if r{i} < rmin{i} or r{i} > rmax{i}:",
+                "        return generic(msg)",
             ]
+        lines += _value_lines(s, i)
         out.append(f"{s.name!r}: x{i}")
-    lines.append(f"    return spec, {{{', '.join(out)}}}, data[1] & 0x0F")
+    lines += [
+        "    ts = msg.timestamp",
+        "    ts = float(ts) if ts else 0.0",
+        "    d = new(Decoded)",
+        "    set_name(d, NAME)",
+        "    set_frame_id(d, FID)",
+        f"    set_signals(d, {{{', '.join(out)}}})",
+        "    set_counter(d, data[1] & 0x0F)",
+        "    set_e2e_status(d, OK)",
+        "    set_timestamp(d, ts)",
+        "    return d",
+    ]
     return "\n".join(lines) + "\n"
+
+
+def _raw_is_physical(s: SignalSpec) -> bool:
+    """Factor int 1, offset int 0, an unsigned field and [min, max] the raw range itself."""
+    return (type(s.scale) is int and s.scale == 1 and type(s.offset) is int and s.offset == 0
+            and not s.signed and s.minimum == s.raw_min and s.maximum == s.raw_max
+            and type(s.minimum) is int and type(s.maximum) is int)
+
+
+def _whole_field(s: SignalSpec) -> bool:
+    """Every raw value the field holds is inside the DBC range: no range check to make."""
+    lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (
+        0, (1 << s.length) - 1)
+    return s.raw_min <= lo and s.raw_max >= hi
+
+
+def _value_lines(s: SignalSpec, i: int) -> list[str]:
+    """``x{i}``, the physical value of raw ``r{i}``, as the generic decode computes it,
+    with the steps left out that change nothing for any raw value in the range."""
+    unit = s.scale == 1 and s.offset == 0 and type(s.scale) is int and type(s.offset) is int
+    if s.integral:
+        # int(r * 1 + 0) is r for an int r
+        return [f"    x{i} = r{i}"] if unit else [f"    x{i} = int(r{i} * sc{i} + off{i})"]
+    # r * sc + 0 is r * sc (no -0.0 with sc > 0: 0 * sc is +0.0)
+    plain = type(s.offset) is int and s.offset == 0 and s.scale > 0
+    value = f"r{i} * sc{i}" if plain else f"r{i} * sc{i} + off{i}"
+    lines = [f"    x{i} = {value}"]
+    if not _inside_at_ends(s):
+        lines.append(f"    x{i} = lo{i} if x{i} < lo{i} else (hi{i} if x{i} > hi{i} else x{i})")
+    return lines
+
+
+def _inside_at_ends(s: SignalSpec) -> bool:
+    """r * sc + off at both raw ends inside [min, max]: then at every raw value between, as
+    float multiplication and addition round monotonically, and the clamp never acts."""
+    ends = [r * s.scale + s.offset for r in (s.raw_min, s.raw_max)]
+    return all(s.minimum <= x <= s.maximum for x in ends)
 
 
 def _namespace(spec: _MessageSpec, **extra: Any) -> dict[str, Any]:
@@ -109,20 +173,42 @@ def compile_encoder(spec: _MessageSpec, generic: Callable[..., can.Message],
     return fn
 
 
-def compile_checker(spec: _MessageSpec, generic: Callable[[can.Message], Any],
-                    crc_ok: Callable[..., bool]) -> CheckFn:
-    ns = _namespace(spec, generic=generic, crc_ok=crc_ok)
-    exec(compile(_checker_source(spec), f"<dbc decode {spec.name}>", "exec"), ns)  # noqa: S102
-    fn: CheckFn = ns["check"]
+def compile_values_encoder(spec: _MessageSpec, order: tuple[str, ...],
+                           generic: Callable[..., can.Message],
+                           protect: Callable[..., Any]) -> Callable[..., can.Message]:
+    """``encode_values(*values, counter=None)``: the values of ``order``'s signals, in that
+    order (every payload signal of the message once)."""
+    if sorted(order) != sorted(spec.signal_names):
+        raise ValueError(f"{spec.name}: order {order} does not name each payload signal once")
+    ns = _namespace(spec, generic=generic, protect=protect, Message=can.Message)
+    exec(compile(_encoder_source(spec, order), f"<dbc encode {spec.name}>", "exec"),  # noqa: S102
+         ns)
+    fn: Callable[..., can.Message] = ns["encode_values"]
+    return fn
+
+
+def compile_decoder(spec: _MessageSpec, generic: Callable[[can.Message], Decoded],
+                    crc_ok: Callable[..., bool]) -> DecodeFn:
+    """``decode(msg)`` for one message; ``generic`` gets every frame it would refuse."""
+    from .codec import Decoded
+    from .e2e import E2EStatus
+
+    setters = {f"set_{k}": getattr(Decoded, k).__set__ for k in Decoded.__slots__}
+    ns = _namespace(spec, generic=generic, crc_ok=crc_ok, new=object.__new__, Decoded=Decoded,
+                    OK=E2EStatus.OK, **setters)
+    exec(compile(_decoder_source(spec), f"<dbc decode {spec.name}>", "exec"),  # noqa: S102
+         ns)
+    fn: DecodeFn = ns["decode"]
     return fn
 
 
 def compile_codec(codec: Codec, specs: Mapping[str, _MessageSpec]) -> tuple[
-        dict[str, EncodeFn], dict[int, CheckFn]]:
-    """Encoders by message name and checkers by frame id, falling back on ``codec``'s
+        dict[str, EncodeFn], dict[int, DecodeFn]]:
+    """Encoders by message name and decoders by frame id, falling back on ``codec``'s
     generic methods."""
     from .codec import e2e_p02_check, e2e_p02_protect
 
     enc = {n: compile_encoder(s, codec._encode_generic, e2e_p02_protect) for n, s in specs.items()}
-    chk = {s.frame_id: compile_checker(s, codec._check, e2e_p02_check) for s in specs.values()}
-    return enc, chk
+    dec = {s.frame_id: compile_decoder(s, codec._decode_generic, e2e_p02_check)
+           for s in specs.values()}
+    return enc, dec
