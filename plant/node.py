@@ -38,52 +38,27 @@ class PlantNode:
 
     def __init__(self, codec: Codec) -> None:
         self._codec = codec
+        # each frame's signals in a fixed order, encoded without building a mapping per step
+        # (the same bytes and range errors as ``codec.encode``)
+        enc = codec.values_encoder
+        self._battery = enc("PLANT_BATTERY", ("Soc", "BattVoltage", "BattCurrent"))
+        self._powertrain = enc("PLANT_POWERTRAIN", (
+            "EngineOn", "ModeActual", "TraceMiss", "EngSpeed", "VehSpeed", "EngTorque"))
+        self._mg = enc("PLANT_MG", ("GearActual", "Mg1Speed", "Mg2Speed", "FrictionBrakeTorque"))
+        self._demand = enc("PLANT_DEMAND", ("Step", "OutTorqueReq", "OutSpeed"))
 
     def state_frames(self, demand: Demand, measured: Measured) -> list[can.Message]:
         counter = demand.step % 16
-        enc = self._codec.encode
         mode_actual, gear_actual = can_modes(int(measured.mode))
+        m = measured
         return [
-            enc(
-                "PLANT_BATTERY",
-                {
-                    "Soc": measured.soc,
-                    "BattVoltage": measured.batt_voltage_v,
-                    "BattCurrent": measured.batt_current_a,
-                },
-                counter=counter,
-            ),
-            enc(
-                "PLANT_POWERTRAIN",
-                {
-                    "EngineOn": int(measured.engine_on),
-                    "ModeActual": mode_actual,
-                    "TraceMiss": int(measured.trace_miss),
-                    "EngSpeed": measured.eng_speed_rpm,
-                    "VehSpeed": measured.veh_speed_mps,
-                    "EngTorque": measured.eng_torque_nm,
-                },
-                counter=counter,
-            ),
-            enc(
-                "PLANT_MG",
-                {
-                    "GearActual": gear_actual,
-                    "Mg1Speed": measured.mg1_speed_rpm,
-                    "Mg2Speed": measured.mg2_speed_rpm,
-                    "FrictionBrakeTorque": measured.friction_brake_torque_nm,
-                },
-                counter=counter,
-            ),
-            enc(
-                "PLANT_DEMAND",
-                {
-                    "Step": demand.step % STEP_MODULO,
-                    "OutTorqueReq": demand.out_torque_req_nm,
-                    "OutSpeed": demand.out_speed_radps,
-                },
-                counter=counter,
-            ),
+            self._battery(m.soc, m.batt_voltage_v, m.batt_current_a, counter=counter),
+            self._powertrain(int(m.engine_on), mode_actual, int(m.trace_miss), m.eng_speed_rpm,
+                             m.veh_speed_mps, m.eng_torque_nm, counter=counter),
+            self._mg(gear_actual, m.mg1_speed_rpm, m.mg2_speed_rpm, m.friction_brake_torque_nm,
+                     counter=counter),
+            self._demand(demand.step % STEP_MODULO, demand.out_torque_req_nm,
+                         demand.out_speed_radps, counter=counter),
         ]
 
     @staticmethod

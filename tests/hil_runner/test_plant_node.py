@@ -83,3 +83,41 @@ def test_corrupted_command_is_never_applied(bits: list) -> None:
         assert dec is None
     elif dec is not None:  # a bit pattern with a valid CRC is a different, valid command
         PlantNode.command_from(dec)
+
+
+def _plant_state(step: int, **measured: float) -> tuple[object, object]:
+    import dataclasses
+
+    from plant.config import PlantConfig
+    from plant.cycles import load_cycle
+    from plant.model import Plant
+
+    plant = Plant(PlantConfig.default(), load_cycle("ftp75"))
+    for _ in range(step):
+        plant.step(Plant.safe_command())
+    return plant.demand(), dataclasses.replace(plant.measured(), **measured)
+
+
+@settings(max_examples=60, deadline=None)
+@given(soc=st.floats(0.0, 1.0), mg1=st.floats(-12000.0, 12000.0),
+       brake=st.floats(0.0, 5000.0), step=st.integers(0, 40))
+def test_state_frames_are_the_codecs_bytes(soc: float, mg1: float, brake: float,
+                                           step: int) -> None:
+    """The plant's encoders (values in a fixed order, no mapping) give the bytes of the
+    reference codec's ``encode`` of the signals by name."""
+    demand, measured = _plant_state(step, soc=soc, mg1_speed_rpm=mg1,
+                                    friction_brake_torque_nm=brake)
+    fast = PlantNode(Codec()).state_frames(demand, measured)  # type: ignore[arg-type]
+    ref = PlantNode(Codec(compiled=False)).state_frames(demand, measured)  # type: ignore[arg-type]
+    assert [(f.arbitration_id, bytes(f.data)) for f in fast] == [
+        (f.arbitration_id, bytes(f.data)) for f in ref]
+
+
+def test_a_state_value_outside_the_dbc_is_named() -> None:
+    import pytest
+
+    from dbc.errors import EncodeRangeError
+
+    demand, measured = _plant_state(3, soc=1.5)
+    with pytest.raises(EncodeRangeError, match=r"PLANT_BATTERY\.Soc = 1\.5"):
+        PlantNode(Codec()).state_frames(demand, measured)  # type: ignore[arg-type]
