@@ -289,12 +289,14 @@ class BusTransport:
         last (the demand, last of a step, goes out without waiting for the others' log
         writes; each is stamped when it went)."""
         out, sent = self._out, []
-        while out and out[0][0] <= s_now:
-            msg = heapq.heappop(out)[2]
-            self._bus.send(msg)
-            sent.append((msg, time.time()))
-        for msg, t in sent:
-            self._log.write(_copy_on_wire(msg, t))
+        try:
+            while out and out[0][0] <= s_now:
+                msg = heapq.heappop(out)[2]
+                self._bus.send(msg)
+                sent.append((msg, time.time()))
+        finally:  # a send that fails ends the run: the frames that went out stay logged
+            for msg, t in sent:
+                self._log.write(_copy_on_wire(msg, t))
 
     def exchange(self, step: int, frames: list[can.Message]) -> Reply:
         try:
