@@ -12,7 +12,7 @@ A row is written as the complete table writes it (``DataFrame.to_csv(float_forma
 "%.6g")``, :mod:`..results.csvfast`): floats with 6 significant digits, NaN empty,
 integers and booleans as ``str`` gives them, text quoted only when it must be. So the
 lines a killed run leaves are the lines its finished table would have had, and one
-``%`` format per row (a row's column kinds rarely change) costs a quarter of the csv
+``%`` format per row (a row's column kinds rarely change) costs about a third of the csv
 module's ``repr`` of every float.
 """
 
