@@ -190,10 +190,15 @@ class FirmwareNode:
         step's state frames): of several events in one call only the first is seen."""
         if len(msgs) > MAX_BATCH:
             return [a for m in msgs for a in self.on_message(m, now_s)]
-        batch, pack = self._batch, _FRAME.pack_into
+        batch, pack, size = self._batch, _FRAME.pack_into, _FRAME.size
         for k, m in enumerate(msgs):
-            pack(batch, _FRAME.size * k, m.arbitration_id, min(m.dlc, 8), _flags(m),
-                 _data8(m.data))
+            data = m.data
+            if (m.dlc == 8 and data.__class__ is bytearray and len(data) == 8 and not (
+                    m.is_extended_id or m.is_remote_frame or m.is_error_frame)):
+                pack(batch, size * k, m.arbitration_id, 8, 0, data)  # a plain frame
+            else:
+                pack(batch, size * k, m.arbitration_id, min(m.dlc, 8), _flags(m),
+                     _data8(data))
         in_addr, out_addr, ev_addr = self._batch_args
         n = self._lib.ahs2_node_on_frames(self._node, in_addr, len(msgs), int(now_s * 1e9),
                                           out_addr, 2 * MAX_BATCH, ev_addr)
@@ -202,21 +207,23 @@ class FirmwareNode:
 
     def _answers(self, ev: int, out: ctypes.Array[Frame], n: int) -> list[can.Message]:
         """The node's event applied, its ``n`` answers in ``out`` as python-can messages."""
+        unpack, size, msg = _FRAME.unpack_from, _FRAME.size, can.Message
+        answers = []
+        for k in range(n):
+            fid, dlc, _flags_out, data = unpack(out, size * k)
+            # as dbc.codec's encoder builds a frame (bytearray data, dlc): the same log
+            # bytes; positional (timestamp, id, extended, remote, error, channel, dlc, data)
+            answers.append(msg(0.0, fid, False, False, False, None, dlc,
+                               bytearray(data[:dlc])))
         if ev == EV_SHUTDOWN:
             self.shutdown_requested = True
-        elif n and out[0].id == HELLO_ID:  # a start was answered
+        elif n and answers[0].arbitration_id == HELLO_ID:  # a start was answered
             self.shutdown_requested = False
         if ev in (EV_DBC_MISMATCH, EV_VERSION_MISMATCH):
             self.refusal = ("bench DBC hash != controller DBC hash: session refused"
                             if ev == EV_DBC_MISMATCH else "bench protocol version: session "
                             "refused")
-        if not n:
-            return []
-        base, at = ctypes.addressof(out), ctypes.string_at
-        # as dbc.codec's encoder builds a frame (bytearray data, dlc): the same log bytes
-        return [can.Message(arbitration_id=out[k].id, is_extended_id=False, dlc=out[k].dlc,
-                            data=bytearray(at(base + _FRAME.size * k + _DATA_OFFSET, out[k].dlc)))
-                for k in range(n)]
+        return answers
 
     def poll_xcp(self) -> list[can.Message]:
         """The step event's DTOs, after the step's own frames (as platform_linux.c)."""
