@@ -43,11 +43,13 @@ class CarController:
     def diag(
         self, step: int, strategy: str, exec_us: int, overruns: int, fault_flags: int
     ) -> can.Message:
+        # the clamps as comparisons: what min/max give for these ints, without the calls
+        us = int(exec_us)
         return self._diag(
             STRATEGY_IDS.get(strategy, 0),
             step % STEP_MODULO,
-            min(max(int(exec_us), 0), 65535),
-            min(overruns, 255),
+            0 if us < 0 else (65535 if us > 65535 else us),
+            overruns if overruns < 255 else 255,
             fault_flags & 0xFF,
         )
 

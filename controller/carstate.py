@@ -9,6 +9,7 @@ message's data is (0 = this step's frame), so the node can bound the hold.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from dbc.codec import Decoded
@@ -79,21 +80,67 @@ class CarState:
         age = {n: step - data_step.get(n, step - STEP_MODULO) for n in HELD_MESSAGES}
         # ages are never negative: all 0 (the common case) is no stale message
         stale = tuple(n for n in HELD_MESSAGES if age[n] > 0) if any(age.values()) else ()
-        bat = latest["PLANT_BATTERY"].signals
-        ptr = latest["PLANT_POWERTRAIN"].signals
-        inputs = Inputs(
-            step=raw_step,
-            out_torque_req_nm=float(dem["OutTorqueReq"]),
-            out_speed_radps=float(dem["OutSpeed"]),
-            veh_speed_mps=float(ptr["VehSpeed"]),
-            soc=float(bat["Soc"]),
-            batt_voltage_v=float(bat["BattVoltage"]),
-            batt_current_a=float(bat["BattCurrent"]),
-            engine_on=bool(int(ptr["EngineOn"])),
-            mode=_mode(int(ptr["ModeActual"]), latest["PLANT_MG"].signals),
-            eng_speed_rpm=float(ptr["EngSpeed"]),
-        )
+        inputs = _inputs(raw_step, dem, latest["PLANT_BATTERY"].signals,
+                         latest["PLANT_POWERTRAIN"].signals, latest["PLANT_MG"].signals)
         return StepState(inputs=inputs, counter=decoded.counter, stale=stale, age_steps=age)
+
+    def next_step(self, raw_step: int) -> int | None:
+        """The unwrapped step of a demand for ``raw_step`` when :meth:`update` would answer
+        it (a step after the last one), else None; changes nothing."""
+        last = self._last_step
+        if last is None:
+            return None  # the first demand: update's own business
+        ahead = (raw_step - last) % STEP_MODULO
+        return None if ahead == 0 or ahead > STEP_MODULO // 2 else last + ahead
+
+    def update_in_step(self, held: tuple[Decoded, Decoded, Decoded], demand: Decoded,
+                       step: int) -> Inputs:
+        """:meth:`update` of ``held`` (this step's PLANT_BATTERY, PLANT_POWERTRAIN, PLANT_MG
+        frames, all with the demand's counter) and then of ``demand`` (whose unwrapped step
+        :meth:`next_step` gave): every message's data is this step's, none stale, so the
+        step's state is its inputs alone."""
+        self._last_step = step
+        latest, data_step = self._latest, self._data_step
+        for n, d in zip(HELD_MESSAGES, held, strict=True):
+            latest[n] = d
+            data_step[n] = step
+        self._new.clear()
+        dem = demand.signals
+        return _inputs(int(dem["Step"]), dem, held[0].signals, held[1].signals,
+                       held[2].signals)
+
+
+_INPUT_FIELDS = (
+    "step", "out_torque_req_nm", "out_speed_radps", "veh_speed_mps", "soc", "batt_voltage_v",
+    "batt_current_a", "engine_on", "mode", "eng_speed_rpm",
+)
+# what the frozen dataclass's __init__ does, field by field through object.__setattr__, is
+# to fill the instance's __dict__ in field order: done here in one go (at half the cost);
+# only while Inputs is that plain dataclass
+if (tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUT_FIELDS
+        or not all(f.init for f in dataclasses.fields(Inputs))
+        or hasattr(Inputs, "__post_init__") or hasattr(Inputs, "__slots__")):
+    raise TypeError("controller.carstate._inputs builds Inputs field by field: update it")
+_new = object.__new__
+
+
+def _inputs(raw_step: int, dem: dict[str, float | int], bat: dict[str, float | int],
+            ptr: dict[str, float | int], mg: dict[str, float | int]) -> Inputs:
+    """The strategy's inputs from a demand's and the held messages' signals."""
+    inputs: Inputs = _new(Inputs)
+    object.__setattr__(inputs, "__dict__", {
+        "step": raw_step,
+        "out_torque_req_nm": float(dem["OutTorqueReq"]),
+        "out_speed_radps": float(dem["OutSpeed"]),
+        "veh_speed_mps": float(ptr["VehSpeed"]),
+        "soc": float(bat["Soc"]),
+        "batt_voltage_v": float(bat["BattVoltage"]),
+        "batt_current_a": float(bat["BattCurrent"]),
+        "engine_on": bool(int(ptr["EngineOn"])),
+        "mode": _mode(int(ptr["ModeActual"]), mg),
+        "eng_speed_rpm": float(ptr["EngSpeed"]),
+    })
+    return inputs
 
 
 def _mode(mode_actual: int, mg: dict[str, float | int]) -> int:

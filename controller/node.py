@@ -102,6 +102,10 @@ class ControllerNode:
         # the codec's names never change: looked up once, not per frame
         self._names = {codec.frame_id(n): n for n in codec.message_names}
         self._plant_names = frozenset(n for n in codec.message_names if n.startswith("PLANT_"))
+        # a step's state frames in one go (on_messages): their ids and generated decoders
+        self._in_step_ids = tuple(codec.frame_id(n) for n in STATE_MESSAGES)
+        found = tuple(f for f in map(codec.decoder, STATE_MESSAGES) if f is not None)
+        self._in_step_decoders = found if len(found) == len(STATE_MESSAGES) else None
         #: the XCP slave (calibration and measurement), None when the node offers none
         self.xcp = xcp
         self._new_session()
@@ -120,6 +124,7 @@ class ControllerNode:
         self.rx = RxMonitor(self._codec, STATE_MESSAGES, timeout_s=timeouts)
         #: the trackers whose freshness bounds the hold (the demand's is this step's)
         self._held_trackers = tuple(self.rx.trackers[n] for n in HELD_MESSAGES)
+        self._in_step_trackers = tuple(self.rx.trackers[n] for n in STATE_MESSAGES)
         self._flags_judged = -1  #: rx.long_judged when _error_flags was counted
         self._error_flags = 0
         self.in_fallback = False
@@ -170,11 +175,75 @@ class ControllerNode:
     def on_messages(self, msgs: list[can.Message], now_s: float) -> list[can.Message]:
         """:meth:`on_message` for each of ``msgs`` in order, all at ``now_s``; the answers in
         order (the offline runner hands a step's state frames over in one call)."""
+        if len(msgs) == 4 and self._in_step_decoders is not None:
+            done = self._in_step(msgs, now_s)
+            if done is not None:
+                return done
         on_message = self.on_message
         answers: list[can.Message] = []
         for m in msgs:
             answers += on_message(m, now_s)
         return answers
+
+    def _in_step(self, msgs: list[can.Message], now_s: float) -> list[can.Message] | None:
+        """:meth:`on_messages` of a step's four state frames in the common case, or None
+        having changed nothing: a session runs without XCP, the frames are PLANT_BATTERY,
+        PLANT_POWERTRAIN, PLANT_MG and PLANT_DEMAND in this order, each decodes, all carry
+        the next E2E counter of a fresh message and the demand names the next step. Then
+        the frame-by-frame way would accept each in sequence and decide on this step's data
+        (nothing stale, nothing too old): that is done here in one go, with the same
+        objects and counts."""
+        if self.xcp is not None or self.refusal is not None or self.shutdown_requested:
+            return None
+        mb, mp, mg, md = msgs
+        ib, ip, ig, idem = self._in_step_ids
+        if (mb.arbitration_id != ib or mp.arbitration_id != ip or mg.arbitration_id != ig
+                or md.arbitration_id != idem):
+            return None
+        t0 = self._clock_ns()  # ExecTime covers the step's four decodes here
+        assert self._in_step_decoders is not None
+        db, dp, dg, dd = self._in_step_decoders
+        try:  # a frame a decoder refuses (or chokes on) is the long way's to word and count
+            b, p, g, d = db(mb), dp(mp), dg(mg), dd(md)
+        except Exception:  # noqa: BLE001
+            return None
+        c = d.counter
+        raw = int(d.signals["Step"])
+        if self._step_clock_s is not None:
+            # _step_time of each frame: the next counter and the next step, all at last + 1
+            nxt = self._clock_step + 1
+            if nxt <= 0 or c != nxt & 0x0F or raw != nxt % STEP_MODULO:
+                return None
+            now_s = nxt * self._step_clock_s
+        else:
+            nxt = -1
+        state = self._state
+        step = state.next_step(raw)
+        if step is None or not self.rx.accept_in_sequence(self._in_step_trackers,
+                                                          (b, p, g, d), c, now_s):
+            return None
+        if nxt > 0:
+            self._clock_step = nxt
+        inputs = state.update_in_step((b, p, g), d, step)
+        # _step with a step state of this step's data only: fresh, so no fallback
+        self.in_fallback = False
+        decision, self._memory = self._decide(inputs, self._memory, self.calibration,
+                                              self.strategy)
+        stats = self.stats
+        base = _reason_base(decision.reason)
+        if base in DRIVABILITY_REASONS:
+            stats.drivability_overrides[base] += 1
+        command = self._cc.command(raw, decision)
+        exec_ns = self._clock_ns() - t0
+        stats.steps += 1
+        if exec_ns > self._deadline_ns:
+            stats.overruns += 1
+        # _fault_flags(()) out of fallback: the error flags, recounted if a frame was judged
+        # the long way since
+        flags = (self._error_flags if self.rx.long_judged == self._flags_judged
+                 else self._fault_flags(()))
+        diag = self._cc.diag(raw, self.strategy, exec_ns // 1000, stats.overruns, flags)
+        return [command, diag]
 
     def _step(self, step_state: StepState, now_s: float, t0: int) -> list[can.Message]:
         """Decide a step whose demand arrived; its command and diag frames."""

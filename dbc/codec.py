@@ -399,6 +399,14 @@ class Codec:
         except Exception:  # noqa: BLE001 - no decoder, or garbage: the generic code words it
             return self._decode_generic(msg)
 
+    def decoder(self, name: str) -> Callable[[can.Message], Decoded] | None:
+        """The generated decoder of ``name`` (None for the generic codec): for a receiver
+        that knows a frame's id already. It gives what :meth:`decode` gives for a frame of
+        that id or raises; unlike :meth:`decode` it may raise something other than a
+        ``DecodeError`` on garbage (then ``decode`` is the one to ask)."""
+        fn: Callable[[can.Message], Decoded] | None = self._decoders.get(self.frame_id(name))
+        return fn
+
     def _decode_generic(self, msg: can.Message) -> Decoded:
         try:
             spec, signals, counter = self._check(msg)

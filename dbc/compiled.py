@@ -10,6 +10,7 @@ refuse (or might treat specially) goes to the generic code, which raises its usu
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -54,11 +55,14 @@ def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) ->
         if _raw_is_physical(s):
             # (v - 0) / 1 is v as a float, and round() of a value in [min, max] with integer
             # ends stays inside them: no clamp to do, and no mask for a non-negative raw
-            lines.append(f"    r{i} = int(round(v{i}))")
+            # an int is its own round(): the call is left to the other numbers
+            lines.append(f"    r{i} = v{i} if v{i}.__class__ is int else int(round(v{i}))")
             word.append(f"(r{i} << start{i})")
             continue
+        # v - 0 is v (an int stays an int, -0.0 stays -0.0): an int 0 offset is left out
+        moved = f"v{i}" if type(s.offset) is int and s.offset == 0 else f"(v{i} - off{i})"
         lines += [
-            f"    r{i} = int(round((v{i} - off{i}) / sc{i}))",
+            f"    r{i} = int(round({moved} / sc{i}))",
             f"    r{i} = rmin{i} if r{i} < rmin{i} else (rmax{i} if r{i} > rmax{i} else r{i})",
         ]
         word.append(f"((r{i} & mask{i}) << start{i})")
@@ -81,11 +85,13 @@ def _decoder_source(spec: _MessageSpec) -> str:
     lines = [
         "def decode(msg):",
         "    data = msg.data",
+        # crc_ok without a length covers the whole buffer: the 8 bytes just checked
         "    if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd",
         "            or msg.dlc != 8 or data is None or len(data) != 8",
-        "            or not crc_ok(data, IDS, length=8)):",
+        "            or not crc_ok(data, IDS)):",
         "        return generic(msg)",
-        "    word = int.from_bytes(data, 'little')",
+        # '<Q' of 8 bytes is int.from_bytes(data, 'little'), at half the cost
+        "    (word,) = unpack_word(data)",
     ]
     out = []
     for i, s in enumerate(spec.signals):
@@ -195,7 +201,7 @@ def compile_decoder(spec: _MessageSpec, generic: Callable[[can.Message], Decoded
 
     setters = {f"set_{k}": getattr(Decoded, k).__set__ for k in Decoded.__slots__}
     ns = _namespace(spec, generic=generic, crc_ok=crc_ok, new=object.__new__, Decoded=Decoded,
-                    OK=E2EStatus.OK, **setters)
+                    OK=E2EStatus.OK, unpack_word=struct.Struct("<Q").unpack, **setters)
     exec(compile(_decoder_source(spec), f"<dbc decode {spec.name}>", "exec"),  # noqa: S102
          ns)
     fn: DecodeFn = ns["decode"]

@@ -260,6 +260,43 @@ class RxMonitor:
         self._transition(tr, now_s)  # notice a silence before this frame ends it
         return self._judge(tr, checked, now_s)
 
+    def accept_in_sequence(
+        self, trackers: tuple[MessageTracker, ...], frames: tuple[Decoded, ...], counter: int,
+        now_s: float,
+    ) -> bool:
+        """:meth:`feed_checked` of each of ``frames`` (``frames[i]`` decoded from a standard
+        frame of ``trackers[i]``'s id, each tracker once; each frame's counter ``counter``) at
+        ``now_s`` when every one of them takes feed_checked's in-sequence path; then True.
+        Else nothing is counted (False) and each frame is the caller's to feed the long way."""
+        if counter.__class__ is not int:
+            return False
+        # a last counter is 0..15: (counter - last) % 16 == 1 says last == (counter - 1) % 16
+        prev = (counter - 1) % COUNTER_MODULO
+        valid = self._valid
+        for tr, d in zip(trackers, frames, strict=True):
+            rec = tr.receiver
+            if (type(d) is not Decoded or d.counter != counter or rec.last_counter != prev
+                    or rec.resyncing or not valid[tr.name]):
+                return False
+            timeout = tr.timeout_s
+            if timeout is not None:
+                last = tr.last_rx_s
+                # feed_checked's freshness test negated as a whole (NaN times fail it too)
+                if last is None or not now_s - last <= timeout:
+                    return False
+        ok, lc = E2EStatus.OK, counter & 0x0F
+        for tr, d in zip(trackers, frames, strict=True):
+            tr.received += 1
+            rec = tr.receiver
+            rec.last_counter = lc
+            rec.lost_data = 0
+            tr.last_status = ok
+            tr.ok += 1
+            tr.last_rx_s = now_s
+            tr.stale_latched = False
+            tr.latest = d
+        return True
+
     def _untracked(self, msg: can.Message) -> None:
         """Count a frame without a tracker (ignored, XCP or unknown)."""
         if not msg.is_extended_id and msg.arbitration_id in self.codec.transport_ids:
