@@ -1,7 +1,8 @@
 """The Python controller node's per-step cost besides decide(): receive, check, encode.
 
 An offline run's CAN log (``can.log``) gives the plant frames of every step; they are fed
-to a fresh ``ControllerNode`` whose decide returns one fixed decision at once, then the
+to a fresh ``ControllerNode`` whose decide returns one fixed decision at once (frame by
+frame, and a step's frames in one ``on_messages`` call as the offline runner does), then the
 node's answers to the plant's ``CommandReceiver``, then the plant frames are encoded again.
 Each part is timed over ``--reps`` passes and the fastest pass kept (the machine is shared).
 
@@ -49,19 +50,33 @@ def plant_frames(log: Path) -> list[tuple[float, int, bytes]]:
 
 
 def one_pass(frames: list[tuple[float, int, bytes]], cal: Calibration) -> list[float]:
-    """Seconds for: the node, the plant's receive of its answers, the plant's encoding."""
+    """Seconds for: the node frame by frame, the node a step at a time (``on_messages``, as
+    the offline runner feeds it), the plant's receive of its answers, the plant's encoding."""
     codec = Codec(load_database())
-    node = ControllerNode(cal, "rb", codec, dbc_hash=dbc_hash(), decide_fn=_decide,
-                          step_clock_s=0.1)
+
+    def node() -> ControllerNode:
+        return ControllerNode(cal, "rb", Codec(load_database()), dbc_hash=dbc_hash(),
+                              decide_fn=_decide, step_clock_s=0.1)
+
     rx = CommandReceiver(codec)
     msgs = [can.Message(timestamp=t, arbitration_id=i, data=bytearray(d), is_extended_id=False,
                         dlc=8) for t, i, d in frames]
     payloads = [(d.name, d.signals, d.counter) for d in map(codec.decode, msgs)]
+    steps: list[list[can.Message]] = [[]]
+    demand = codec.frame_id("PLANT_DEMAND")
+    for m in msgs:
+        steps[-1].append(m)
+        if m.arbitration_id == demand:
+            steps.append([])
+    one, batch = node(), node()
     gc.collect()
     gc.disable()
     try:
+        tb = time.perf_counter()
+        for s in steps:
+            batch.on_messages(s, s[0].timestamp if s else 0.0)
         t0 = time.perf_counter()
-        answers = [node.on_message(m, m.timestamp) for m in msgs]
+        answers = [one.on_message(m, m.timestamp) for m in msgs]
         t1 = time.perf_counter()
         step = 0
         for m, out in zip(msgs, answers, strict=True):
@@ -79,7 +94,7 @@ def one_pass(frames: list[tuple[float, int, bytes]], cal: Calibration) -> list[f
         t3 = time.perf_counter()
     finally:
         gc.enable()
-    return [t1 - t0, t2 - t1, t3 - t2]
+    return [t1 - t0, t0 - tb, t2 - t1, t3 - t2]
 
 
 def _make_log(directory: Path) -> Path:
@@ -100,8 +115,9 @@ def main() -> None:
     best = [min(x) for x in zip(*(one_pass(frames, cal) for _ in range(args.reps)), strict=True)]
     demand = Codec().frame_id("PLANT_DEMAND")
     steps = sum(1 for _t, fid, _d in frames if fid == demand)
-    for what, s in zip(("node (decide excluded)", "plant receive", "plant encode"), best,
-                       strict=True):
+    parts = ("node (decide excluded)", "node, a step at a time", "plant receive",
+             "plant encode")
+    for what, s in zip(parts, best, strict=True):
         print(f"{what:24s} {s:6.3f} s  {s / steps * 1e6:6.1f} us/step  ({steps} steps)")
 
 

@@ -93,21 +93,20 @@ class CarState:
         ahead = (raw_step - last) % STEP_MODULO
         return None if ahead == 0 or ahead > STEP_MODULO // 2 else last + ahead
 
-    def update_in_step(self, held: tuple[Decoded, Decoded, Decoded], demand: Decoded,
-                       step: int) -> Inputs:
-        """:meth:`update` of ``held`` (this step's PLANT_BATTERY, PLANT_POWERTRAIN, PLANT_MG
-        frames, all with the demand's counter) and then of ``demand`` (whose unwrapped step
-        :meth:`next_step` gave): every message's data is this step's, none stale, so the
-        step's state is its inputs alone."""
+    def update_in_step(self, bat: Decoded, ptr: Decoded, mg: Decoded, demand: Decoded,
+                       raw_step: int, step: int) -> Inputs:
+        """:meth:`update` of this step's PLANT_BATTERY, PLANT_POWERTRAIN and PLANT_MG frames
+        (all with the demand's counter) and then of ``demand`` (its Step ``raw_step``, which
+        :meth:`next_step` unwrapped to ``step``): every message's data is this step's, none
+        stale, so the step's state is its inputs alone."""
         self._last_step = step
         latest, data_step = self._latest, self._data_step
-        for n, d in zip(HELD_MESSAGES, held, strict=True):
-            latest[n] = d
-            data_step[n] = step
+        latest["PLANT_BATTERY"] = bat
+        latest["PLANT_POWERTRAIN"] = ptr
+        latest["PLANT_MG"] = mg
+        data_step["PLANT_BATTERY"] = data_step["PLANT_POWERTRAIN"] = data_step["PLANT_MG"] = step
         self._new.clear()
-        dem = demand.signals
-        return _inputs(int(dem["Step"]), dem, held[0].signals, held[1].signals,
-                       held[2].signals)
+        return _inputs(raw_step, demand.signals, bat.signals, ptr.signals, mg.signals)
 
 
 _INPUT_FIELDS = (

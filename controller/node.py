@@ -224,7 +224,7 @@ class ControllerNode:
             return None
         if nxt > 0:
             self._clock_step = nxt
-        inputs = state.update_in_step((b, p, g), d, step)
+        inputs = state.update_in_step(b, p, g, d, raw, step)
         # _step with a step state of this step's data only: fresh, so no fallback
         self.in_fallback = False
         decision, self._memory = self._decide(inputs, self._memory, self.calibration,

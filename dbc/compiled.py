@@ -70,7 +70,8 @@ def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) ->
         "    c = spec.next_counter if counter is None else counter % 16",
         "    spec.next_counter = (c + 1) % 16",
         f"    data = bytearray(({' | '.join(word)} | (c << 8)).to_bytes(8, 'little'))",
-        "    protect(data, IDS, length=8, increment_counter=False)",
+        # no length: the whole buffer, the 8 bytes to_bytes made
+        "    protect(data, IDS, increment_counter=False)",
         # positional (timestamp, id, extended, remote, error, channel, dlc, data): the keyword
         # call costs a third more
         "    return Message(0.0, FID, False, False, False, None, 8, data)",

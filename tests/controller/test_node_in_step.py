@@ -207,7 +207,7 @@ def test_carstate_step_in_one_go_equals_update_frame_by_frame() -> None:
     for d in decoded[:3]:
         one.update(d)
     want = one.update(decoded[3])
-    inputs = go.update_in_step((decoded[0], decoded[1], decoded[2]), decoded[3], step)
+    inputs = go.update_in_step(*decoded, 3, step)
     assert want is not None and not want.stale and inputs == want.inputs
     assert list(vars(inputs).items()) == list(vars(want.inputs).items())  # types, order too
     assert (go._latest, go._new, go._data_step, go._last_step) == (
