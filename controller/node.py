@@ -200,11 +200,13 @@ class ControllerNode:
         if (mb.arbitration_id != ib or mp.arbitration_id != ip or mg.arbitration_id != ig
                 or md.arbitration_id != idem):
             return None
-        t0 = self._clock_ns()  # ExecTime covers the step's four decodes here
         assert self._in_step_decoders is not None
         db, dp, dg, dd = self._in_step_decoders
         try:  # a frame a decoder refuses (or chokes on) is the long way's to word and count
-            b, p, g, d = db(mb), dp(mp), dg(mg), dd(md)
+            b, p, g = db(mb), dp(mp), dg(mg)
+            # ExecTime from taking the demand, as frame by frame (docs/can.md)
+            t0 = self._clock_ns()
+            d = dd(md)
         except Exception:  # noqa: BLE001
             return None
         c = d.counter
