@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import random
 
 import can
@@ -179,3 +180,27 @@ def test_encode_of_other_number_types_matches_generic() -> None:
                "FaultFlags": v}
         want = _encode(ref_codec, "CTRL_DIAG", sig, 3)  # type: ignore[arg-type]
         assert _encode(fast_codec, "CTRL_DIAG", sig, 3) == want, v  # type: ignore[arg-type]
+
+
+def test_scaled_fields_of_other_number_types_match_generic() -> None:
+    """A factor with an int 0 offset skips the subtraction: numpy, bool, Fraction, -0.0 and
+    ints still give the generic bytes (and the values encoder's too)."""
+    from fractions import Fraction
+
+    import numpy as np
+
+    values = [np.float32(12.3), np.float32(-3.3), np.float64(-0.0), np.int16(7), np.int16(-9),
+              False, True, Fraction(201, 4), Fraction(-7, 3), -0.0, 0, 399, 12.375, -150.025,
+              7999.875]
+    fast_codec, ref_codec = Codec(load_database()), Codec(load_database(), compiled=False)
+    order = ("EngineOnReq", "ModeReq", "CmdStep", "EngSpeedReq", "EngTorqueReq")
+    fast = fast_codec.values_encoder("CTRL_COMMAND", order)
+    encoded = 0
+    for v, field in itertools.product(values, ("EngSpeedReq", "EngTorqueReq")):
+        sig = {"EngineOnReq": 1, "ModeReq": 2, "CmdStep": 9, "EngSpeedReq": 100.0,
+               "EngTorqueReq": 1.0, field: v}
+        want = _encode(ref_codec, "CTRL_COMMAND", sig, 3)  # type: ignore[arg-type]
+        assert _encode(fast_codec, "CTRL_COMMAND", sig, 3) == want, v  # type: ignore[arg-type]
+        assert _call(lambda: fast(*[sig[n] for n in order], counter=3)) == want  # noqa: B023
+        encoded += not isinstance(want[0], str)  # type: ignore[index]
+    assert encoded >= 2 * len(values) - 6  # only the negative speeds are refused
