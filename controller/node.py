@@ -174,8 +174,11 @@ class ControllerNode:
 
     def on_messages(self, msgs: list[can.Message], now_s: float) -> list[can.Message]:
         """:meth:`on_message` for each of ``msgs`` in order, all at ``now_s``; the answers in
-        order (the offline runner hands a step's state frames over in one call)."""
-        if len(msgs) == 4 and self._in_step_decoders is not None:
+        order (the offline runner hands a step's state frames over in one call). A clean
+        step is taken in one go (:meth:`_in_step`), unless ``on_message`` was replaced (a
+        subclass's or a test's): then each frame goes through that one."""
+        if (len(msgs) == 4 and self._in_step_decoders is not None
+                and type(self).on_message is _ON_MESSAGE):
             done = self._in_step(msgs, now_s)
             if done is not None:
                 return done
@@ -374,6 +377,10 @@ class ControllerNode:
         self.stats.refused_starts += 1
         self.refusal = why
         return [self.hello(nonce, refused=True)]
+
+
+#: the node's own on_message, whose frame-by-frame work _in_step does in one go
+_ON_MESSAGE = ControllerNode.on_message
 
 
 @functools.lru_cache(maxsize=256)

@@ -217,3 +217,17 @@ def test_carstate_step_in_one_go_equals_update_frame_by_frame() -> None:
     assert made == inputs and hash(made) == hash(inputs) and repr(made) == repr(inputs)
     assert [(k, type(v)) for k, v in vars(made).items()] == [
         (k, type(v)) for k, v in vars(inputs).items()]
+
+
+def test_a_replaced_on_message_gets_every_frame(cal: Calibration) -> None:
+    seen: list[int] = []
+
+    class Counting(ControllerNode):
+        def on_message(self, msg: can.Message, now_s: float) -> list[can.Message]:
+            seen.append(msg.arbitration_id)
+            return super().on_message(msg, now_s)
+
+    codec = Codec()
+    node = Counting(cal, "rb", Codec(), dbc_hash=dbc_hash(), step_clock_s=0.1)
+    answers = [node.on_messages(s, k * 0.1) for k, s in enumerate(_clean(codec, 5))]
+    assert len(seen) == 20 and all(len(a) == 2 for a in answers)
