@@ -105,3 +105,34 @@ def test_a_batch_of_frames_gets_the_answers_and_counts_of_one_frame_at_a_time(
     more = [f for frames in steps[:3] for f in frames]  # 12 frames: more than one batch holds
     assert len(batch.on_messages(more, 200.0)) == len(
         [a for f in more for a in one.on_message(f, 200.0)])
+
+
+def test_a_batch_with_short_flagged_and_extended_frames_answers_as_one_at_a_time(
+        lib: ccore.CCore) -> None:
+    """The batch packs plain 8-byte frames on a short path; every other frame (short,
+    remote, extended, bytes data) must reach C as the one-frame path hands it over."""
+    cal = Calibration.load_default()
+    one, batch = (FirmwareNode(cal, "rb", dbc_hash(None), 0.01, 0.1, ident="t", xcp=False,
+                               clock_ns=lambda: 0) for _ in range(2))
+    steps = _state_steps(12)
+    for k, frames in enumerate(steps):
+        if k == 4:  # a truncated PLANT_MG, then its id as a remote frame
+            frames[2] = can.Message(arbitration_id=frames[2].arbitration_id,
+                                    is_extended_id=False, data=bytes(frames[2].data[:4]))
+        if k == 6:  # PLANT_BATTERY's id, extended: not the plant's frame
+            frames[0] = can.Message(arbitration_id=frames[0].arbitration_id,
+                                    is_extended_id=True, data=bytes(frames[0].data))
+        if k == 8:
+            frames.insert(1, can.Message(arbitration_id=frames[2].arbitration_id,
+                                         is_extended_id=False, is_remote_frame=True, dlc=8))
+        want = [a for f in frames for a in one.on_message(f, k * 0.1)]
+        got = batch.on_messages(frames, k * 0.1)
+        assert [(a.arbitration_id, bytes(a.data), a.dlc) for a in got] == \
+            [(a.arbitration_id, bytes(a.data), a.dlc) for a in want], f"step {k}"
+        for a in got:  # what dbc.codec's encoder builds, so the logs show the same frame
+            assert (a.timestamp, a.is_extended_id, a.is_remote_frame, a.is_rx, a.channel,
+                    type(a.data), len(a.data)) == (0.0, False, False, True, None, bytearray,
+                                                   a.dlc)
+    assert batch.report() == one.report()
+    rx = one.report()["rx"]
+    assert rx["PLANT_MG"]["format_errors"] == 2  # the truncated and the remote one were judged
