@@ -80,9 +80,15 @@ def write_candump_rows(writer: can.CanutilsLogWriter, rows: Sequence[Row]) -> No
     if writer.last_timestamp is None:
         writer.last_timestamp = rows[0][0] or 0.0
     first = writer.last_timestamp  # python-can keeps the first frame's time only
-    out = []
+    out: list[str] = []
+    add = out.append
+    # each (id, extended, direction)'s text around the data, made once per batch: a run
+    # sends a handful of ids
+    parts: dict[tuple[int, bool, bool], tuple[str, str]] = {}
     for ts, fid, ext, rx, data, _dlc in rows:
-        t = first if ts < first else ts
-        ident = f"{fid:08X}" if ext else f"{fid:03X}"
-        out.append(f"({t:f}) {channel} {ident}#{data.hex().upper()}{' R' if rx else ' T'}\n")
+        around = parts.get((fid, ext, rx))
+        if around is None:
+            ident = f"{fid:08X}" if ext else f"{fid:03X}"
+            around = parts[(fid, ext, rx)] = (f") {channel} {ident}#", " R\n" if rx else " T\n")
+        add(f"({first if ts < first else ts:f}{around[0]}{data.hex().upper()}{around[1]}")
     writer.file.write("".join(out))

@@ -111,17 +111,16 @@ class SessionGuard:
             )
 
     def _answer(self, name: str, got: int, data: bytes, step: int) -> None:
-        key = f"{ANSWERS[name]} {got}"
         if step < 0:
             raise ForeignFrameError(
-                f"{name} ({key}) on {self._label} before the plant sent any step: a second "
-                "source sends valid frames"
+                f"{name} ({_key(name, got)}) on {self._label} before the plant sent any "
+                "step: a second source sends valid frames"
             )
         ahead = (got - step) % STEP_MODULO
         if 0 < ahead < STEP_MODULO // 2:
             raise ForeignFrameError(
-                f"{name} for step {step + ahead} ({key}) on {self._label} while the plant has "
-                f"asked up to step {step}: a second source sends valid frames"
+                f"{name} for step {step + ahead} ({_key(name, got)}) on {self._label} while "
+                f"the plant has asked up to step {step}: a second source sends valid frames"
             )
         k = step - ((step - got) % STEP_MODULO)  # the unwrapped step it answers
         before = self._seen.get((name, got))
@@ -134,6 +133,11 @@ class SessionGuard:
             )
         self._seen[(name, got)] = (k, data)
         self._commanded = self._commanded or name == "CTRL_COMMAND"
+
+
+def _key(name: str, got: int) -> str:
+    """The signal and value an answer names its step by, for an error line."""
+    return f"{ANSWERS[name]} {got}"
 
 
 def _when(step: int) -> str:
