@@ -238,25 +238,9 @@ class RxMonitor:
         if tr is None:
             self._untracked(msg)
             return None
-        if type(checked) is Decoded:
-            # in sequence (written out here: the hot path), judged without side effects:
-            # fresh and valid at now_s (_transition has nothing to do), the next counter
-            # (the E2E check says OK); then what _transition + _judge do with it
-            rec, counter = tr.receiver, checked.counter
-            lc, last, timeout = rec.last_counter, tr.last_rx_s, tr.timeout_s
-            if (lc is not None and not rec.resyncing and counter.__class__ is int
-                    and (counter - lc) % COUNTER_MODULO == 1
-                    and (timeout is None or (last is not None and now_s - last <= timeout))
-                    and self._valid[tr.name]):
-                tr.received += 1
-                rec.last_counter = counter & 0x0F
-                rec.lost_data = 0
-                tr.last_status = E2EStatus.OK
-                tr.ok += 1
-                tr.last_rx_s = now_s
-                tr.stale_latched = False
-                tr.latest = checked
-                return checked
+        if type(checked) is Decoded and self._in_sequence(tr, checked.counter, now_s):
+            self._take_in_sequence(tr, checked, now_s)
+            return checked
         self._transition(tr, now_s)  # notice a silence before this frame ends it
         return self._judge(tr, checked, now_s)
 
@@ -268,34 +252,39 @@ class RxMonitor:
         frame of ``trackers[i]``'s id, each tracker once; each frame's counter ``counter``) at
         ``now_s`` when every one of them takes feed_checked's in-sequence path; then True.
         Else nothing is counted (False) and each frame is the caller's to feed the long way."""
-        if counter.__class__ is not int:
-            return False
-        # a last counter is 0..15: (counter - last) % 16 == 1 says last == (counter - 1) % 16
-        prev = (counter - 1) % COUNTER_MODULO
-        valid = self._valid
+        in_sequence = self._in_sequence
         for tr, d in zip(trackers, frames, strict=True):
-            rec = tr.receiver
-            if (type(d) is not Decoded or d.counter != counter or rec.last_counter != prev
-                    or rec.resyncing or not valid[tr.name]):
+            if type(d) is not Decoded or d.counter != counter or not in_sequence(tr, counter,
+                                                                                 now_s):
                 return False
-            timeout = tr.timeout_s
-            if timeout is not None:
-                last = tr.last_rx_s
-                # feed_checked's freshness test negated as a whole (NaN times fail it too)
-                if last is None or not now_s - last <= timeout:
-                    return False
-        ok, lc = E2EStatus.OK, counter & 0x0F
         for tr, d in zip(trackers, frames, strict=True):
-            tr.received += 1
-            rec = tr.receiver
-            rec.last_counter = lc
-            rec.lost_data = 0
-            tr.last_status = ok
-            tr.ok += 1
-            tr.last_rx_s = now_s
-            tr.stale_latched = False
-            tr.latest = d
+            self._take_in_sequence(tr, d, now_s)
         return True
+
+    def _in_sequence(self, tr: MessageTracker, counter: int, now_s: float) -> bool:
+        """A decoded frame with E2E ``counter`` is the next of a fresh, valid stream at
+        ``now_s``: the E2E check says OK and _transition has nothing to do, so
+        :meth:`_take_in_sequence` is all that :meth:`_judge` would do with it."""
+        rec = tr.receiver
+        lc, last, timeout = rec.last_counter, tr.last_rx_s, tr.timeout_s
+        return (lc is not None and not rec.resyncing and counter.__class__ is int
+                and (counter - lc) % COUNTER_MODULO == 1
+                and (timeout is None or (last is not None and now_s - last <= timeout))
+                and self._valid[tr.name])
+
+    @staticmethod
+    def _take_in_sequence(tr: MessageTracker, d: Decoded, now_s: float) -> None:
+        """Account a frame :meth:`_in_sequence` passed (the hot path: _judge's work on it,
+        written out)."""
+        tr.received += 1
+        rec = tr.receiver
+        rec.last_counter = d.counter & 0x0F
+        rec.lost_data = 0
+        tr.last_status = E2EStatus.OK
+        tr.ok += 1
+        tr.last_rx_s = now_s
+        tr.stale_latched = False
+        tr.latest = d
 
     def _untracked(self, msg: can.Message) -> None:
         """Count a frame without a tracker (ignored, XCP or unknown)."""
