@@ -232,22 +232,8 @@ class ControllerNode:
         inputs = state.update_in_step(b, p, g, d, raw, step)
         # _step with a step state of this step's data only: fresh, so no fallback
         self.in_fallback = False
-        decision, self._memory = self._decide(inputs, self._memory, self.calibration,
-                                              self.strategy)
-        stats = self.stats
-        base = _reason_base(decision.reason)
-        if base in DRIVABILITY_REASONS:
-            stats.drivability_overrides[base] += 1
-        command = self._cc.command(raw, decision)
-        exec_ns = self._clock_ns() - t0
-        stats.steps += 1
-        if exec_ns > self._deadline_ns:
-            stats.overruns += 1
-        # _fault_flags(()) out of fallback: the error flags, recounted if a frame was judged
-        # the long way since
-        flags = (self._error_flags if self.rx.long_judged == self._flags_judged
-                 else self._fault_flags(()))
-        diag = self._cc.diag(raw, self.strategy, exec_ns // 1000, stats.overruns, flags)
+        decision = self._decided(inputs)
+        command, diag, _ = self._frames(raw, decision, t0, self.strategy, ())
         return [command, diag]
 
     def _step(self, step_state: StepState, now_s: float, t0: int) -> list[can.Message]:
@@ -272,25 +258,37 @@ class ControllerNode:
             self._memory = _safe_memory(self._memory)
         else:
             self.in_fallback = False
-            decision, self._memory = self._decide(
-                step_state.inputs, self._memory, self.calibration, self.strategy
-            )
-            base = _reason_base(decision.reason)
-            if base in DRIVABILITY_REASONS:
-                stats.drivability_overrides[base] += 1
-        step = step_state.inputs.step
+            decision = self._decided(step_state.inputs)
+        strategy = "safe" if too_old else self.strategy
+        command, diag, exec_us = self._frames(step_state.inputs.step, decision, t0, strategy,
+                                              step_state.stale)
+        if self.xcp is not None:
+            self.xcp.record(step_state.inputs, decision, self._memory, self.calibration,
+                            strategy, exec_us)
+        return [command, diag]
+
+    def _decided(self, inputs: Inputs) -> Decision:
+        """The strategy's decision on ``inputs`` (its memory carried on), drivability counted."""
+        decision, self._memory = self._decide(inputs, self._memory, self.calibration,
+                                              self.strategy)
+        base = _reason_base(decision.reason)
+        if base in DRIVABILITY_REASONS:
+            self.stats.drivability_overrides[base] += 1
+        return decision
+
+    def _frames(self, step: int, decision: Decision, t0: int, strategy: str,
+                stale: tuple[str, ...]) -> tuple[can.Message, can.Message, int]:
+        """The step's command and diag, and its ExecTime (us): from ``t0`` to the command
+        encoded, judged against the deadline."""
+        stats = self.stats
         command = self._cc.command(step, decision)
         exec_ns = self._clock_ns() - t0
         stats.steps += 1
         if exec_ns > self._deadline_ns:
             stats.overruns += 1
-        flags = self._fault_flags(step_state.stale)
-        strategy = "safe" if too_old else self.strategy
-        diag = self._cc.diag(step, strategy, exec_ns // 1000, stats.overruns, flags)
-        if self.xcp is not None:
-            self.xcp.record(step_state.inputs, decision, self._memory, self.calibration,
-                            strategy, exec_ns // 1000)
-        return [command, diag]
+        exec_us = exec_ns // 1000
+        diag = self._cc.diag(step, strategy, exec_us, stats.overruns, self._fault_flags(stale))
+        return command, diag, exec_us
 
     def poll_xcp(self) -> list[can.Message]:
         """The XCP step event's frames (DAQ), to send after the step's own frames."""
