@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .frozen import fast_init
+
 STEPS_SATURATED = 1_000_000   # step counters saturate here ("long ago")
 #: the strategies ``controller.strategy.decide`` runs (the runner and the CLI list these)
 STRATEGIES = ("rb", "ecms", "aecms", "ecms-free")
@@ -14,6 +16,7 @@ STRATEGIES = ("rb", "ecms", "aecms", "ecms-free")
 DRIVABILITY_REASONS = ("ev_infeasible", "ev_headroom")
 
 
+@fast_init
 @dataclass(frozen=True)
 class Inputs:
     """One step's measured state and demand, as decoded from the plant frames."""
@@ -30,11 +33,13 @@ class Inputs:
     eng_speed_rpm: float
 
     def finite(self) -> bool:
-        return all(math.isfinite(v) for v in (
-            self.out_torque_req_nm, self.out_speed_radps, self.veh_speed_mps, self.soc,
-            self.batt_voltage_v, self.batt_current_a, self.eng_speed_rpm))
+        f = math.isfinite  # each step: a chain, not a generator, costs a third
+        return (f(self.out_torque_req_nm) and f(self.out_speed_radps) and f(self.veh_speed_mps)
+                and f(self.soc) and f(self.batt_voltage_v) and f(self.batt_current_a)
+                and f(self.eng_speed_rpm))
 
 
+@fast_init
 @dataclass(frozen=True)
 class Decision:
     """The command for the coming step.
@@ -52,6 +57,7 @@ class Decision:
     reason: str = ""
 
 
+@fast_init
 @dataclass(frozen=True)
 class Memory:
     """Controller state carried from one step to the next (owned by the caller).

@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import Calibration
+from .frozen import fast_init
 from .kinematics import (
     RPM_PER_RADPS,
     mg_speeds,
@@ -44,6 +45,7 @@ _EV_MODES = np.array([1, 2])
 _sqrt = math.sqrt
 
 
+@fast_init
 @dataclass(frozen=True)
 class BatteryState:
     soc: float

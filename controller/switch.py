@@ -29,9 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .calibration import Calibration
+from .frozen import fast_init
 from .interface import Inputs, Memory
 
 
+@fast_init
 @dataclass(frozen=True)
 class SwitchResult:
     engine_on: bool
