@@ -43,6 +43,7 @@ from .tables import AxisBatch
 FloatArray = npt.NDArray[np.float64]
 _EV_MODES = np.array([1, 2])
 _sqrt = math.sqrt
+_copysign = math.copysign
 
 
 @fast_init
@@ -56,7 +57,31 @@ class BatteryState:
     p_min_w: float      # charge limit (negative)
 
 
+def _same(a: Any, b: Any) -> bool:
+    """``a`` and ``b`` are the same float to the bit, for the one-entry caches below (``==``
+    alone takes -0.0 for 0.0, and an int or numpy scalar for a float)."""
+    return (type(a) is float and type(b) is float and a == b
+            and (a != 0.0 or _copysign(1.0, a) == _copysign(1.0, b)))
+
+
+#: the last call's (calibration, soc, state): the SOC comes off CAN in steps of 2e-5, so
+#: about two steps in five of a city cycle ask for the state just computed
+_LAST_BATT: tuple[Any, float, Any] = (None, math.nan, None)
+
+
 def battery_state(cal: Calibration, soc: float) -> BatteryState:
+    """The battery's state at ``soc``; a call like the last returns the last one's result
+    (a frozen value: the same numbers, computed once)."""
+    global _LAST_BATT
+    last_cal, last_soc, last = _LAST_BATT
+    if last_cal is cal and _same(soc, last_soc):
+        return last
+    batt = _battery_state(cal, soc)
+    _LAST_BATT = (cal, soc, batt)  # one rebind: another thread sees the old entry or this
+    return batt
+
+
+def _battery_state(cal: Calibration, soc: float) -> BatteryState:
     t = cal.tables
     voc = t.batt_voc.lookup(soc)
     r_dis = max(t.batt_r_dis.lookup(soc), 1e-6)
@@ -130,7 +155,25 @@ def ev_points(cal: Calibration, batt: BatteryState, w_out_radps: float,
 
     Each float operation is the one numpy makes element-wise in :func:`evaluate` (IEEE
     doubles, the same order); ``max`` stands for ``np.maximum`` (the same value, NaN
-    included)."""
+    included). The machines' part depends on the output point alone: a call at the last
+    call's point (standing, coasting: about a step in four of a city cycle) reuses it."""
+    global _LAST_EV
+    last_cal, last_w, last_t, m = _LAST_EV
+    if not (last_cal is cal and _same(w_out_radps, last_w) and _same(t_out_nm, last_t)):
+        m = _ev_machines(cal, w_out_radps, t_out_nm)
+        _LAST_EV = (cal, w_out_radps, t_out_nm, m)
+    pb1, pb2 = m[7] + m[9], m[8] + m[10]
+    v1, v2 = _battery_violation_pair(cal, batt, pb1, pb2, m[11], m[12])
+    return (*m[:11], pb1, pb2, v1, v2)
+
+
+#: the last call's (calibration, w_out, t_out, machine figures) for :func:`ev_points`
+_LAST_EV: tuple[Any, float, float, Any] = (None, math.nan, math.nan, None)
+
+
+def _ev_machines(cal: Calibration, w_out_radps: float, t_out_nm: float) -> tuple[float, ...]:
+    """:func:`ev_points` without the battery: ``(w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2,
+    t2, p1_m1, p1_m2, p2_m1, p2_m2, viol_m1, viol_m2)``, the violations the machines'."""
     pt, lim, tab = cal.powertrain, cal.limits, cal.tables
     w1_m1, w2_m1, w1_m2, w2_m2 = speeds_by_mode(0.0, w_out_radps, pt.i1, pt.i2)
     t1_m1, t1_m2, t2 = torques_by_mode(0.0, t_out_nm, pt.i1, pt.i2)
@@ -148,12 +191,9 @@ def ev_points(cal: Calibration, batt: BatteryState, w_out_radps: float,
         viol += max(abs(t) - t_lim(an), 0.0) * inv_t
         viol += max(abs(t * w) - p_max, 0.0) * inv_p
         v.append(viol)
-    pb1, pb2 = p[0] + p[2], p[1] + p[3]
     v1 = v[0] + v[2] + 0.0  # + evaluate's engine_violation
     v2 = v[1] + v[3] + 0.0
-    v1, v2 = _battery_violation_pair(cal, batt, pb1, pb2, v1, v2)
-    return (w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p[0], p[1], p[2], p[3],
-            pb1, pb2, v1, v2)
+    return (w1_m1, w1_m2, w2_m1, w2_m2, t1_m1, t1_m2, t2, p[0], p[1], p[2], p[3], v1, v2)
 
 
 def _battery_violation_pair(cal: Calibration, batt: BatteryState, pb1: float, pb2: float,

@@ -63,3 +63,28 @@ def test_chemical_power_array_and_scalar_forms_equal_the_formula(cal: Calibratio
         scalar = [chemical_power_scalar(batt, float(v)) for v in p]
         assert np.array(scalar).tobytes() == want.tobytes()
         assert all(math.isfinite(v) for v in scalar)
+
+
+def test_repeated_calls_give_what_a_first_call_gives(cal: Calibration) -> None:
+    """The one-entry caches of battery_state and of ev_points' machine figures: a call at
+    the last call's point (a standstill, an SOC that did not move by a CAN step) gives the
+    numbers a fresh evaluation gives, whatever the battery, the zero's sign or the
+    calibration in between."""
+    import dataclasses
+
+    from controller.powerflow import _battery_state
+
+    # limits every moving point breaks and a lower pack limit: other figures, same point
+    other = dataclasses.replace(cal, limits=dataclasses.replace(
+        cal.limits, mg_speed_max_rpm=1.0, mg_power_max_w=1.0, batt_power_max_w=1000.0))
+    points = [(0.0, 0.0), (0.0, 0.0), (-0.0, 0.0), (-0.0, -0.0), (0.0, -0.0),
+              (300.0, 150.0), (300.0, 150.0), (300.0, 150.0), (-20.0, -800.0)]
+    socs = [0.5, 0.5, 0.2, 0.9, 0.9, -0.0, 0.0, 0.0, 0.55]
+    for (w, t), soc in zip(points, socs, strict=True):
+        for c in (cal, cal, other, other, cal):  # each point again, then on the other one
+            batt = battery_state(c, soc)
+            fresh = _battery_state(c, soc)
+            assert np.array(dataclasses.astuple(batt)).tobytes() == \
+                np.array(dataclasses.astuple(fresh)).tobytes(), soc
+            want = evaluate(c, fresh, np.array([1, 2]), 0.0, 0.0, w, t)
+            assert _bits(evaluate_ev(c, batt, w, t)) == _bits(want), (w, t, soc)
