@@ -22,7 +22,7 @@ from pathlib import Path
 import can
 
 from ..results.mdf import Frames
-from .canlog_batch import Row, write_blf_rows, write_candump_rows
+from .canlog_batch import write_blf_rows, write_candump_rows
 
 FLUSH_S = 0.5
 #: on a bus the pending frames are formatted at a step boundary once this many wait
@@ -54,10 +54,16 @@ class CanLog:
         self._blf: can.BLFWriter | None = None
         if self._writers:
             self._blf = self._writers[0]  # type: ignore[assignment]
-        #: plain frames not yet handed to the writers (written at the next flush)
-        self._pending: list[Row] = []
+        #: ``kept.rows[_start:]``: plain frames not yet handed to the writers (at the next
+        #: flush); any other frame is written at once, so these are always the newest rows
+        self._start = 0
         self.batched = batched
         self._flush_in_write = flush_in_write
+
+    @property
+    def pending(self) -> int:
+        """Frames kept but not yet handed to the writers."""
+        return 0 if self.kept is None else len(self.kept.rows) - self._start
 
     def on_flush(self, fn: Callable[[], None]) -> None:
         """Also call ``fn`` whenever the candump file is flushed (e.g. the time series)."""
@@ -68,26 +74,40 @@ class CanLog:
         if self.kept is None:
             return  # no folder: nothing is written (and no writers to feed)
         data = bytes(msg.data)
-        ts, fid, ext, rx = msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_rx
-        self.kept.rows.append((ts, fid, ext, rx, data))
+        ts = msg.timestamp
+        rows = self.kept.rows
         if (self.batched and msg.channel is None and msg.dlc == len(data) <= 8
                 and type(ts) is float and not (
                     msg.is_remote_frame or msg.is_error_frame or msg.is_fd)):
-            self._pending.append((ts, fid, ext, rx, data, msg.dlc))
+            rows.append((ts, msg.arbitration_id, msg.is_extended_id, msg.is_rx, data))
         else:
             self._drain()
+            rows.append((ts, msg.arbitration_id, msg.is_extended_id, msg.is_rx, data))
+            self._start = len(rows)
             for w in self._writers:
                 w.on_message_received(msg)
         if self._flush_in_write:
-            self._flush_due()
+            self.flush_if_due()
+
+    def write_plain(self, msg: can.Message) -> None:
+        """:meth:`write` of a frame the caller has checked: no channel, not remote, error or
+        FD, DLC = data length, a float timestamp. The same rows, without those tests and
+        without the flush check: the caller calls :meth:`flush_if_due` (once a step)."""
+        if self.kept is None or not self.batched:
+            self.write(msg)
+            return
+        self.frames += 1
+        self.kept.rows.append((msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_rx,
+                               bytes(msg.data)))
 
     def between_steps(self) -> None:
         """A step boundary on a bus: format a batch once enough frames wait, flush on time."""
-        if len(self._pending) >= DRAIN_FRAMES:
+        if self.pending >= DRAIN_FRAMES:
             self._drain()
-        self._flush_due()
+        self.flush_if_due()
 
-    def _flush_due(self) -> None:
+    def flush_if_due(self) -> None:
+        """Flush when the last flush is ``flush_s`` ago or more."""
         if self._text is not None:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_s:
@@ -96,11 +116,15 @@ class CanLog:
 
     def _drain(self) -> None:
         """Hand the pending plain frames to the writers, in order."""
-        rows, self._pending = self._pending, []
-        if not rows or self._text is None or self._blf is None:
+        if self._text is None or self._blf is None or self.kept is None:
             return
-        write_blf_rows(self._blf, rows)
-        write_candump_rows(self._text, rows)
+        rows = self.kept.rows
+        if self._start == len(rows):
+            return
+        batch = rows[self._start:]
+        self._start = len(rows)
+        write_blf_rows(self._blf, batch)
+        write_candump_rows(self._text, batch)
 
     def flush(self) -> None:
         self._drain()

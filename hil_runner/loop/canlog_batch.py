@@ -17,8 +17,9 @@ from collections.abc import Sequence
 import can
 from can.io import blf
 
-#: (timestamp, arbitration id, extended, rx, data, dlc) of one plain frame
-Row = tuple[float, int, bool, bool, bytes, int]
+#: (timestamp, arbitration id, extended, rx, data) of one plain frame (its DLC is the data's
+#: length): the rows :class:`~hil_runner.results.mdf.Frames` keeps
+Row = tuple[float, int, bool, bool, bytes]
 
 _HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.OBJ_HEADER_V1_STRUCT.size
 #: base header + v1 header + CAN_MESSAGE body, as BLFWriter packs them one after another
@@ -31,9 +32,9 @@ _BLF_INTERNALS = ("_buffer", "_buffer_size", "_flush", "max_container_size", "st
 
 
 def _as_message(row: Row) -> can.Message:
-    ts, fid, ext, rx, data, dlc = row
+    ts, fid, ext, rx, data = row
     return can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_rx=rx,
-                       data=data, dlc=dlc)
+                       data=data, dlc=len(data))
 
 
 def write_blf_rows(writer: can.BLFWriter, rows: Sequence[Row]) -> None:
@@ -54,12 +55,12 @@ def write_blf_rows(writer: can.BLFWriter, rows: Sequence[Row]) -> None:
     size = w._buffer_size  # type: ignore[attr-defined]
     start = w.start_timestamp  # type: ignore[attr-defined]
     count = w.object_count  # type: ignore[attr-defined]
-    for ts, fid, ext, rx, data, dlc in rows:
+    for ts, fid, ext, rx, data in rows:
         if start is None:
             start = w.start_timestamp = int(ts * 1000) / 1000  # type: ignore[attr-defined]
         t = int((ts - start) * 1e9)
         buf.append(pack(b"LOBJ", _HEADER_SIZE, 1, obj_size, kind, one_ns, 0, 0, max(t, 0),
-                        channel, 0 if rx else dir_flag, dlc, fid | ext_flag if ext else fid,
+                        channel, 0 if rx else dir_flag, len(data), fid | ext_flag if ext else fid,
                         data))
         size += obj_size
         count += 1
@@ -85,7 +86,7 @@ def write_candump_rows(writer: can.CanutilsLogWriter, rows: Sequence[Row]) -> No
     # each (id, extended, direction)'s text around the data, made once per batch: a run
     # sends a handful of ids
     parts: dict[tuple[int, bool, bool], tuple[str, str]] = {}
-    for ts, fid, ext, rx, data, _dlc in rows:
+    for ts, fid, ext, rx, data in rows:
         around = parts.get((fid, ext, rx))
         if around is None:
             ident = f"{fid:08X}" if ext else f"{fid:03X}"

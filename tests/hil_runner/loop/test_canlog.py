@@ -57,18 +57,49 @@ def test_a_bus_log_formats_and_flushes_only_between_steps(tmp_path: Path) -> Non
     for k, m in enumerate(frames):
         ref.write(m)
         bus.write(m)  # a step's exchange: nothing is formatted or flushed here
-        assert not seen and bus._pending, k
+        assert not seen and bus.pending, k
         if k == DRAIN_FRAMES - 2:  # not enough waiting: a boundary formats nothing yet...
             bus._flush_s = 1e9
             bus.between_steps()
-            assert len(bus._pending) == DRAIN_FRAMES - 1
+            assert bus.pending == DRAIN_FRAMES - 1
         if k == DRAIN_FRAMES:  # ...then one batch, and the flush when it is due
             bus.between_steps()
-            assert not bus._pending and not seen
+            assert not bus.pending and not seen
             bus._flush_s = 0.0
     bus.between_steps()
-    assert seen == [1] and not bus._pending
+    assert seen == [1] and not bus.pending
     ref.close()
     bus.close()
     for name in ("can.log", "can.blf"):  # the same bytes as python-can frame by frame
         assert (tmp_path / "bus" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()
+
+
+def test_write_plain_keeps_and_writes_what_write_does(tmp_path: Path) -> None:
+    """The offline fast path's entry: the same files and kept rows as ``write`` (a frame
+    longer than 8 bytes too, which ``write`` hands to python-can's writers), and no flush
+    until the caller asks for one."""
+    frames = _frames(700)
+    frames[300] = can.Message(arbitration_id=0x123, data=bytes(range(12)), dlc=12,
+                              timestamp=frames[300].timestamp)
+    ref = CanLog(tmp_path / "ref", channel="offline", batched=False)
+    fast = CanLog(tmp_path / "fast", channel="offline", flush_s=0.0)
+    seen: list[int] = []
+    fast.on_flush(lambda: seen.append(1))
+    for k, m in enumerate(frames[:100]):
+        ref.write(m)
+        fast.write_plain(m)  # a flush is due all the time, yet none is made here
+        assert not seen and fast.pending == k + 1, k
+    fast.flush_if_due()
+    assert seen == [1] and fast.pending == 0
+    for k, m in enumerate(frames[100:], start=100):
+        ref.write(m)
+        fast.write_plain(m)
+        if k % 6 == 5:
+            fast.flush_if_due()  # once a step
+    assert fast.frames == ref.frames == len(frames)
+    assert fast.kept is not None and ref.kept is not None
+    assert fast.kept.rows == ref.kept.rows
+    ref.close()
+    fast.close()
+    for name in ("can.log", "can.blf"):
+        assert (tmp_path / "fast" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()

@@ -38,7 +38,7 @@ def test_rows_give_the_writers_bytes(tmp_path: Path, container: int | None) -> N
         ref_log.on_message_received(m)
     blf = can.BLFWriter(tmp_path / "b.blf", **kw)
     log = can.CanutilsLogWriter(tmp_path / "b.log", channel="offline")
-    rows = [(m.timestamp, m.arbitration_id, m.is_extended_id, m.is_rx, bytes(m.data), m.dlc)
+    rows = [(m.timestamp, m.arbitration_id, m.is_extended_id, m.is_rx, bytes(m.data))
             for m in frames]
     for i in range(0, len(rows), 37):  # in batches, as the flushes give them
         write_blf_rows(blf, rows[i:i + 37])
@@ -58,7 +58,7 @@ def test_a_writer_without_the_internals_gets_frames_one_by_one() -> None:
             self.got.append(msg)
 
     w = Plain()
-    write_blf_rows(w, [(1.5, 0x123, False, True, b"\x01\x02", 2)])  # type: ignore[arg-type]
+    write_blf_rows(w, [(1.5, 0x123, False, True, b"\x01\x02")])  # type: ignore[arg-type]
     assert [(m.timestamp, m.arbitration_id, bytes(m.data), m.dlc) for m in w.got] == [
         (1.5, 0x123, b"\x01\x02", 2)]
 
