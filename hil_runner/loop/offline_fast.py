@@ -65,9 +65,14 @@ class FastOfflineTransport(InProcessTransport):
             t, direction, frame, checked = q.popleft()
             # the frames are this step's own (fresh from the encoders, held by nobody
             # else): stamping the arrival time on them is the wire copy, without a copy
-            wire_msg = frame if _fresh(frame) else _copy_on_wire(frame, t)
-            wire_msg.timestamp = t
-            log.write(wire_msg)
+            if _fresh(frame):
+                wire_msg = frame
+                wire_msg.timestamp = t
+                log.write_plain(wire_msg)
+            else:
+                wire_msg = _copy_on_wire(frame, t)
+                wire_msg.timestamp = t
+                log.write(wire_msg)
             if direction == P2C:
                 self._queue_answers(self._node.on_message(wire_msg, t), t, step)
                 continue
@@ -75,28 +80,32 @@ class FastOfflineTransport(InProcessTransport):
             if dec is None:
                 continue
             had = ans.command
-            settled = ans.take(dec, self._command_queued())
+            # (take asks whether a command is on its way only while it has none)
+            settled = ans.take(dec, ans.command is None and self._command_queued())
             if had is None and ans.command is not None:
                 end = min(end, t + DIAG_GRACE_S)
             if settled:
                 break
+        log.flush_if_due()  # once a step (write_plain leaves it to the caller)
         return ans.reply(None)  # no delay fault: no simulated round trip
 
     def _plain_state(self, frames: list[can.Message]) -> bool:
         """Only state messages, each its own wire copy: no frame of them starts or ends a
         session, so the node may take them in one call."""
         ids = self._state_ids
-        return all(f.arbitration_id in ids and not f.is_extended_id and _fresh(f)
-                   for f in frames)
+        for f in frames:
+            if f.arbitration_id not in ids or f.is_extended_id or not _fresh(f):
+                return False
+        return True
 
     def _to_node_at_once(self, frames: list[can.Message], t: float, step: int) -> None:
         """What the loop does with an empty queue and these frames, in one node call: each
         frame stamped and logged in order, then the node's answers queued in order (they
         would have queued behind the last of them anyway)."""
         log = self._log
-        for frame in frames:
+        for frame in frames:  # each _fresh (_plain_state), so plain in the log too
             frame.timestamp = t
-            log.write(frame)
+            log.write_plain(frame)
         assert self._batch is not None
         self._queue_answers(self._batch(frames, t), t, step)
 
