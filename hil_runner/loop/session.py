@@ -559,7 +559,7 @@ class CycleRun:
                 rec.strategy_id[step] = int(diag.signals["StrategyId"])
         if reply.rtt_ms is not None:
             rec.rtt_ms[k] = reply.rtt_ms
-        self.stream.write([*self._plant_row, *rec.extra_row(k, self.spec, self.use_rtt)])
+        self.stream.write((*self._plant_row, *rec.extra_row(k, self.spec, self.use_rtt)))
         self.k = k = k + 1
         if self.progress is not None and (k % 200 == 0 or self.plant.done):
             self.progress(k, self.n_steps, time.perf_counter() - self.t_wall0)

@@ -36,6 +36,8 @@ _NAN_FIELDS = tuple((a, b) for a, b in ((",nan,", ",,"), (",nan\n", ",\n"), ("\n
                     for _ in range(2))
 #: text the csv module would quote
 _QUOTE_CHARS = frozenset(',"\r\n')
+#: at most this many distinct texts remembered as plain (a bound for odd event texts)
+_PLAIN_TEXTS_MAX = 4096
 
 
 def _cell(v: Any) -> Any:
@@ -56,6 +58,9 @@ class _RowFormats:
 
     def __init__(self) -> None:
         self._by_types: dict[tuple[type, ...], _Format] = {}
+        #: text values seen that the fast path may write as they are (a run's event texts
+        #: repeat: each is tested once)
+        self.plain_texts: set[str] = set()
 
     def format_of(self, row: Sequence[Any]) -> _Format:
         types = tuple(map(type, row))
@@ -86,15 +91,22 @@ def _blank_nan(lines: str) -> str:
 def format_rows(rows: Sequence[Sequence[Any]], formats: _RowFormats | None = None) -> str:
     """The CSV lines of ``rows`` as the complete table writes them."""
     formats = formats or _RowFormats()
+    format_of, plain = formats.format_of, formats.plain_texts
     done: list[str] = []
     fast: list[str] = []  # formatted lines whose float NaNs still read "nan"
     for row in rows:
-        got = formats.format_of(row)
-        if got is not None and not any(
-            row[i] == "nan" or not _QUOTE_CHARS.isdisjoint(row[i]) for i in got[1]
-        ):
-            fast.append(got[0] % tuple(row))
-            continue
+        got = format_of(row)
+        if got is not None:
+            for i in got[1]:
+                v = row[i]
+                if v not in plain:
+                    if v == "nan" or not _QUOTE_CHARS.isdisjoint(v):
+                        break  # the csv path quotes it (or writes "nan" as the table does)
+                    if len(plain) < _PLAIN_TEXTS_MAX:
+                        plain.add(v)
+            else:
+                fast.append(got[0] % tuple(row))
+                continue
         done.append(_blank_nan("".join(fast)))
         fast = []
         buf = io.StringIO()

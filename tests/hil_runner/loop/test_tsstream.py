@@ -77,6 +77,9 @@ def test_rows_are_written_as_the_finished_table_writes_them() -> None:
         [6, 2.0, nan, nan, False, "two\nlines"],
     ]
     assert format_rows(rows) == _table_lines(rows, columns)
+    # each text again, after plain ones were remembered: still quoted or written as before
+    again = rows + [[7 + k, *r[1:]] for k, r in enumerate(rows[::-1])]
+    assert format_rows(again) == _table_lines(again, columns)
     # the first field NaN too, and a single column
     assert format_rows([[nan], [1.0], [nan], [nan]]) == _table_lines(
         [[nan], [1.0], [nan], [nan]], ["a"])
