@@ -4,8 +4,8 @@
 
 COMMIT (default ``HEAD~1``) is exported with ``git archive`` into a temporary folder and run
 from ``PYTHONPATH``, this tree likewise, the same ``hil-run cycle ... --bus offline`` commands
-for both: ECMS on the Python core, RB on the C core, RB with five kinds of faults. Compared:
-``can.log`` without its CTRL_DIAG frames and ``timeseries.csv`` without ``exec_us`` /
+for both: ECMS and RB on the Python core, RB on the C core, RB with five kinds of faults.
+Compared: ``can.log`` without its CTRL_DIAG frames and ``timeseries.csv`` without ``exec_us`` /
 ``deadline_miss`` (the controller's execution time is the one timing value in them), and
 run.json's MPG, SOC, fuel, steps and fault counters (without the controller's ``overruns``,
 steps over its execution budget: timing too, which a loaded host moves). Exit 1 if any
@@ -31,6 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 CASES = (
     ("ecms", ["--core", "python"]),
+    ("rb", ["--core", "python"]),
     ("rb", ["--core", "c"]),
     ("rb", ["--core", "python", "--seed", "7", *[a for f in ("drop", "corrupt", "dlc", "dup",
                                                               "replay")
