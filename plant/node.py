@@ -16,6 +16,7 @@ import can
 from dbc.codec import Codec, Decoded, DecodeError
 from dbc.tracker import RxMonitor
 
+from .frozen import builder
 from .model import Command, Demand, Measured
 from .transmission import can_modes
 
@@ -25,12 +26,17 @@ DIAG_MESSAGE = "CTRL_DIAG"
 STEP_MODULO = 1 << 16
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ReceivedCommand:
     """A decoded CTRL_COMMAND: the step it answers and the plant command."""
 
     step: int
     command: Command
+
+
+# each step's answer: the fields positionally, in declaration order (plant.frozen)
+_new_received = builder(ReceivedCommand)
+_new_command = builder(Command)
 
 
 class PlantNode:
@@ -64,13 +70,13 @@ class PlantNode:
     @staticmethod
     def command_from(decoded: Decoded) -> ReceivedCommand:
         s = decoded.signals
-        return ReceivedCommand(
-            step=int(s["CmdStep"]),
-            command=Command(
-                engine_on=bool(int(s["EngineOnReq"])),
-                mode=int(s["ModeReq"]),
-                engine_speed_rpm=float(s["EngSpeedReq"]),
-                engine_torque_nm=float(s["EngTorqueReq"]),
+        return _new_received(
+            int(s["CmdStep"]),  # step
+            _new_command(  # command
+                bool(int(s["EngineOnReq"])),  # engine_on
+                int(s["ModeReq"]),  # mode
+                float(s["EngSpeedReq"]),  # engine_speed_rpm
+                float(s["EngTorqueReq"]),  # engine_torque_nm
             ),
         )
 

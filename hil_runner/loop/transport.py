@@ -29,6 +29,7 @@ from typing import Protocol
 import can
 
 from dbc.codec import Codec, Decoded, DecodeError
+from plant.frozen import builder
 from plant.node import CommandReceiver, answered_step
 
 from .canlog import CanLog
@@ -43,7 +44,7 @@ DIAG_GRACE_S = 0.005
 ALIVE_POLL_S = 0.005
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Reply:
     command: Decoded | None  #: None: no valid CTRL_COMMAND for the step (see ``why``)
     diag: Decoded | None
@@ -54,6 +55,10 @@ class Reply:
     #: PLANT_DEMAND did not reach the wire intact: no answer can come), "timeout"
     #: (nothing valid within the wait), "dead" (the controller process exited)
     why: str | None = None
+
+
+#: a step's reply, every field positionally (plant.frozen: a fraction of the dataclass's cost)
+_new_reply = builder(Reply)
 
 
 class InProcessNode(Protocol):
@@ -131,8 +136,8 @@ class _Answer:
     def reply(self, rtt_ms: float | None, why: str | None = None) -> Reply:
         if self.command is None and self.why is None:
             self.why = why or "timeout"
-        return Reply(self.command, self.diag, rtt_ms, self.late_diag,
-                     None if self.command is not None else self.why)
+        return _new_reply(self.command, self.diag, rtt_ms, self.late_diag,
+                          None if self.command is not None else self.why)
 
 
 class InProcessTransport:
