@@ -416,8 +416,12 @@ class CycleRun:
                 self.rt.release()
             if self.resume_timer is not None:
                 self.resume_timer.cancel()
-            gc.enable()
+            # the loop's objects straight to the oldest generation: with the collector off
+            # they all sit in the youngest, and the first allocation after enable() would
+            # traverse them all (45 ms after an FTP-75 run) only to promote them
+            gc.freeze()
             gc.unfreeze()
+            gc.enable()
             sys.setswitchinterval(switch_interval)
             # interrupted: the job must end within a second, so the controller gets a short
             # grace after its shutdown frame (then SIGTERM), not the normal 5 s

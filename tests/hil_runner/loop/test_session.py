@@ -109,3 +109,18 @@ def test_core_c_without_the_library_is_one_line_before_any_run(
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and "not built" in err
     assert not (tmp_path / "o").exists()  # checked with the other inputs, nothing written
+
+
+def test_a_run_gives_the_collector_back_on_and_nothing_frozen(
+    plant_config: PlantConfig, cal_file: tuple[Calibration, Path]
+) -> None:
+    """The loop runs with the cyclic collector off and the objects before it frozen; after
+    it the collector is on again and nothing stays frozen."""
+    import gc
+
+    cal, path = cal_file
+    res = run_cycle(RunSpec(cycle="ftp75", strategy="rb", duration_s=60.0), None,
+                    plant_config=plant_config, calibration=cal, calibration_path=path,
+                    out_dir=None)
+    assert res.complete, res.error
+    assert gc.isenabled() and gc.get_freeze_count() == 0
