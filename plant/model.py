@@ -375,6 +375,9 @@ class Plant:
         self._window = (0.0, 0.0)
         self._a_catch = float(config.catch_up_accel_mps2)
         self._records: list[StepRecord] = []
+        #: the last step's record as a tuple in ``TIME_SERIES_COLUMNS`` order (its fields'
+        #: order): the row a streamed time series writes, without reading 34 attributes back
+        self.last_row: tuple[Any, ...] = ()
         # the step loop's per-config constants and bound lookups, fetched once
         comps = self.components
         self._opv = self._veh.out_per_v
@@ -1021,7 +1024,7 @@ class Plant:
                     p_shift)
         w1, w2, t1, t2 = r.w1, r.w2, r.t1, r.t2
         v_mean = load.v_mean_mps
-        rec = _new_record(  # positional: 4x faster than by keyword (see plant.frozen)
+        row = (  # the record's fields in order, kept as the time-series row too
             k,  # step
             self._time[k],  # time_s
             self._v_ref_mean[k],  # speed_ref_mps
@@ -1057,6 +1060,8 @@ class Plant:
             shortfall,  # shortfall_nm
             ";".join(events),  # events
         )
+        rec = _new_record(*row)  # positional: 4x faster than by keyword (see plant.frozen)
+        self.last_row = row
         self._records.append(rec)
         # move the plant's state to the end of step k
         self._k = k + 1

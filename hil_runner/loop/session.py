@@ -21,7 +21,6 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -266,7 +265,6 @@ class CycleRun:
         self.stream = TimeseriesStream(out_dir, [*TIME_SERIES_COLUMNS, *EXTRA_COLUMNS],
                                        batched=batched)
         self.log.on_flush(self.stream.flush)
-        self._row = attrgetter(*TIME_SERIES_COLUMNS)
         if out_dir is not None:  # the start record; finish() writes the run's summary over it
             write_json_atomic(out_dir / "run.json", _start_record(spec, endpoint, self.n_steps))
         self.rt = RtSession() if spec.rt else None
@@ -532,7 +530,8 @@ class CycleRun:
             command = PlantNode.command_from(cmd).command
             self.last_cmd = command
         self.ev["max_consecutive_held"] = max(self.ev["max_consecutive_held"], self.misses)
-        self._plant_row = self._row(self.plant.step(command))
+        self.plant.step(command)
+        self._plant_row = self.plant.last_row
 
     def _check_lost(self, reply: Reply) -> None:
         """Raise ``ControllerLostError`` when the controller is dead or silent for too long."""

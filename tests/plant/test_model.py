@@ -135,6 +135,20 @@ def test_cycle_period_must_match_control_period() -> None:
         Plant(PlantConfig.default(), load_cycle("udds", dt_s=0.2))
 
 
+def test_last_row_is_the_last_record_in_column_order() -> None:
+    """The row the runner streams: each step's record, field for field and type for type."""
+    from operator import attrgetter
+
+    p = _plant()
+    row_of = attrgetter(*TIME_SERIES_COLUMNS)
+    assert p.last_row == ()
+    for k in range(500):  # standing, then driving with the engine on
+        rec = p.step(Plant.safe_command() if k < 250 else Command(True, 1, 1200.0, 50.0))
+        assert p.last_row == row_of(rec), k
+        assert [type(v) for v in p.last_row] == [type(v) for v in row_of(rec)], k
+    assert p.last_row[0] == p.step_index - 1
+
+
 def test_measured_reports_the_previous_step() -> None:
     p = _plant()
     _hold(p, Plant.safe_command(), 200)  # into the first acceleration (UDDS starts at 20 s)
