@@ -80,8 +80,7 @@ class FastOfflineTransport(InProcessTransport):
             if dec is None:
                 continue
             had = ans.command
-            # (take asks whether a command is on its way only while it has none)
-            settled = ans.take(dec, ans.command is None and self._command_queued())
+            settled = ans.take(dec, self._command_queued)
             if had is None and ans.command is not None:
                 end = min(end, t + DIAG_GRACE_S)
             if settled:

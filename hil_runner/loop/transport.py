@@ -117,8 +117,10 @@ class _Answer:
         self.late_diag: Decoded | None = None
         self.why: str | None = None
 
-    def take(self, dec: Decoded, command_pending: bool) -> bool:
-        """Record an accepted frame; True when the step's answer is settled."""
+    def take(self, dec: Decoded, command_pending: Callable[[], bool]) -> bool:
+        """Record an accepted frame; True when the step's answer is settled.
+        ``command_pending()``: is a CTRL_COMMAND still on its way? (asked only of a diag
+        that came without one)"""
         if answered_step(dec) != self.step:  # the previous step's trailing diag
             self.late_diag = self.late_diag or dec
             return False
@@ -126,7 +128,7 @@ class _Answer:
             self.command = dec
         elif dec.name == "CTRL_DIAG" and self.diag is None:
             self.diag = dec
-            if self.command is None and not command_pending:
+            if self.command is None and not command_pending():
                 # the controller sends its command first: a diag alone means the command
                 # was lost on the way (no need to wait for it)
                 self.why = "lost"
@@ -230,7 +232,7 @@ class OfflineTransport(InProcessTransport):
             if dec is None:
                 continue
             had = ans.command
-            settled = ans.take(dec, self._command_queued())
+            settled = ans.take(dec, self._command_queued)
             if had is None and ans.command is not None:
                 t_cmd = t
                 end = min(end, t + DIAG_GRACE_S)
@@ -336,8 +338,7 @@ class BusTransport:
                 if dec is None:
                     continue
                 had = ans.command
-                pending = any(m.arbitration_id == self._command_id for _, _, m in self._in)
-                settled = ans.take(dec, pending)
+                settled = ans.take(dec, self._command_incoming)
                 if had is None and ans.command is not None:
                     rtt_ms = (now - t_sent) * 1000.0
                     deadline = min(deadline, now + DIAG_GRACE_S)
@@ -362,6 +363,10 @@ class BusTransport:
             for delay, m in self._inj.apply(C2P, [got], step):
                 heapq.heappush(self._in, (t_rx + delay, next(self._seq), m))
         return ans.reply(rtt_ms, None if sent else "unsent")
+
+    def _command_incoming(self) -> bool:
+        """Is a CTRL_COMMAND among the frames received but not yet due?"""
+        return any(m.arbitration_id == self._command_id for _, _, m in self._in)
 
     def _feed(self, msg: can.Message, sim0: float, step: int) -> Decoded | None:
         if not self._inj.plan.empty:
