@@ -9,7 +9,6 @@ message's data is (0 = this step's frame), so the node can bound the hold.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 from dbc.codec import Decoded
@@ -109,37 +108,22 @@ class CarState:
         return _inputs(raw_step, demand.signals, bat.signals, ptr.signals, mg.signals)
 
 
-_INPUT_FIELDS = (
-    "step", "out_torque_req_nm", "out_speed_radps", "veh_speed_mps", "soc", "batt_voltage_v",
-    "batt_current_a", "engine_on", "mode", "eng_speed_rpm",
-)
-# what the frozen dataclass's __init__ does, field by field through object.__setattr__, is
-# to fill the instance's __dict__ in field order: done here in one go (at half the cost);
-# only while Inputs is that plain dataclass
-if (tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUT_FIELDS
-        or not all(f.init for f in dataclasses.fields(Inputs))
-        or hasattr(Inputs, "__post_init__") or hasattr(Inputs, "__slots__")):
-    raise TypeError("controller.carstate._inputs builds Inputs field by field: update it")
-_new = object.__new__
-
-
 def _inputs(raw_step: int, dem: dict[str, float | int], bat: dict[str, float | int],
             ptr: dict[str, float | int], mg: dict[str, float | int]) -> Inputs:
-    """The strategy's inputs from a demand's and the held messages' signals."""
-    inputs: Inputs = _new(Inputs)
-    object.__setattr__(inputs, "__dict__", {
-        "step": raw_step,
-        "out_torque_req_nm": float(dem["OutTorqueReq"]),
-        "out_speed_radps": float(dem["OutSpeed"]),
-        "veh_speed_mps": float(ptr["VehSpeed"]),
-        "soc": float(bat["Soc"]),
-        "batt_voltage_v": float(bat["BattVoltage"]),
-        "batt_current_a": float(bat["BattCurrent"]),
-        "engine_on": bool(int(ptr["EngineOn"])),
-        "mode": _mode(int(ptr["ModeActual"]), mg),
-        "eng_speed_rpm": float(ptr["EngSpeed"]),
-    })
-    return inputs
+    """The strategy's inputs from a demand's and the held messages' signals (positionally:
+    Inputs' one-store __init__, :mod:`controller.frozen`)."""
+    return Inputs(
+        raw_step,  # step
+        float(dem["OutTorqueReq"]),  # out_torque_req_nm
+        float(dem["OutSpeed"]),  # out_speed_radps
+        float(ptr["VehSpeed"]),  # veh_speed_mps
+        float(bat["Soc"]),  # soc
+        float(bat["BattVoltage"]),  # batt_voltage_v
+        float(bat["BattCurrent"]),  # batt_current_a
+        bool(int(ptr["EngineOn"])),  # engine_on
+        _mode(int(ptr["ModeActual"]), mg),  # mode
+        float(ptr["EngSpeed"]),  # eng_speed_rpm
+    )
 
 
 def _mode(mode_actual: int, mg: dict[str, float | int]) -> int:
