@@ -154,9 +154,10 @@ def ev_points(cal: Calibration, batt: BatteryState, w_out_radps: float,
     p_batt_m1, p_batt_m2, viol_m1, viol_m2)``.
 
     Each float operation is the one numpy makes element-wise in :func:`evaluate` (IEEE
-    doubles, the same order); ``max`` stands for ``np.maximum`` (the same value, NaN
-    included). The machines' part depends on the output point alone: a call at the last
-    call's point (standing, coasting: about a step in four of a city cycle) reuses it."""
+    doubles, the same order); ``max(x, 0.0)`` (written out) stands for ``np.maximum`` (the
+    same value, NaN included). The machines' part depends on the output point alone: a call
+    at the last call's point (standing, coasting: about a step in four of a city cycle)
+    reuses it."""
     global _LAST_EV
     last_cal, last_w, last_t, m = _LAST_EV
     if not (last_cal is cal and _same(w_out_radps, last_w) and _same(t_out_nm, last_t)):
@@ -183,13 +184,18 @@ def _ev_machines(cal: Calibration, w_out_radps: float, t_out_nm: float) -> tuple
     elec, t_lim = tab.mg_elec_power.lookup, tab.mg_max_torque.lookup
     p: list[float] = []
     v: list[float] = []
+    # ``0.0 if x < 0.0 else x`` is ``max(x, 0.0)`` written out (max keeps its first
+    # argument unless the second is greater: NaN and -0.0 stay), without 12 calls a step
     for w, t in ((w1_m1, t1_m1), (w1_m2, t1_m2), (w2_m1, t2), (w2_m2, t2)):  # MG1 x2, MG2 x2
         n = w * RPM_PER_RADPS
         an = abs(n)
         p.append(elec(n, t))
-        viol = max(an - n_max, 0.0) * inv_n
-        viol += max(abs(t) - t_lim(an), 0.0) * inv_t
-        viol += max(abs(t * w) - p_max, 0.0) * inv_p
+        x = an - n_max
+        viol = (0.0 if x < 0.0 else x) * inv_n
+        x = abs(t) - t_lim(an)
+        viol += (0.0 if x < 0.0 else x) * inv_t
+        x = abs(t * w) - p_max
+        viol += (0.0 if x < 0.0 else x) * inv_p
         v.append(viol)
     v1 = v[0] + v[2] + 0.0  # + evaluate's engine_violation
     v2 = v[1] + v[3] + 0.0
@@ -202,10 +208,15 @@ def _battery_violation_pair(cal: Calibration, batt: BatteryState, pb1: float, pb
     lim = cal.limits
     p_max, p_min = batt.p_max_w, batt.p_min_w
     d_max, d_min = max(p_max, 1.0), max(-p_min, 1.0)
-    v1 += max(pb1 - p_max, 0.0) / d_max
-    v2 += max(pb2 - p_max, 0.0) / d_max
-    v1 += max(p_min - pb1, 0.0) / d_min
-    v2 += max(p_min - pb2, 0.0) / d_min
+    # max(x, 0.0) written out, as in _ev_machines
+    x = pb1 - p_max
+    v1 += (0.0 if x < 0.0 else x) / d_max
+    x = pb2 - p_max
+    v2 += (0.0 if x < 0.0 else x) / d_max
+    x = p_min - pb1
+    v1 += (0.0 if x < 0.0 else x) / d_min
+    x = p_min - pb2
+    v2 += (0.0 if x < 0.0 else x) / d_min
     if batt.soc <= lim.soc_min:   # no further discharge
         v1 += 1e-6 + pb1 / d_max if pb1 > 0.0 else 0.0
         v2 += 1e-6 + pb2 / d_max if pb2 > 0.0 else 0.0
