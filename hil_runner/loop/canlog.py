@@ -25,6 +25,9 @@ from ..results.mdf import Frames
 from .canlog_batch import write_blf_rows, write_candump_rows
 
 FLUSH_S = 0.5
+#: zlib level of can.blf's containers: python-can's default (6) spends 0.21 s compressing an
+#: FTP-75 run's 112 440 frames into 1.01 MB, level 1 0.15 s into 1.05 MB (the same frames)
+BLF_COMPRESSION_LEVEL = 1
 #: on a bus the pending frames are formatted at a step boundary once this many wait
 #: (about 40 steps: a fraction of a millisecond, never inside a step's exchange)
 DRAIN_FRAMES = 256
@@ -46,7 +49,8 @@ class CanLog:
             self.kept = Frames()
             directory.mkdir(parents=True, exist_ok=True)
             self._text = can.CanutilsLogWriter(directory / "can.log", channel=channel)
-            self._writers = [can.BLFWriter(directory / "can.blf"), self._text]
+            self._writers = [can.BLFWriter(directory / "can.blf",
+                                           compression_level=BLF_COMPRESSION_LEVEL), self._text]
         self.frames = 0
         self._flush_s = flush_s
         self._last_flush = time.monotonic()

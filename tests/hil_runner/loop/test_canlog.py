@@ -103,3 +103,8 @@ def test_write_plain_keeps_and_writes_what_write_does(tmp_path: Path) -> None:
     fast.close()
     for name in ("can.log", "can.blf"):
         assert (tmp_path / "fast" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()
+    # the BLF (zlib level BLF_COMPRESSION_LEVEL) reads back as the frames written (a
+    # classic CAN_MESSAGE object holds 8 bytes)
+    back = [(m.arbitration_id, bytes(m.data))
+            for m in can.BLFReader(tmp_path / "fast" / "can.blf")]
+    assert back == [(r[1], r[4][:8]) for r in fast.kept.rows]
