@@ -69,9 +69,13 @@ def _encoder_source(spec: _MessageSpec, order: tuple[str, ...] | None = None) ->
     lines += [
         "    c = spec.next_counter if counter is None else counter % 16",
         "    spec.next_counter = (c + 1) % 16",
-        f"    data = bytearray(({' | '.join(word)} | (c << 8)).to_bytes(8, 'little'))",
+        # the counter one behind, which protect's own increment (byte 1's low nibble, the
+        # rest of the byte kept) brings to c before the CRC: the same bytes as protect(...,
+        # increment_counter=False), whose keyword costs more than the CRC itself
+        f"    data = bytearray(({' | '.join(word)} | (((c - 1) & 0x0F) << 8))"
+        ".to_bytes(8, 'little'))",
         # no length: the whole buffer, the 8 bytes to_bytes made
-        "    protect(data, IDS, increment_counter=False)",
+        "    protect(data, IDS)",
         # positional (timestamp, id, extended, remote, error, channel, dlc, data): the keyword
         # call costs a third more
         "    return Message(0.0, FID, False, False, False, None, 8, data)",
