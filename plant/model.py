@@ -1064,11 +1064,7 @@ class Plant:
         self.last_row = row
         self._records.append(rec)
         # move the plant's state to the end of step k
-        self._k = k + 1
-        self._v = v1
-        self._soc = soc1
-        self._w_e = w_e1
-        self._mode = mode
+        self._k, self._v, self._soc, self._w_e, self._mode = k + 1, v1, soc1, w_e1, mode
         self._running = running
         self._last_v_batt = v_batt
         self._last_i_batt = i_batt
