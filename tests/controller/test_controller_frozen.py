@@ -1,4 +1,5 @@
-"""controller/frozen.py: the fast __init__ builds the objects the dataclass's own does."""
+"""controller/frozen.py (fast_init): the fast __init__ builds the objects the dataclass's own does
+(test_frozen.py is plant.frozen's: the test modules share one namespace)."""
 
 from __future__ import annotations
 
