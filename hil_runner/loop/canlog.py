@@ -80,13 +80,14 @@ class CanLog:
         data = bytes(msg.data)
         ts = msg.timestamp
         rows = self.kept.rows
+        row = (ts, msg.arbitration_id, msg.is_extended_id, msg.is_rx, data)
         if (self.batched and msg.channel is None and msg.dlc == len(data) <= 8
                 and type(ts) is float and not (
                     msg.is_remote_frame or msg.is_error_frame or msg.is_fd)):
-            rows.append((ts, msg.arbitration_id, msg.is_extended_id, msg.is_rx, data))
+            rows.append(row)
         else:
             self._drain()
-            rows.append((ts, msg.arbitration_id, msg.is_extended_id, msg.is_rx, data))
+            rows.append(row)
             self._start = len(rows)
             for w in self._writers:
                 w.on_message_received(msg)

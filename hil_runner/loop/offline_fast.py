@@ -70,8 +70,7 @@ class FastOfflineTransport(InProcessTransport):
                 wire_msg.timestamp = t
                 log.write_plain(wire_msg)
             else:
-                wire_msg = _copy_on_wire(frame, t)
-                wire_msg.timestamp = t
+                wire_msg = _copy_on_wire(frame, t)  # stamped with t
                 log.write(wire_msg)
             if direction == P2C:
                 self._queue_answers(self._node.on_message(wire_msg, t), t, step)
